@@ -1,0 +1,256 @@
+"""Standard Denavit–Hartenberg kinematics, batch axis first.
+
+Eq. (1) of the paper: A_i = RotZ(θ_i)·TransZ(d_i)·TransX(a_i)·RotX(α_i), θ_i = q_i + theta_offset_i.
+Units: angles in degrees at every public boundary, lengths in mm.
+
+The 24 DH parameters are packed in the order of eq. (5): α1..α6, a1..a6, d1..d6, θ1..θ6
+(names ``alpha1`` … ``theta6``), in degrees and mm.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+N_JOINTS = 6
+DH_KINDS = ("alpha", "a", "d", "theta")
+DH_NAMES: tuple[str, ...] = tuple(f"{k}{i + 1}" for k in DH_KINDS for i in range(N_JOINTS))
+DH_UNITS: tuple[str, ...] = tuple(
+    ("deg" if k in ("alpha", "theta") else "mm") for k in DH_KINDS for _ in range(N_JOINTS)
+)
+DEG = np.pi / 180.0
+
+
+def _arr6(values: Any, what: str) -> FloatArray:
+    arr = np.asarray(values, dtype=float).reshape(-1)
+    if arr.shape != (N_JOINTS,):
+        raise ValueError(f"{what}: expected {N_JOINTS} values, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what}: values must be finite")
+    return arr
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """A 6-joint arm in standard DH form (degrees, mm)."""
+
+    name: str
+    alpha_deg: FloatArray
+    a_mm: FloatArray
+    d_mm: FloatArray
+    theta_offset_deg: FloatArray
+    home_deg: FloatArray = field(default_factory=lambda: np.zeros(N_JOINTS))
+
+    def __post_init__(self) -> None:
+        for attr in ("alpha_deg", "a_mm", "d_mm", "theta_offset_deg", "home_deg"):
+            object.__setattr__(self, attr, _arr6(getattr(self, attr), attr))
+            getattr(self, attr).setflags(write=False)
+
+    @property
+    def params(self) -> FloatArray:
+        """Packed (24,) vector in DH_NAMES order."""
+        return np.concatenate([self.alpha_deg, self.a_mm, self.d_mm, self.theta_offset_deg])
+
+    def with_params(self, x: FloatArray, name: str | None = None) -> RobotModel:
+        """Return a copy with the packed (24,) DH vector ``x``."""
+        x = np.asarray(x, dtype=float)
+        if x.shape != (4 * N_JOINTS,):
+            raise ValueError(f"DH vector: expected 24 values, got {x.size}")
+        return RobotModel(
+            name=name or self.name,
+            alpha_deg=x[0:6],
+            a_mm=x[6:12],
+            d_mm=x[12:18],
+            theta_offset_deg=x[18:24],
+            home_deg=self.home_deg,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Robot JSON: ``{"name", "dh": [{alpha_deg, a_mm, d_mm, theta_offset_deg} × 6]}``."""
+        return {
+            "name": self.name,
+            "dh": [
+                {
+                    "alpha_deg": float(self.alpha_deg[i]),
+                    "a_mm": float(self.a_mm[i]),
+                    "d_mm": float(self.d_mm[i]),
+                    "theta_offset_deg": float(self.theta_offset_deg[i]),
+                }
+                for i in range(N_JOINTS)
+            ],
+            "home_deg": [float(v) for v in self.home_deg],
+        }
+
+    @staticmethod
+    def from_dict(obj: Any, where: str = "robot JSON") -> RobotModel:
+        """Parse the robot JSON schema, with messages naming the bad field."""
+        if not isinstance(obj, dict):
+            raise ValueError(f"{where}: expected an object with 'name' and 'dh'")
+        if "dh" not in obj:
+            raise ValueError(f"{where}: missing key 'dh'")
+        dh = obj["dh"]
+        if not isinstance(dh, list) or len(dh) != N_JOINTS:
+            raise ValueError(f"{where}: 'dh' must be a list of {N_JOINTS} joints")
+        cols: dict[str, list[float]] = {k: [] for k in ("alpha_deg", "a_mm", "d_mm", "theta_offset_deg")}
+        for i, row in enumerate(dh):
+            if not isinstance(row, dict):
+                raise ValueError(f"{where}: dh[{i}] must be an object")
+            for key in cols:
+                if key not in row:
+                    raise ValueError(f"{where}: dh[{i}] missing key '{key}'")
+                val = row[key]
+                if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val):
+                    raise ValueError(f"{where}: dh[{i}].{key} must be a finite number, got {val!r}")
+                cols[key].append(float(val))
+        home = obj.get("home_deg", [0.0] * N_JOINTS)
+        name = obj.get("name", "robot")
+        if not isinstance(name, str):
+            raise ValueError(f"{where}: 'name' must be a string")
+        return RobotModel(name=name, home_deg=np.asarray(home, dtype=float), **{k: np.asarray(v) for k, v in cols.items()})
+
+
+def load_robot(path: str | Path) -> RobotModel:
+    """Load a robot JSON file."""
+    p = Path(path)
+    try:
+        obj = json.loads(p.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{p}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    return RobotModel.from_dict(obj, where=str(p))
+
+
+def save_robot(model: RobotModel, path: str | Path) -> None:
+    """Save a robot JSON file."""
+    Path(path).write_text(json.dumps(model.to_dict(), indent=2) + "\n", encoding="utf-8")
+
+
+PRESETS: dict[str, RobotModel] = {
+    # Table I of the paper. HSR-P joint readings are DH θ directly, so offsets are 0 and Table I's θ column
+    # is the home pose.
+    "HSR-JR680": RobotModel(
+        name="HSR-JR680",
+        alpha_deg=np.array([-90.0, 0.0, 90.0, -90.0, 90.0, 0.0]),
+        a_mm=np.array([250.0, 900.0, -205.0, 0.0, 0.0, 0.0]),
+        d_mm=np.array([653.5, 0.0, 0.0, 1030.2, 0.0, 200.6]),
+        theta_offset_deg=np.zeros(6),
+        home_deg=np.array([0.0, -90.0, 180.0, 0.0, 90.0, 0.0]),
+    ),
+    # Universal Robots UR5, the vendor's published standard DH table.
+    "UR5": RobotModel(
+        name="UR5",
+        alpha_deg=np.array([90.0, 0.0, 0.0, 90.0, -90.0, 0.0]),
+        a_mm=np.array([0.0, -425.0, -392.25, 0.0, 0.0, 0.0]),
+        d_mm=np.array([89.159, 0.0, 0.0, 109.15, 94.65, 82.3]),
+        theta_offset_deg=np.zeros(6),
+        home_deg=np.array([0.0, -90.0, 90.0, -90.0, -90.0, 0.0]),
+    ),
+    # Unimation PUMA 560, standard DH (Corke, Robotics Toolbox).
+    "PUMA560": RobotModel(
+        name="PUMA560",
+        alpha_deg=np.array([90.0, 0.0, -90.0, 90.0, -90.0, 0.0]),
+        a_mm=np.array([0.0, 431.8, 20.32, 0.0, 0.0, 0.0]),
+        d_mm=np.array([0.0, 0.0, 150.05, 431.8, 0.0, 0.0]),
+        theta_offset_deg=np.zeros(6),
+        home_deg=np.array([0.0, 45.0, 180.0, 0.0, 45.0, 0.0]),
+    ),
+}
+
+
+def get_robot(spec: str | RobotModel) -> RobotModel:
+    """A preset name (case-insensitive) or a path to a robot JSON file."""
+    if isinstance(spec, RobotModel):
+        return spec
+    for key, model in PRESETS.items():
+        if key.lower() == str(spec).lower():
+            return model
+    p = Path(spec)
+    if p.suffix.lower() == ".json" or p.exists():
+        if not p.exists():
+            raise ValueError(f"robot file not found: {p}")
+        return load_robot(p)
+    raise ValueError(f"unknown robot preset {spec!r}; choose one of {', '.join(PRESETS)} or a robot JSON file")
+
+
+def _check_q(q_deg: Any) -> FloatArray:
+    q = np.asarray(q_deg, dtype=float)
+    if q.ndim == 1:
+        q = q[None, :]
+    if q.ndim != 2 or q.shape[1] != N_JOINTS:
+        raise ValueError(f"joint angles: expected shape (N, 6), got {q.shape}")
+    return q
+
+
+def frames(model: RobotModel, q_deg: Any) -> FloatArray:
+    """Cumulative frames T_0..T_6 (N, 7, 4, 4) for joint angles q_deg (N, 6) in degrees; T_0 = I."""
+    q = _check_q(q_deg)
+    n = q.shape[0]
+    th = (q + model.theta_offset_deg) * DEG
+    al = model.alpha_deg * DEG
+    ct, st = np.cos(th), np.sin(th)
+    ca, sa = np.cos(al), np.sin(al)
+    A = np.zeros((n, N_JOINTS, 4, 4))
+    A[..., 0, 0] = ct
+    A[..., 0, 1] = -st * ca
+    A[..., 0, 2] = st * sa
+    A[..., 0, 3] = model.a_mm * ct
+    A[..., 1, 0] = st
+    A[..., 1, 1] = ct * ca
+    A[..., 1, 2] = -ct * sa
+    A[..., 1, 3] = model.a_mm * st
+    A[..., 2, 1] = sa
+    A[..., 2, 2] = ca
+    A[..., 2, 3] = model.d_mm
+    A[..., 3, 3] = 1.0
+    T = np.empty((n, N_JOINTS + 1, 4, 4))
+    T[:, 0] = np.eye(4)
+    for i in range(N_JOINTS):  # loop over joints, not samples
+        T[:, i + 1] = T[:, i] @ A[:, i]
+    return T
+
+
+def fk(model: RobotModel, q_deg: Any) -> FloatArray:
+    """Flange/TCP pose T (N, 4, 4) in the base frame, mm."""
+    return frames(model, q_deg)[:, -1]
+
+
+def fk_jacobian(model: RobotModel, q_deg: Any) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """TCP position p (N,3) mm, tool z axis z (N,3), and their analytic Jacobians w.r.t. the 24 DH parameters.
+
+    Returns ``(p, z, Jp, Jz)`` with Jp (N, 3, 24) in mm per unit parameter (mm/deg for angles, mm/mm for
+    lengths) and Jz (N, 3, 24) in 1/deg or 1/mm, columns in DH_NAMES order.
+    """
+    T = frames(model, q_deg)
+    p = T[:, -1, :3, 3]
+    z = T[:, -1, :3, 2]
+    n = p.shape[0]
+    Jp = np.zeros((n, 3, 4 * N_JOINTS))
+    Jz = np.zeros((n, 3, 4 * N_JOINTS))
+    z_prev = T[:, :-1, :3, 2]  # (N,6,3) z_{i-1}: axis of θ_i and d_i
+    o_prev = T[:, :-1, :3, 3]
+    x_cur = T[:, 1:, :3, 0]  # (N,6,3) x_i: axis of a_i and α_i
+    o_cur = T[:, 1:, :3, 3]
+    pe = p[:, None, :]
+    ze = np.broadcast_to(z[:, None, :], z_prev.shape)
+    # α_i: rotation about x_i through o_i
+    Jp[:, :, 0:6] = np.cross(x_cur, pe - o_cur).transpose(0, 2, 1) * DEG
+    Jz[:, :, 0:6] = np.cross(x_cur, ze).transpose(0, 2, 1) * DEG
+    # a_i: translation along x_i
+    Jp[:, :, 6:12] = x_cur.transpose(0, 2, 1)
+    # d_i: translation along z_{i-1}
+    Jp[:, :, 12:18] = z_prev.transpose(0, 2, 1)
+    # θ_i: rotation about z_{i-1} through o_{i-1}
+    Jp[:, :, 18:24] = np.cross(z_prev, pe - o_prev).transpose(0, 2, 1) * DEG
+    Jz[:, :, 18:24] = np.cross(z_prev, ze).transpose(0, 2, 1) * DEG
+    return p, z, Jp, Jz
+
+
+def perturbed(model: RobotModel, delta: Any, name: str | None = None) -> RobotModel:
+    """Model with the packed (24,) DH vector shifted by ``delta`` (deg, mm)."""
+    return model.with_params(model.params + np.asarray(delta, dtype=float), name=name)

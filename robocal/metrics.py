@@ -1,0 +1,18 @@
+"""Section IV.A metrics on the cable-length residual: RMSE, mean absolute error, MAX (mm).
+
+The paper's 'STD' column is, by its formula, the mean absolute error; we call it ``mean_mm``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def cable_metrics(residual_mm: NDArray[np.float64]) -> dict[str, float]:
+    """{rmse_mm, mean_mm, max_mm} of a residual vector (N,); NaN for an empty set."""
+    r = np.asarray(residual_mm, dtype=float)
+    if r.size == 0:
+        return {"rmse_mm": float("nan"), "mean_mm": float("nan"), "max_mm": float("nan")}
+    a = np.abs(r)
+    return {"rmse_mm": float(np.sqrt(np.mean(r**2))), "mean_mm": float(np.mean(a)), "max_mm": float(np.max(a))}

@@ -1,0 +1,414 @@
+"""The calibration problem: named, packed parameters and weighted residual blocks with an analytic Jacobian.
+
+Parameters (full vector ``x``, natural units deg / mm), in this order:
+
+- the 24 DH parameters (``alpha1`` … ``theta6``);
+- per anchor group g: ``anchor[g].x|y|z`` (mm) and ``cable_offset[g]`` (mm);
+- per plane j: ``plane[j].t1``, ``plane[j].t2`` (deg, tilt of the normal about a fixed reference normal
+  n0_j in its tangent basis: n = normalize(n0 + t1·e1 + t2·e2) with t in rad) and ``plane[j].offset`` (mm);
+  two angles and an offset: a plane has three degrees of freedom, so no redundancy;
+- per plane j and order k = 1..K: ``drift[j].k`` (mm), the Legendre coefficients of a cable-length drift
+  along the recording (sample order scaled to [-1, 1]); K = 0 means no drift term.
+
+Residual blocks (rows):
+
+- ``cable`` (N): (‖TCP − anchor_g‖ − cable_offset_g − drift_j(s) − L) / σ_L;
+- ``plane`` (N): Φ = n_j·(TCP − D·z_tool) − c_j, divided by σ_D;
+- ``prior`` (one per free DH parameter): (x − x_nominal) / σ_prior — keeps the kinematics physically
+  plausible where the data say little;
+- ``drift_prior`` (one per drift coefficient): coefficient / σ_drift.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from numpy.polynomial import legendre
+
+from .data import Dataset
+from .kinematics import DEG, DH_NAMES, DH_UNITS, RobotModel, fk_jacobian
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+SHARED = "shared"
+
+
+@dataclass(frozen=True)
+class ProblemConfig:
+    """Modelling choices (documented defaults).
+
+    σ_L, σ_D: sensor noise (mm) weighting the blocks. Priors toward nominal: σ 0.5 mm on lengths, 0.05° on
+    angles. Plausibility bounds |Δa|, |Δd| ≤ 5 mm, |Δα|, |Δθ| ≤ 2° are hard box bounds for every solver.
+    """
+
+    anchor: str = "per-plane"  # "shared" | "per-plane"
+    sigma_L_mm: float = 0.1
+    sigma_D_mm: float = 0.02
+    prior_len_mm: float = 0.5
+    prior_ang_deg: float = 0.05
+    bound_len_mm: float = 5.0
+    bound_ang_deg: float = 2.0
+    use_plane: bool = True
+    drift_order: int = 0
+    sigma_drift_mm: float = 1.0
+    dh_free: tuple[bool, ...] | None = None  # None: all 24 (identifiability decides later)
+
+    def __post_init__(self) -> None:
+        if self.anchor not in ("shared", "per-plane"):
+            raise ValueError(f"anchor must be 'shared' or 'per-plane', got {self.anchor!r}")
+        for name in ("sigma_L_mm", "sigma_D_mm", "prior_len_mm", "prior_ang_deg", "bound_len_mm", "bound_ang_deg"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+        if self.drift_order < 0 or self.drift_order > 8:
+            raise ValueError(f"drift_order must be between 0 and 8, got {self.drift_order}")
+
+
+@dataclass(frozen=True)
+class SetupState:
+    """The sensor set-up part of a solution, readable by humans."""
+
+    anchors: tuple[dict[str, Any], ...]
+    planes: tuple[dict[str, Any], ...]
+    drift: dict[str, list[float]] = field(default_factory=dict)
+
+
+def _tangent_basis(n0: FloatArray) -> tuple[FloatArray, FloatArray]:
+    helper = np.array([1.0, 0.0, 0.0]) if abs(n0[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(n0, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n0, e1)
+    return e1, e2
+
+
+def fit_anchor_linear(p: FloatArray, L: FloatArray) -> tuple[FloatArray, float]:
+    """Closed-form anchor and cable offset from ‖p − a‖ = L + o (linearised: ‖p‖² − L² = 2p·a + 2Lo + k)."""
+    A = np.column_stack([2 * p, 2 * L, np.ones_like(L)])
+    b = np.einsum("ij,ij->i", p, p) - L**2
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    return sol[:3], float(sol[3])
+
+
+def fit_plane_svd(pts: FloatArray, up_hint: FloatArray | None = None) -> tuple[FloatArray, float]:
+    """Least-squares plane through points (N,3): unit normal (sign towards ``up_hint``) and offset c = n·x."""
+    centre = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - centre, full_matrices=False)
+    n = vt[-1]
+    if up_hint is not None and n @ up_hint < 0:
+        n = -n
+    return n, float(n @ centre)
+
+
+class CalibrationProblem:
+    """Residuals and Jacobian for one data set under one :class:`ProblemConfig`.
+
+    ``x0`` is the nominal robot with linearly initialised set-up parameters; ``free`` marks the parameters
+    solvers may change; ``lower``/``upper`` are box bounds (natural units).
+    """
+
+    def __init__(self, data: Dataset, robot: RobotModel, config: ProblemConfig | None = None,
+                 plane_refs: dict[str, FloatArray] | None = None,
+                 order_span: dict[str, tuple[float, float]] | None = None) -> None:
+        self.data = data
+        self.robot = robot
+        self.config = config or ProblemConfig()
+        cfg = self.config
+        if len(data) == 0:
+            raise ValueError("no samples to calibrate")
+        self.plane_labels: tuple[str, ...] = data.planes
+        self.n_samples = len(data)
+        self.plane_index = np.array([self.plane_labels.index(str(p)) for p in data.plane])
+        if cfg.anchor == "shared":
+            self.groups: tuple[tuple[str, ...], ...] = (self.plane_labels,)
+            self.group_names: tuple[str, ...] = (SHARED,)
+            self.group_index = np.zeros(self.n_samples, dtype=int)
+        else:
+            self.groups = tuple((p,) for p in self.plane_labels)
+            self.group_names = self.plane_labels
+            self.group_index = self.plane_index.copy()
+        ng, npl, K = len(self.groups), len(self.plane_labels), cfg.drift_order
+
+        names: list[str] = list(DH_NAMES)
+        units: list[str] = list(DH_UNITS)
+        for g in self.group_names:
+            names += [f"anchor[{g}].x", f"anchor[{g}].y", f"anchor[{g}].z", f"cable_offset[{g}]"]
+            units += ["mm"] * 4
+        for pl in self.plane_labels:
+            names += [f"plane[{pl}].t1", f"plane[{pl}].t2", f"plane[{pl}].offset"]
+            units += ["deg", "deg", "mm"]
+        for pl in self.plane_labels:
+            for k in range(1, K + 1):
+                names.append(f"drift[{pl}].{k}")
+                units.append("mm")
+        self.names: tuple[str, ...] = tuple(names)
+        self.units: tuple[str, ...] = tuple(units)
+        self.n_params = len(names)
+        self.i_anchor = 24
+        self.i_plane = 24 + 4 * ng
+        self.i_drift = self.i_plane + 3 * npl
+        self.is_dh = np.zeros(self.n_params, dtype=bool)
+        self.is_dh[:24] = True
+
+        # sample order scaled to [-1, 1] per recording (plane), for the drift basis
+        self.order_span: dict[str, tuple[float, float]] = {}
+        s = np.zeros(self.n_samples)
+        for j, pl in enumerate(self.plane_labels):
+            sel = self.plane_index == j
+            o = data.order[sel]
+            lo, hi = order_span[pl] if order_span and pl in order_span else (float(o.min()), float(o.max()))
+            self.order_span[pl] = (lo, hi)
+            s[sel] = 2.0 * (o - lo) / max(hi - lo, 1e-12) - 1.0
+        self.s = s
+        self.drift_basis = (
+            legendre.legvander(s, K)[:, 1:] if K > 0 else np.zeros((self.n_samples, 0))
+        )  # (N, K)
+
+        # initial set-up from the nominal robot, linear fits
+        p, z, _, _ = fk_jacobian(robot, data.q_deg)
+        x0 = np.zeros(self.n_params)
+        x0[:24] = robot.params
+        for gi, grp in enumerate(self.groups):
+            sel = np.isin(data.plane, grp)
+            a, o = fit_anchor_linear(p[sel], data.L_mm[sel])
+            x0[self.i_anchor + 4 * gi: self.i_anchor + 4 * gi + 3] = a
+            x0[self.i_anchor + 4 * gi + 3] = o
+        self.n0 = np.zeros((npl, 3))
+        self.e1 = np.zeros((npl, 3))
+        self.e2 = np.zeros((npl, 3))
+        contact = p - data.D_mm[:, None] * z
+        for j, pl in enumerate(self.plane_labels):
+            sel = self.plane_index == j
+            if plane_refs and pl in plane_refs:
+                n0 = np.asarray(plane_refs[pl], dtype=float)
+                n0 = n0 / np.linalg.norm(n0)
+            else:
+                pts = contact[sel]
+                if pts.shape[0] >= 3:
+                    n0, _ = fit_plane_svd(pts, up_hint=-z[sel].mean(axis=0))
+                else:
+                    n0 = -z[sel].mean(axis=0)
+                    n0 /= np.linalg.norm(n0)
+            self.n0[j] = n0
+            self.e1[j], self.e2[j] = _tangent_basis(n0)
+            x0[self.i_plane + 3 * j + 2] = float(np.mean(contact[sel] @ n0))
+        self.x0 = x0
+        self.x_nominal_dh = robot.params.copy()
+
+        free = np.ones(self.n_params, dtype=bool)
+        if cfg.dh_free is not None:
+            free[:24] = np.asarray(cfg.dh_free, dtype=bool)
+        if not cfg.use_plane:
+            free[self.i_plane: self.i_drift] = False
+        self.free: BoolArray = free
+        lo = np.full(self.n_params, -np.inf)
+        hi = np.full(self.n_params, np.inf)
+        bound = np.where(np.array([u == "deg" for u in DH_UNITS]), cfg.bound_ang_deg, cfg.bound_len_mm)
+        lo[:24] = robot.params - bound
+        hi[:24] = robot.params + bound
+        self.lower, self.upper = lo, hi
+        self.prior_sigma = np.where(np.array([u == "deg" for u in DH_UNITS]), cfg.prior_ang_deg, cfg.prior_len_mm)
+
+        # row layout
+        n = self.n_samples
+        n_prior = int(free[:24].sum())
+        n_dp = npl * K
+        self.blocks: dict[str, slice] = {"cable": slice(0, n)}
+        off = n
+        if cfg.use_plane:
+            self.blocks["plane"] = slice(off, off + n)
+            off += n
+        self.blocks["prior"] = slice(off, off + n_prior)
+        off += n_prior
+        self.blocks["drift_prior"] = slice(off, off + n_dp)
+        off += n_dp
+        self.n_rows = off
+        self.data_rows = off - n_prior - n_dp
+
+    # ----------------------------------------------------------------- helpers
+    def with_free(self, free: BoolArray) -> CalibrationProblem:
+        """Same problem with another free mask (the prior block follows the free DH parameters)."""
+        cfg = replace(self.config, dh_free=tuple(bool(b) for b in free[:24]))
+        other = CalibrationProblem.__new__(CalibrationProblem)
+        other.__dict__.update(self.__dict__)
+        other.config = cfg
+        other.free = np.asarray(free, dtype=bool).copy()
+        n_prior = int(other.free[:24].sum())
+        start = self.blocks["prior"].start
+        npl, K = len(self.plane_labels), cfg.drift_order
+        other.blocks = dict(self.blocks)
+        other.blocks["prior"] = slice(start, start + n_prior)
+        other.blocks["drift_prior"] = slice(start + n_prior, start + n_prior + npl * K)
+        other.n_rows = start + n_prior + npl * K
+        return other
+
+    def robot_of(self, x: FloatArray) -> RobotModel:
+        return self.robot.with_params(x[:24], name=self.robot.name)
+
+    def _normals(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Plane normals (P,3), offsets (P,), and dn/dt1, dn/dt2 (P,3) per degree."""
+        npl = len(self.plane_labels)
+        t = x[self.i_plane: self.i_plane + 3 * npl].reshape(npl, 3)
+        t1 = (t[:, 0] * DEG)[:, None]
+        t2 = (t[:, 1] * DEG)[:, None]
+        v = self.n0 + t1 * self.e1 + t2 * self.e2
+        nv = np.linalg.norm(v, axis=1, keepdims=True)
+        n = v / nv
+        # d(v/|v|)/dv = (I − n nᵀ)/|v|
+        dn1 = (self.e1 - n * np.sum(n * self.e1, axis=1, keepdims=True)) / nv * DEG
+        dn2 = (self.e2 - n * np.sum(n * self.e2, axis=1, keepdims=True)) / nv * DEG
+        return n, t[:, 2], dn1, dn2
+
+    def setup_of(self, x: FloatArray) -> SetupState:
+        """Anchors, planes and drift in the RESULT.json layout."""
+        anchors = []
+        for gi, grp in enumerate(self.groups):
+            a = x[self.i_anchor + 4 * gi: self.i_anchor + 4 * gi + 4]
+            anchors.append({"planes": list(grp), "position_mm": [float(v) for v in a[:3]], "cable_offset_mm": float(a[3])})
+        n, c, _, _ = self._normals(x)
+        planes = [
+            {"label": pl, "normal": [float(v) for v in n[j]], "offset_mm": float(c[j])}
+            for j, pl in enumerate(self.plane_labels)
+        ]
+        K = self.config.drift_order
+        drift = {
+            pl: [float(v) for v in x[self.i_drift + K * j: self.i_drift + K * (j + 1)]]
+            for j, pl in enumerate(self.plane_labels)
+        } if K else {}
+        return SetupState(tuple(anchors), tuple(planes), drift)
+
+    # ----------------------------------------------------------------- model
+    def predict(self, x: FloatArray, data: Dataset | None = None) -> tuple[FloatArray, FloatArray]:
+        """Model cable residual and plane residual (mm) per sample: (L_hat − L, Φ); ``data`` defaults to own."""
+        if data is None:
+            r = self._eval(x, jac=False)[0]
+            n = self.n_samples
+            rc = r[:n] * self.config.sigma_L_mm
+            rp = r[n: 2 * n] * self.config.sigma_D_mm if self.config.use_plane else np.zeros(n)
+            return rc, rp
+        other = CalibrationProblem(data, self.robot, self.config,
+                                   plane_refs={pl: self.n0[j] for j, pl in enumerate(self.plane_labels)},
+                                   order_span=self.order_span)
+        missing = set(other.plane_labels) - set(self.plane_labels)
+        if missing:
+            raise ValueError(f"planes not in the calibration data: {', '.join(sorted(missing))}")
+        return other.predict(self.transfer(x, other))
+
+    def transfer(self, x: FloatArray, other: CalibrationProblem) -> FloatArray:
+        """Map a solution onto ``other`` (same config, possibly a subset of planes/groups)."""
+        y = other.x0.copy()
+        y[:24] = x[:24]
+        K = self.config.drift_order
+        for gi, g in enumerate(other.group_names):
+            src = self.group_names.index(g) if g in self.group_names else None
+            if src is None:
+                raise ValueError(f"anchor group {g} not in the calibration data")
+            y[other.i_anchor + 4 * gi: other.i_anchor + 4 * gi + 4] = x[self.i_anchor + 4 * src: self.i_anchor + 4 * src + 4]
+        for j, pl in enumerate(other.plane_labels):
+            src = self.plane_labels.index(pl)
+            y[other.i_plane + 3 * j: other.i_plane + 3 * j + 3] = x[self.i_plane + 3 * src: self.i_plane + 3 * src + 3]
+            y[other.i_drift + K * j: other.i_drift + K * (j + 1)] = x[self.i_drift + K * src: self.i_drift + K * (src + 1)]
+        return y
+
+    def residual(self, x: FloatArray) -> FloatArray:
+        """Weighted residual (n_rows,)."""
+        return self._eval(x, jac=False)[0]
+
+    def residual_and_jacobian(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Weighted residual (n_rows,) and Jacobian (n_rows, n_params) w.r.t. the full vector."""
+        r, J = self._eval(x, jac=True)
+        assert J is not None
+        return r, J
+
+    def jacobian(self, x: FloatArray) -> FloatArray:
+        return self.residual_and_jacobian(x)[1]
+
+    def sample_jacobian(self, x: FloatArray) -> FloatArray:
+        """Per-configuration weighted data rows (N, r, n_params), r = 2 with plane constraints else 1 (for MCS)."""
+        _, J = self.residual_and_jacobian(x)
+        n = self.n_samples
+        rows = [J[:n]]
+        if self.config.use_plane:
+            rows.append(J[n: 2 * n])
+        return np.stack(rows, axis=1)
+
+    def block_rms(self, x: FloatArray) -> dict[str, float]:
+        """Unweighted RMS (mm) of the data blocks."""
+        rc, rp = self.predict(x)
+        out = {"cable": float(np.sqrt(np.mean(rc**2)))}
+        if self.config.use_plane:
+            out["plane"] = float(np.sqrt(np.mean(rp**2)))
+        return out
+
+    def _eval(self, x: FloatArray, jac: bool) -> tuple[FloatArray, FloatArray | None]:
+        cfg = self.config
+        d = self.data
+        n, P = self.n_samples, self.n_params
+        robot = self.robot_of(x)
+        p, z, Jp, Jz = fk_jacobian(robot, d.q_deg)
+        gi = self.group_index
+        ia = self.i_anchor + 4 * gi
+        a = x[ia[:, None] + np.arange(3)]
+        off = x[ia + 3]
+        diff = p - a
+        dist = np.linalg.norm(diff, axis=1)
+        u = diff / dist[:, None]
+        K = cfg.drift_order
+        if K:
+            coef = x[self.i_drift:self.i_drift + K * len(self.plane_labels)].reshape(-1, K)[self.plane_index]
+            drift = np.einsum("nk,nk->n", self.drift_basis, coef)
+        else:
+            drift = np.zeros(n)
+        r_cable = (dist - off - drift - d.L_mm) / cfg.sigma_L_mm
+        nrm, c, dn1, dn2 = self._normals(x)
+        j = self.plane_index
+        nj = nrm[j]
+        contact = p - d.D_mm[:, None] * z
+        r_plane = (np.einsum("ij,ij->i", nj, contact) - c[j]) / cfg.sigma_D_mm
+        free_dh = self.free[:24]
+        r_prior = (x[:24] - self.x_nominal_dh)[free_dh] / self.prior_sigma[free_dh]
+        r_dp = x[self.i_drift:self.i_drift + K * len(self.plane_labels)] / cfg.sigma_drift_mm
+        parts = [r_cable] + ([r_plane] if cfg.use_plane else []) + [r_prior, r_dp]
+        r = np.concatenate(parts)
+        if not jac:
+            return r, None
+        J = np.zeros((self.n_rows, P))
+        rows = np.arange(n)
+        # cable block
+        J[rows, :24] = np.einsum("ni,nik->nk", u, Jp) / cfg.sigma_L_mm
+        J[rows[:, None], ia[:, None] + np.arange(3)] = -u / cfg.sigma_L_mm
+        J[rows, ia + 3] = -1.0 / cfg.sigma_L_mm
+        if K:
+            cols = self.i_drift + K * self.plane_index[:, None] + np.arange(K)
+            J[rows[:, None], cols] = -self.drift_basis / cfg.sigma_L_mm
+        if cfg.use_plane:
+            pr = n + rows
+            J[pr, :24] = (np.einsum("ni,nik->nk", nj, Jp) - d.D_mm[:, None] * np.einsum("ni,nik->nk", nj, Jz)) / cfg.sigma_D_mm
+            ip = self.i_plane + 3 * j
+            J[pr, ip] = np.einsum("ij,ij->i", dn1[j], contact) / cfg.sigma_D_mm
+            J[pr, ip + 1] = np.einsum("ij,ij->i", dn2[j], contact) / cfg.sigma_D_mm
+            J[pr, ip + 2] = -1.0 / cfg.sigma_D_mm
+        sl = self.blocks["prior"]
+        idx = np.flatnonzero(free_dh)
+        J[np.arange(sl.start, sl.stop), idx] = 1.0 / self.prior_sigma[idx]
+        sl = self.blocks["drift_prior"]
+        J[np.arange(sl.start, sl.stop), self.i_drift + np.arange(sl.stop - sl.start)] = 1.0 / cfg.sigma_drift_mm
+        return r, J
+
+    def predicted_L(self, x: FloatArray, data: Dataset) -> tuple[FloatArray, FloatArray]:
+        """Predicted cable length and dial reading for ``data`` (drift included), mm."""
+        rc, rp = self.predict(x, data)
+        L_pred = data.L_mm + rc
+        # Φ = n·(p − D z) − c = 0 solved for D: D_pred = D + Φ / (n·z)
+        other = CalibrationProblem(data, self.robot, self.config,
+                                   plane_refs={pl: self.n0[j] for j, pl in enumerate(self.plane_labels)},
+                                   order_span=self.order_span)
+        y = self.transfer(x, other)
+        _, z, _, _ = fk_jacobian(other.robot_of(y), data.q_deg)
+        nrm, _, _, _ = other._normals(y)
+        nz = np.einsum("ij,ij->i", nrm[other.plane_index], z)
+        D_pred = data.D_mm + rp / nz
+        return L_pred, D_pred

@@ -1,0 +1,719 @@
+"""Measurement configuration selection (MCS, paper Sec. III.A): pick k of N candidate configurations.
+
+Input is a per-configuration Jacobian stack ``J`` (N, r, p): N candidate configurations, r residual rows per
+configuration (e.g. 2: cable length and plane constraint), p identifiable parameters, already column-scaled by
+the caller (:func:`robocal.observability.scale_columns`). A subset S is scored by an observability index
+(:mod:`robocal.observability`, "O1".."O6") of the stacked rows ``J[S].reshape(-1, p)`` with N = k
+configurations; equivalently from the information matrix M(S) = Σ_{i∈S} J_iᵀJ_i, whose eigenvalues are σ_i².
+
+Two optimisers:
+
+* :func:`select_de` — the paper's method: differential evolution (SciPy) over a *random-key* encoding. A
+  candidate is a key vector x ∈ [0, 1]^N and the chosen configurations are the k largest keys (per group: the
+  k_g largest keys among the group's members), so every individual decodes to k distinct indices.
+* :func:`select_exchange` — a greedy build followed by Fedorov exchange (best swap of a chosen and an unchosen
+  configuration, repeated until no swap improves), with rank-r (build) and rank-2r (swap) Woodbury updates of
+  M⁻¹ so that all k·(N−k) swaps are scored with small (2r × 2r) systems. Exact criteria: O6 with V = 2
+  (A-optimality, O6 = sqrt(p / trace M⁻¹)) and O1 (D-optimality, O1 = det(M)^(1/2p) / √k). Any other index
+  (O2–O5, O6 with V ≠ 2) first runs the A-optimal exchange as a surrogate, then refines by exchange with exact
+  evaluation of every swap (eigenvalues of M − A_out + A_in), which is slower (≈ k·(N−k) p×p eigenproblems
+  per sweep).
+
+Groups ("per plane" selection): ``groups`` (N,) labels and ``k_per_group`` {label: k_g} choose k_g
+configurations within each group (labels missing from ``k_per_group`` get 0; the k_g must sum to k). Without
+``k_per_group``, k is split as evenly as the group sizes allow (earlier labels — in order of first appearance —
+get the remainder). With ``pooled=True`` (default) the groups are optimised jointly: the index is that of the
+pooled rows of all groups (exchange swaps stay within a group). With ``pooled=False`` each group is selected
+independently on its own rows (each needs k_g·r ≥ p); the result's ``value`` is then the pooled index of the
+union and ``per_group`` holds the per-group results (``history`` is empty).
+
+The reported ``value`` is always the exact index (SVD of the stacked rows). Internal scores use the
+eigenvalues of M, which treat σ_i below ≈ 1e-7·σ_max (eigenvalue tolerance 10·p·eps·λ_max) as 0.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import multiprocessing
+import time
+import warnings
+from collections.abc import Callable, Hashable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import OptimizeResult, differential_evolution
+
+from .observability import check_index_name, from_singular_values
+from .observability import index as _index
+from .observability import predicted_std as _predicted_std
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+__all__ = [
+    "SelectionResult",
+    "index_curve",
+    "predicted_parameter_std",
+    "select_de",
+    "select_exchange",
+    "subset_index",
+]
+
+
+@dataclass(frozen=True)
+class SelectionResult:
+    """Outcome of a configuration selection.
+
+    ``indices`` (k,) sorted configuration indices into J's first axis; ``value`` the exact index of their
+    stacked rows; ``index`` its name; ``method`` "de" or "exchange"; ``history`` the best value per DE
+    generation, or per exchange iteration (entry 0 = after the greedy build); ``n_evaluations`` the number of
+    subsets (or swaps) scored; ``time_s`` wall time. ``per_group`` (only with ``pooled=False``): label → the
+    group's own result.
+    """
+
+    indices: IntArray
+    value: float
+    index: str
+    method: str
+    history: tuple[float, ...]
+    n_evaluations: int
+    time_s: float
+    per_group: dict[Any, SelectionResult] = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------------- validation
+
+
+@dataclass(frozen=True)
+class _Group:
+    label: Any
+    members: IntArray  # (n_g,) indices into J
+    k: int
+
+
+def _check_J(J: ArrayLike) -> FloatArray:
+    a = np.asarray(J, dtype=float)
+    if a.ndim != 3 or min(a.shape) == 0:
+        raise ValueError(f"J must have shape (N, r, p) with N, r, p >= 1, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("J must be finite")
+    return a
+
+
+def _check_k(k: int, n: int) -> int:
+    if int(k) != k or k < 1:
+        raise ValueError(f"k must be a positive integer, got {k}")
+    if k > n:
+        raise ValueError(f"k={k} exceeds the number of candidate configurations N={n}")
+    return int(k)
+
+
+def _check_rows(k: int, r: int, p: int, what: str = "") -> None:
+    if k * r < p:
+        raise ValueError(f"{what}k={k} configurations give {k * r} rows, fewer than the {p} parameters")
+
+
+def _check_v(V: float) -> float:
+    if not (math.isfinite(V) and V > 0):
+        raise ValueError(f"V must be a positive finite number, got {V}")
+    return float(V)
+
+
+def _even_split(k: int, sizes: list[int]) -> list[int]:
+    """k split over groups as evenly as their sizes allow (remainder to the first groups)."""
+    out = [0] * len(sizes)
+    left = k
+    open_ = [i for i, s in enumerate(sizes) if s > 0]
+    while left > 0 and open_:
+        share, extra = divmod(left, len(open_))
+        nxt = []
+        for pos, i in enumerate(open_):
+            want = share + (1 if pos < extra else 0)
+            take = min(want, sizes[i] - out[i])
+            out[i] += take
+            left -= take
+            if out[i] < sizes[i]:
+                nxt.append(i)
+        open_ = nxt
+    return out
+
+
+def _plan(n: int, k: int, groups: ArrayLike | None, k_per_group: dict[Any, int] | None) -> list[_Group]:
+    if groups is None:
+        if k_per_group is not None:
+            raise ValueError("k_per_group needs groups")
+        return [_Group(None, np.arange(n, dtype=np.intp), k)]
+    g = np.asarray(groups)
+    if g.shape != (n,):
+        raise ValueError(f"groups must have shape (N,) = ({n},), got {g.shape}")
+    values = g.tolist()
+    labels: list[Hashable] = list(dict.fromkeys(values))
+    members = [np.flatnonzero(g == lab).astype(np.intp) for lab in labels]
+    sizes = [int(m.size) for m in members]
+    if k_per_group is None:
+        ks = _even_split(k, sizes)
+    else:
+        for lab in k_per_group:
+            if lab not in labels:
+                raise ValueError(f"k_per_group has label {lab!r} that is not in groups")
+        ks = []
+        for lab, size in zip(labels, sizes, strict=True):
+            kg = k_per_group.get(lab, 0)
+            if int(kg) != kg or kg < 0:
+                raise ValueError(f"k_per_group[{lab!r}] must be a non-negative integer, got {kg}")
+            if kg > size:
+                raise ValueError(f"k_per_group[{lab!r}]={kg} exceeds the {size} configurations in group {lab!r}")
+            ks.append(int(kg))
+        if sum(ks) != k:
+            raise ValueError(f"k_per_group sums to {sum(ks)}, expected k={k}")
+    return [_Group(lab, m, kg) for lab, m, kg in zip(labels, members, ks, strict=True) if kg > 0]
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    J: FloatArray  # (N, r, p)
+    A: FloatArray  # (N, p, p) per-configuration information J_iᵀJ_i
+    k: int
+    index: str
+    V: float
+    plan: list[_Group]
+
+
+def _prepare(
+    J: ArrayLike,
+    k: int,
+    index: str,
+    groups: ArrayLike | None,
+    k_per_group: dict[Any, int] | None,
+    V: float,
+    pooled: bool,
+) -> _Prepared:
+    a = _check_J(J)
+    n, r, p = a.shape
+    k = _check_k(k, n)
+    check_index_name(index)
+    v = _check_v(V)
+    plan = _plan(n, k, groups, k_per_group)
+    if pooled:
+        _check_rows(k, r, p)
+    else:
+        for g in plan:
+            _check_rows(g.k, r, p, f"group {g.label!r} (pooled=False): ")
+    A = np.einsum("nri,nrj->nij", a, a)
+    return _Prepared(a, A, k, index, v, plan)
+
+
+# ------------------------------------------------------------------------------------------------ scoring
+
+
+def _scores_from_info(M: FloatArray, name: str, n_configs: int, V: float) -> FloatArray:
+    """Index values (S,) of information matrices M (S, p, p) via their eigenvalues (= σ²)."""
+    lam = np.linalg.eigvalsh(M)  # ascending
+    p = lam.shape[-1]
+    tol = 10.0 * p * np.finfo(float).eps * np.maximum(lam[..., -1:], 0.0)
+    s = np.sqrt(np.where(lam > tol, lam, 0.0))[..., ::-1]
+    return np.atleast_1d(from_singular_values(s, name, n_configs, V))
+
+
+def subset_index(J: ArrayLike, indices: ArrayLike, index: str = "O6", V: float = 2.0) -> float:
+    """Exact index ``index`` of the stacked rows of configurations ``indices`` of J (N, r, p)."""
+    a = _check_J(J)
+    idx = np.asarray(indices, dtype=np.intp).reshape(-1)
+    if idx.size == 0:
+        raise ValueError("indices must not be empty")
+    return _index(a[idx].reshape(-1, a.shape[2]), index, int(idx.size), V)
+
+
+def predicted_parameter_std(J: ArrayLike, indices: ArrayLike, sigma: float = 1.0) -> FloatArray:
+    """Predicted parameter standard deviations (p,) from the rows of configurations ``indices`` of J (N, r, p).
+
+    sqrt(diag((JₛᵀJₛ)⁻¹))·sigma in J's (scaled) parameter units; inf for parameters they do not determine.
+    """
+    a = _check_J(J)
+    idx = np.asarray(indices, dtype=np.intp).reshape(-1)
+    return _predicted_std(a[idx].reshape(-1, a.shape[2]), sigma)
+
+
+def _result(
+    prep: _Prepared,
+    indices: IntArray,
+    method: str,
+    history: Sequence[float],
+    n_evaluations: int,
+    t0: float,
+    per_group: dict[Any, SelectionResult] | None = None,
+) -> SelectionResult:
+    idx = np.sort(np.asarray(indices, dtype=np.intp))
+    value = _index(prep.J[idx].reshape(-1, prep.J.shape[2]), prep.index, int(idx.size), prep.V)
+    return SelectionResult(
+        indices=idx,
+        value=value,
+        index=prep.index,
+        method=method,
+        history=tuple(float(h) for h in history),
+        n_evaluations=int(n_evaluations),
+        time_s=time.perf_counter() - t0,
+        per_group=per_group or {},
+    )
+
+
+def _sub_prepared(prep: _Prepared, g: _Group) -> _Prepared:
+    """The problem restricted to one group's members (renumbered 0..n_g-1)."""
+    m = g.members
+    return _Prepared(
+        prep.J[m], prep.A[m], g.k, prep.index, prep.V, [_Group(g.label, np.arange(m.size, dtype=np.intp), g.k)]
+    )
+
+
+def _independent(
+    prep: _Prepared, method: str, t0: float, run: Callable[[_Prepared], SelectionResult]
+) -> SelectionResult:
+    per: dict[Any, SelectionResult] = {}
+    chosen = []
+    n_eval = 0
+    for g in prep.plan:
+        res = run(_sub_prepared(prep, g))
+        glob = np.sort(g.members[res.indices])
+        per[g.label] = SelectionResult(
+            glob, res.value, res.index, res.method, res.history, res.n_evaluations, res.time_s
+        )
+        chosen.append(glob)
+        n_eval += res.n_evaluations
+    return _result(prep, np.concatenate(chosen), method, (), n_eval, t0, per)
+
+
+# ------------------------------------------------------------------------------------------------------ DE
+
+
+class _KeyObjective:
+    """−index of the configurations decoded from random keys; picklable for worker processes.
+
+    Called with x (N,) → float, or x (N, S) → (S,) (SciPy's vectorized convention).
+    """
+
+    def __init__(self, prep: _Prepared) -> None:
+        n, _, p = prep.J.shape
+        self.n = n
+        self.p = p
+        self.A_flat = prep.A.reshape(n, p * p)
+        self.plan = [(g.members, g.k) for g in prep.plan]
+        self.k = prep.k
+        self.index = prep.index
+        self.V = prep.V
+        self.n_calls = 0  # subsets scored in this process
+
+    def decode(self, keys: FloatArray) -> FloatArray:
+        """0/1 selection matrix W (S, N) for keys (S, N): the k_g largest keys of each group."""
+        s = keys.shape[0]
+        W = np.zeros((s, self.n))
+        rows = np.arange(s)[:, None]
+        for members, kg in self.plan:
+            sub = keys[:, members]
+            if kg < members.size:
+                top = np.argpartition(-sub, kg - 1, axis=1)[:, :kg]
+            else:
+                top = np.broadcast_to(np.arange(members.size), (s, members.size))
+            W[rows, members[top]] = 1.0
+        return W
+
+    def __call__(self, x: FloatArray) -> FloatArray | float:
+        xa = np.asarray(x, dtype=float)
+        keys = xa[None, :] if xa.ndim == 1 else xa.T
+        W = self.decode(keys)
+        M = (W @ self.A_flat).reshape(-1, self.p, self.p)
+        vals = _scores_from_info(M, self.index, self.k, self.V)
+        self.n_calls += int(vals.size)
+        if xa.ndim == 1:
+            return float(-vals[0])
+        return np.asarray(-vals, dtype=float)
+
+
+class _ChunkedPoolMap:
+    """Map-like for SciPy DE: splits the population into one chunk per process, evaluates chunks vectorized."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self.pool = multiprocessing.get_context().Pool(workers)
+        self.n_calls = 0
+
+    def __call__(self, func: Callable[[FloatArray], Any], iterable: Iterable[Any]) -> list[float]:
+        X = np.asarray(list(iterable), dtype=float)  # (S, N)
+        self.n_calls += X.shape[0]
+        chunks = [c.T for c in np.array_split(X, self.workers) if c.shape[0] > 0]
+        parts = self.pool.map(func, chunks)
+        return [float(v) for part in parts for v in np.atleast_1d(part)]
+
+    def close(self) -> None:
+        self.pool.close()
+        self.pool.join()
+
+
+_DE_HAS_RNG = "rng" in inspect.signature(differential_evolution).parameters
+
+
+def select_de(
+    J: ArrayLike,
+    k: int,
+    index: str = "O6",
+    *,
+    seed: int | np.random.Generator | None = None,
+    maxiter: int = 200,
+    popsize: int = 1,
+    workers: int = 1,
+    groups: ArrayLike | None = None,
+    k_per_group: dict[Any, int] | None = None,
+    V: float = 2.0,
+    pooled: bool = True,
+    mutation: float | tuple[float, float] = (0.5, 1.0),
+    recombination: float = 0.9,
+    tol: float = 0.0,
+) -> SelectionResult:
+    """Choose k of the N configurations of J (N, r, p) maximising ``index`` by differential evolution.
+
+    Random-key encoding (see module docstring): DE searches x ∈ [0, 1]^N, the k largest keys (per group the
+    k_g largest) are the chosen configurations. ``popsize`` is SciPy's multiplier (population = popsize·N),
+    ``maxiter`` the number of generations, ``tol`` SciPy's relative convergence tolerance on the population's
+    spread (0 = run all generations); no polishing. ``workers=1`` evaluates each generation in one vectorized
+    call (``vectorized=True``, ``updating='deferred'``); ``workers > 1`` (or −1 for all cores) evaluates it
+    in that many processes, one vectorized chunk each (``updating='deferred'``). ``seed`` makes the run
+    reproducible (for any ``workers``). ``history`` = best index value after each generation.
+    """
+    t0 = time.perf_counter()
+    prep = _prepare(J, k, index, groups, k_per_group, V, pooled)
+    if not pooled and len(prep.plan) > 1:
+        rng = np.random.default_rng(seed)
+        seeds = rng.integers(0, 2**63 - 1, size=len(prep.plan))
+        it = iter(seeds)
+
+        def run(sub: _Prepared) -> SelectionResult:
+            return _de(sub, int(next(it)), maxiter, popsize, workers, mutation, recombination, tol, t0)
+
+        return _independent(prep, "de", t0, run)
+    return _de(prep, seed, maxiter, popsize, workers, mutation, recombination, tol, t0)
+
+
+def _de(
+    prep: _Prepared,
+    seed: int | np.random.Generator | None,
+    maxiter: int,
+    popsize: int,
+    workers: int,
+    mutation: float | tuple[float, float],
+    recombination: float,
+    tol: float,
+    t0: float,
+) -> SelectionResult:
+    if int(maxiter) != maxiter or maxiter < 1:
+        raise ValueError(f"maxiter must be a positive integer, got {maxiter}")
+    if int(popsize) != popsize or popsize < 1:
+        raise ValueError(f"popsize must be a positive integer, got {popsize}")
+    if int(workers) != workers or workers == 0 or workers < -1:
+        raise ValueError(f"workers must be a positive integer or -1, got {workers}")
+    n = prep.J.shape[0]
+    obj = _KeyObjective(prep)
+    history: list[float] = []
+
+    def callback(intermediate_result: OptimizeResult) -> None:
+        history.append(-float(intermediate_result.fun))
+
+    n_workers = (multiprocessing.cpu_count() if workers == -1 else int(workers)) if workers != 1 else 1
+    rng_kw: dict[str, Any] = {"rng" if _DE_HAS_RNG else "seed": np.random.default_rng(seed)}
+    common: dict[str, Any] = {
+        "bounds": [(0.0, 1.0)] * n,
+        "maxiter": int(maxiter),
+        "popsize": int(popsize),
+        "tol": float(tol),
+        "mutation": mutation,
+        "recombination": float(recombination),
+        "polish": False,
+        "callback": callback,
+        "updating": "deferred",
+        "init": "latinhypercube",
+        **rng_kw,
+    }
+    mapper: _ChunkedPoolMap | None = None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # e.g. popsize·N < 5 adjustments
+            if n_workers == 1:
+                res = differential_evolution(obj, vectorized=True, workers=1, **common)
+                n_eval = obj.n_calls
+            else:
+                mapper = _ChunkedPoolMap(n_workers)
+                res = differential_evolution(obj, workers=mapper, **common)
+                n_eval = mapper.n_calls
+    finally:
+        if mapper is not None:
+            mapper.close()
+    keys = np.asarray(res.x, dtype=float)[None, :]
+    chosen = np.flatnonzero(obj.decode(keys)[0]).astype(np.intp)
+    return _result(prep, chosen, "de", history, n_eval, t0)
+
+
+# ------------------------------------------------------------------------------------------------ exchange
+
+
+def _inv_spd(M: FloatArray) -> FloatArray | None:
+    """M⁻¹ for a symmetric positive definite M (p, p), or None if M is not numerically PD."""
+    try:
+        L = np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        return None
+    d = np.diag(L)
+    if d.min() <= math.sqrt(10.0 * M.shape[0] * np.finfo(float).eps) * d.max():
+        return None
+    Li = np.linalg.inv(L)
+    return np.asarray(Li.T @ Li, dtype=float)
+
+
+def _criterion_value(B: FloatArray, M: FloatArray, crit: str) -> float:
+    """Value minimised by the exchange: trace(M⁻¹) (A) or −log det M (D)."""
+    if crit == "A":
+        return float(np.trace(B))
+    sign, logdet = np.linalg.slogdet(M)
+    return -float(logdet) if sign > 0 else math.inf
+
+
+def _crit_to_index(c: float, crit: str, p: int, k: int) -> float:
+    if not math.isfinite(c) or (crit == "A" and c <= 0):
+        return 0.0
+    if crit == "A":
+        return math.sqrt(p / c)  # O6, V = 2
+    return math.exp(-c / (2.0 * p)) / math.sqrt(k)  # O1
+
+
+def _greedy(prep: _Prepared, crit: str, reg: float) -> tuple[IntArray, int]:
+    """Forward greedy build of k configurations on M + reg·I, respecting the group plan."""
+    X = prep.J
+    n, r, p = X.shape
+    group_of = np.full(n, -1, dtype=np.intp)
+    for gi, g in enumerate(prep.plan):
+        group_of[g.members] = gi
+    left = np.array([g.k for g in prep.plan], dtype=np.intp)
+    avail = group_of >= 0
+    M = reg * np.eye(p)
+    chosen: list[int] = []
+    eye_r = np.eye(r)
+    n_eval = 0
+    for _ in range(prep.k):
+        B = np.linalg.inv(M)
+        B = 0.5 * (B + B.T)
+        XB = X @ B  # (N, r, p)
+        G = eye_r + np.einsum("nrq,nsq->nrs", XB, X)
+        if crit == "A":
+            H = np.einsum("nrq,nsq->nrs", XB, XB)
+            gain = np.trace(np.linalg.solve(G, H), axis1=1, axis2=2)
+        else:
+            gain = np.linalg.slogdet(G)[1]
+        ok = avail.copy()
+        ok[avail] &= left[group_of[avail]] > 0
+        n_eval += int(ok.sum())
+        gain = np.where(ok, gain, -np.inf)
+        c = int(np.argmax(gain))
+        chosen.append(c)
+        avail[c] = False
+        left[group_of[c]] -= 1
+        M = M + prep.A[c]
+    return np.asarray(chosen, dtype=np.intp), n_eval
+
+
+def _exchange_fast(prep: _Prepared, crit: str, max_iter: int) -> tuple[IntArray, list[float], int]:
+    """Greedy + Fedorov exchange minimising trace(M⁻¹) ("A") or −log det M ("D")."""
+    X = prep.J
+    n, r, p = X.shape
+    scale = float(np.trace(prep.A.sum(axis=0))) / (n * p)
+    reg0 = 1e-6 * scale if scale > 0 else 1.0
+    chosen, n_eval = _greedy(prep, crit, reg0)
+    in_set = np.zeros(n, dtype=bool)
+    in_set[chosen] = True
+    group_of = np.full(n, -1, dtype=np.intp)
+    for gi, g in enumerate(prep.plan):
+        group_of[g.members] = gi
+    M0 = prep.A[in_set].sum(axis=0)
+    B = _inv_spd(M0)
+    reg = 0.0
+    if B is None:  # the candidates cannot determine all parameters: keep the regularisation (index stays 0)
+        reg = reg0
+        B = np.linalg.inv(M0 + reg * np.eye(p))
+    M = M0 + reg * np.eye(p)
+    cur = _criterion_value(B, M, crit)
+    k = prep.k
+    history = [_crit_to_index(cur, crit, p, k) if reg == 0.0 else 0.0]
+    D = np.concatenate([-np.ones(r), np.ones(r)])
+    for _ in range(max_iter):
+        S = np.flatnonzero(in_set)
+        C = np.flatnonzero(~in_set & (group_of >= 0))
+        if C.size == 0:
+            break
+        XB = X @ B  # (N, r, p)
+        XS, XC, XBS, XBC = X[S], X[C], XB[S], XB[C]
+        # 2r×2r capacitance C4 = D + U B Uᵀ, U = [X_out; X_in]; E4 = U B² Uᵀ
+        C4 = np.empty((S.size, C.size, 2 * r, 2 * r))
+        C4[:, :, :r, :r] = np.einsum("jrq,jsq->jrs", XBS, XS)[:, None]
+        C4[:, :, r:, r:] = np.einsum("crq,csq->crs", XBC, XC)[None, :]
+        C4[:, :, :r, r:] = np.einsum("jrq,csq->jcrs", XBS, XC)
+        C4[:, :, r:, :r] = np.swapaxes(C4[:, :, :r, r:], 2, 3)
+        idx = np.arange(2 * r)
+        C4[:, :, idx, idx] += D
+        same = group_of[S][:, None] == group_of[C][None, :]
+        n_eval += int(same.sum())
+        if crit == "A":
+            E4 = np.empty_like(C4)
+            E4[:, :, :r, :r] = np.einsum("jrq,jsq->jrs", XBS, XBS)[:, None]
+            E4[:, :, r:, r:] = np.einsum("crq,csq->crs", XBC, XBC)[None, :]
+            E4[:, :, :r, r:] = np.einsum("jrq,csq->jcrs", XBS, XBC)
+            E4[:, :, r:, :r] = np.swapaxes(E4[:, :, :r, r:], 2, 3)
+            with np.errstate(all="ignore"):
+                gain = np.trace(np.linalg.solve(C4, E4), axis1=2, axis2=3)  # trace decrease
+        else:
+            sign, logdet = np.linalg.slogdet(C4)
+            gain = np.where(sign * (-1.0) ** r > 0, logdet, -np.inf)  # log det increase
+        gain = np.where(same & np.isfinite(gain), gain, -np.inf)
+        improved = False
+        tol = 1e-10 * max(abs(cur), 1.0)
+        for flat in np.argsort(gain, axis=None)[::-1][:8]:  # best swap that keeps M positive definite
+            j, c = np.unravel_index(flat, gain.shape)
+            if not gain[j, c] > tol:
+                break
+            out, inn = int(S[j]), int(C[c])
+            M_new = M - prep.A[out] + prep.A[inn]
+            B_new = _inv_spd(M_new)
+            if B_new is None:
+                continue
+            new = _criterion_value(B_new, M_new, crit)
+            if new < cur - tol:
+                in_set[out], in_set[inn] = False, True
+                M, B, cur = M_new, B_new, new
+                improved = True
+                break
+        if not improved:
+            break
+        history.append(_crit_to_index(cur, crit, p, k) if reg == 0.0 else 0.0)
+    return np.flatnonzero(in_set).astype(np.intp), history, n_eval
+
+
+def _exchange_exact(prep: _Prepared, start: IntArray, max_sweeps: int) -> tuple[IntArray, list[float], int]:
+    """Exchange with exact (eigenvalue) evaluation of every swap; cyclic over the chosen configurations."""
+    n, _, p = prep.J.shape
+    in_set = np.zeros(n, dtype=bool)
+    in_set[start] = True
+    group_of = np.full(n, -1, dtype=np.intp)
+    for gi, g in enumerate(prep.plan):
+        group_of[g.members] = gi
+    M = prep.A[in_set].sum(axis=0)
+    cur = float(_scores_from_info(M[None], prep.index, prep.k, prep.V)[0])
+    history = [cur]
+    n_eval = 0
+    for _ in range(max_sweeps):
+        improved = False
+        for out in np.flatnonzero(in_set):
+            if not in_set[out]:
+                continue
+            C = np.flatnonzero(~in_set & (group_of == group_of[out]))
+            if C.size == 0:
+                continue
+            Mc = M[None] - prep.A[out][None] + prep.A[C]
+            vals = _scores_from_info(Mc, prep.index, prep.k, prep.V)
+            n_eval += int(C.size)
+            b = int(np.argmax(vals))
+            if vals[b] > cur * (1.0 + 1e-12) and vals[b] > 0:
+                inn = int(C[b])
+                in_set[out], in_set[inn] = False, True
+                M = Mc[b]
+                cur = float(vals[b])
+                improved = True
+                history.append(cur)
+        if not improved:
+            break
+    return np.flatnonzero(in_set).astype(np.intp), history, n_eval
+
+
+def select_exchange(
+    J: ArrayLike,
+    k: int,
+    index: str = "O6",
+    *,
+    seed: int | np.random.Generator | None = None,
+    groups: ArrayLike | None = None,
+    k_per_group: dict[Any, int] | None = None,
+    V: float = 2.0,
+    pooled: bool = True,
+    max_iter: int = 1000,
+    max_sweeps: int = 20,
+) -> SelectionResult:
+    """Choose k of the N configurations of J (N, r, p) maximising ``index`` by greedy build + Fedorov exchange.
+
+    Greedy: add, k times, the configuration that most improves the criterion on M + ε·I (ε = 1e-6 × the
+    average per-configuration information). Exchange: repeatedly apply the best of all (chosen, unchosen,
+    same group) swaps, scored by rank-2r Woodbury updates, until none improves (at most ``max_iter`` swaps).
+    Exact for "O6" with V = 2 (trace M⁻¹) and "O1" (log det M); other indices are refined afterwards by exact
+    swap evaluation (at most ``max_sweeps`` sweeps). Deterministic: ``seed`` is accepted for interface
+    symmetry with :func:`select_de` and unused. ``history``: index value after the greedy build and after each
+    improving swap.
+    """
+    del seed
+    t0 = time.perf_counter()
+    prep = _prepare(J, k, index, groups, k_per_group, V, pooled)
+    if int(max_iter) != max_iter or max_iter < 0:
+        raise ValueError(f"max_iter must be a non-negative integer, got {max_iter}")
+    if int(max_sweeps) != max_sweeps or max_sweeps < 0:
+        raise ValueError(f"max_sweeps must be a non-negative integer, got {max_sweeps}")
+
+    def run(sub: _Prepared) -> SelectionResult:
+        exact_a = sub.index == "O6" and sub.V == 2.0
+        crit = "D" if sub.index == "O1" else "A"
+        chosen, history, n_eval = _exchange_fast(sub, crit, int(max_iter))
+        if not (exact_a or sub.index == "O1"):
+            chosen, history, n2 = _exchange_exact(sub, chosen, int(max_sweeps))
+            n_eval += n2
+        return _result(sub, chosen, "exchange", history, n_eval, t0)
+
+    if not pooled and len(prep.plan) > 1:
+        return _independent(prep, "exchange", t0, run)
+    return run(prep)
+
+
+# --------------------------------------------------------------------------------------------------- curve
+
+
+def index_curve(
+    J: ArrayLike,
+    ks: Sequence[int],
+    index: str = "O6",
+    method: str = "exchange",
+    *,
+    seed: int | None = None,
+    groups: ArrayLike | None = None,
+    V: float = 2.0,
+    **options: Any,
+) -> tuple[IntArray, FloatArray]:
+    """Index of the best k-subset vs k (paper Fig. 2a): returns ``(ks (K,), values (K,))``.
+
+    ``method``: "exchange", "de" (``options`` go to :func:`select_de`) or "random" (one seeded random
+    subset per k, a baseline). With ``groups``, k is split evenly over the groups. A k with k·r < p
+    gives 0 (the parameters are not determined).
+    """
+    a = _check_J(J)
+    n, r, p = a.shape
+    check_index_name(index)
+    if method not in ("exchange", "de", "random"):
+        raise ValueError(f"unknown selection method {method!r}; expected one of exchange, de, random")
+    ks_arr = np.asarray(list(ks), dtype=np.intp)
+    rng = np.random.default_rng(seed)
+    values = np.zeros(ks_arr.size)
+    for i, k in enumerate(ks_arr.tolist()):
+        _check_k(k, n)
+        if k * r < p:
+            continue
+        if method == "exchange":
+            values[i] = select_exchange(a, k, index, groups=groups, V=V, **options).value
+        elif method == "de":
+            values[i] = select_de(a, k, index, seed=int(rng.integers(2**63 - 1)), groups=groups, V=V, **options).value
+        else:
+            plan = _plan(n, k, groups, None)
+            idx = np.concatenate([rng.choice(g.members, size=g.k, replace=False) for g in plan])
+            values[i] = subset_index(a, idx, index, V)
+    return ks_arr, values

@@ -1,0 +1,99 @@
+"""Pieces every solver uses: the scaled free-parameter view, robust losses, convergence tests."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..problem import CalibrationProblem
+from .base import IterationRecord
+
+FloatArray = NDArray[np.float64]
+
+LOSSES = ("linear", "huber", "soft_l1")
+
+
+class ScaledView:
+    """Free parameters in scaled units: x = x_ref + P·(scale ⊙ u), where P scatters into the free slots.
+
+    ``scale`` makes every free Jacobian column unit-norm at ``x_ref``, so solvers see a well-conditioned,
+    unit-free problem. Bounds come along in the same units.
+    """
+
+    def __init__(self, problem: CalibrationProblem, x_ref: FloatArray, loss: str = "linear", f_scale: float = 3.0):
+        if loss not in LOSSES:
+            raise ValueError(f"loss must be one of {', '.join(LOSSES)}, got {loss!r}")
+        if not (np.isfinite(f_scale) and f_scale > 0):
+            raise ValueError(f"f_scale must be a positive number, got {f_scale!r}")
+        self.problem = problem
+        self.x_ref = np.asarray(x_ref, dtype=float).copy()
+        self.idx = np.flatnonzero(problem.free)
+        _, J = problem.residual_and_jacobian(self.x_ref)
+        norms = np.linalg.norm(J[:, self.idx], axis=0)
+        self.scale = np.where(norms > 1e-12, 1.0 / np.maximum(norms, 1e-12), 1.0)
+        self.lower = (problem.lower[self.idx] - self.x_ref[self.idx]) / self.scale
+        self.upper = (problem.upper[self.idx] - self.x_ref[self.idx]) / self.scale
+        self.loss = loss
+        self.f_scale = f_scale
+        self.n = self.idx.size
+        self.nfev = 0
+        self.data_rows = problem.data_rows
+
+    def full(self, u: FloatArray) -> FloatArray:
+        x = self.x_ref.copy()
+        x[self.idx] += self.scale * u
+        return x
+
+    def clip(self, u: FloatArray) -> FloatArray:
+        return np.clip(u, self.lower, self.upper)
+
+    def _robust(self, r: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Per-row ρ-cost and sqrt(ρ') weights (data rows only; priors stay quadratic)."""
+        m = self.data_rows
+        cost = 0.5 * r**2
+        w = np.ones_like(r)
+        if self.loss == "linear":
+            return cost, w
+        c = self.f_scale
+        z = (r[:m] / c) ** 2
+        if self.loss == "huber":
+            rho = np.where(z <= 1, z, 2 * np.sqrt(z) - 1)
+            d1 = np.where(z <= 1, 1.0, 1.0 / np.sqrt(np.maximum(z, 1e-300)))
+        else:  # soft_l1
+            rho = 2 * (np.sqrt(1 + z) - 1)
+            d1 = 1.0 / np.sqrt(1 + z)
+        cost[:m] = 0.5 * c**2 * rho
+        w[:m] = np.sqrt(d1)
+        return cost, w
+
+    def cost(self, u: FloatArray) -> float:
+        self.nfev += 1
+        r = self.problem.residual(self.full(u))
+        return float(np.sum(self._robust(r)[0]))
+
+    def cost_batch(self, U: FloatArray) -> FloatArray:
+        """Costs for a population (M, n) — population methods use it."""
+        return np.array([self.cost(u) for u in U])
+
+    def linearize(self, u: FloatArray) -> tuple[float, FloatArray, FloatArray]:
+        """(cost, weighted residual (m,), weighted scaled Jacobian (m, n)) at u."""
+        self.nfev += 1
+        r, J = self.problem.residual_and_jacobian(self.full(u))
+        c, w = self._robust(r)
+        Js = J[:, self.idx] * self.scale
+        return float(np.sum(c)), w * r, w[:, None] * Js
+
+    def record(self, nit: int, u: FloatArray, cost: float, step: float, t: float, **extra: float) -> IterationRecord:
+        return IterationRecord(
+            nit=nit, cost=cost, block_rms=self.problem.block_rms(self.full(u)), step=step, time_s=t,
+            extra={k: float(v) for k, v in extra.items()},
+        )
+
+
+def converged(cost_old: float, cost_new: float, step: float, u: FloatArray, ftol: float, xtol: float) -> int:
+    """0 if not converged; else the status code (1 cost, 2 step)."""
+    if cost_old - cost_new <= ftol * max(cost_old, 1e-300):
+        return 1
+    if step <= xtol * (xtol + float(np.linalg.norm(u))):
+        return 2
+    return 0

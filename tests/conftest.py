@@ -1,0 +1,18 @@
+"""Shared fixtures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+HSRP = REPO.parent / "shared" / "data" / "HSR-P.xlsx"
+
+
+@pytest.fixture(scope="session")
+def hsrp_path() -> Path:
+    """Path to the public HSR-P set; skips when ../shared/data/HSR-P.xlsx is absent."""
+    if not HSRP.exists():
+        pytest.skip(f"HSR-P data set not found at {HSRP} (it cannot be committed; place it there to run this test)")
+    return HSRP
