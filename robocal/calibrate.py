@@ -120,7 +120,7 @@ class Fit:
     result: SolverResult
     setup_result: SolverResult  # nominal kinematics, set-up only
     setup_problem: CalibrationProblem
-    report: IdentifiabilityReport
+    report: IdentifiabilityReport | None  # None only for CV fits that skip it
     kinematics: str
 
 
@@ -142,24 +142,73 @@ def fit(
     callback: Callback | None = None,
     solver_options: dict[str, Any] | None = None,
     plane_refs: dict[str, FloatArray] | None = None,
+    report: bool = True,
 ) -> Fit:
-    """Set-up fit with nominal kinematics, identifiability, then the kinematic fit with ``method``."""
-    base = CalibrationProblem(data, robot, config, plane_refs=plane_refs)
+    """Set-up fit with nominal kinematics, identifiability, then the kinematic fit with ``method``.
+
+    With ``config.auto_weights`` the block weights are variance components: σ_L and σ_D start at the robust
+    residual scale of the set-up fit (never below the stated sensor noise) and are re-estimated from the
+    kinematic fit's own residuals until they settle (at most three re-solves, warm-started; the history
+    and iteration count cover all of them).
+    """
+    wcfg = replace(config, auto_weights=False)
+    base = CalibrationProblem(data, robot, wcfg, plane_refs=plane_refs)
     sp = setup_only(base)
     sres = solve_lm(sp, loss=loss, f_scale=f_scale, max_iter=50)
-    report = analyse(base, sres.x)
+    if config.auto_weights:
+        # a block whose residual is far above the stated sensor noise (a dial that reads 0.4 mm off-plane, a
+        # cable with path errors) must not dominate the fit
+        s_l, s_d = _robust_sigmas(sp, sres.x, config)
+        if s_l > config.sigma_L_mm * 1.05 or s_d > config.sigma_D_mm * 1.05:
+            wcfg = replace(wcfg, sigma_L_mm=s_l, sigma_D_mm=s_d)
+            base = CalibrationProblem(data, robot, wcfg, plane_refs=plane_refs)
+            sp = setup_only(base)
+            sres = solve_lm(sp, sres.x, loss=loss, f_scale=f_scale, max_iter=50)
+    if kinematics == "nominal" and not report:
+        return Fit(sp, sres, sres, sp, None, kinematics)
+    rep = analyse(base, sres.x)
     if kinematics == "nominal":
-        return Fit(sp, sres, sres, sp, report, kinematics)
-    free = report.free.copy()
+        return Fit(sp, sres, sres, sp, rep, kinematics)
+    free = rep.free.copy()
     if kinematics == "strong":
-        for v in report.weak:
+        for v in rep.weak:
             free[base.names.index(v.name)] = False
     prob = base.with_free(free)
     solver = get_solver(method)
     opts = dict(solver_options or {})
-    res = solver(prob, sres.x, callback=callback, loss=loss, f_scale=f_scale, **opts) if method in ("lm", "M3") else \
-        solver(prob, sres.x, callback=callback, **opts)
-    return Fit(prob, res, sres, sp, report, kinematics)
+    if method in ("lm", "M3"):
+        opts.update(loss=loss, f_scale=f_scale)
+    res = solver(prob, sres.x, callback=callback, **opts)
+    if config.auto_weights:
+        for _ in range(3):
+            s_l, s_d = _robust_sigmas(prob, res.x, config)
+            now = prob.config
+            if abs(s_l / now.sigma_L_mm - 1) < 0.25 and abs(s_d / now.sigma_D_mm - 1) < 0.25:
+                break
+            prob = CalibrationProblem(data, robot, replace(now, sigma_L_mm=s_l, sigma_D_mm=s_d),
+                                      plane_refs=plane_refs).with_free(free)
+            res = _chain(res, solver(prob, res.x, callback=callback, **opts))
+    return Fit(prob, res, sres, sp, rep, kinematics)
+
+
+def _chain(first: SolverResult, second: SolverResult) -> SolverResult:
+    """One result for two consecutive solves (history renumbered, the second's start point dropped)."""
+    off = first.history[-1].nit
+    t_off = first.time_s
+    tail = tuple(replace(h, nit=h.nit + off, time_s=h.time_s + t_off) for h in second.history[1:])
+    return SolverResult(x=second.x, status=second.status, message=second.message, nit=first.nit + second.nit,
+                        nfev=first.nfev + second.nfev, cost=second.cost, history=first.history + tail,
+                        time_s=first.time_s + second.time_s, method=second.method)
+
+
+def _robust_sigmas(prob: CalibrationProblem, x: FloatArray, config: ProblemConfig) -> tuple[float, float]:
+    """Robust residual scale (1.4826·MAD) of the cable and plane blocks, floored at the stated sensor noise."""
+    rc, rp = prob.predict(x)
+    s_l = max(config.sigma_L_mm, 1.4826 * float(np.median(np.abs(rc - np.median(rc)))))
+    s_d = config.sigma_D_mm
+    if config.use_plane:
+        s_d = max(config.sigma_D_mm, 1.4826 * float(np.median(np.abs(rp - np.median(rp)))))
+    return s_l, s_d
 
 
 def cv_rmse(data: Dataset, robot: RobotModel, config: ProblemConfig, kinematics: str, folds: list[tuple[IntArray, IntArray]],
@@ -167,13 +216,13 @@ def cv_rmse(data: Dataset, robot: RobotModel, config: ProblemConfig, kinematics:
     """Held-out cable RMSE (mm) per fold for one model choice (LM)."""
     out = []
     for tr, va in folds:
-        f = fit(data.subset(tr), robot, config, kinematics, "lm", loss=loss, f_scale=f_scale)
+        f = fit(data.subset(tr), robot, config, kinematics, "lm", loss=loss, f_scale=f_scale, report=False)
         rc, _ = f.problem.predict(f.result.x, data.subset(va))
         out.append(float(np.sqrt(np.mean(rc**2))))
     return np.asarray(out)
 
 
-def _better(cand: FloatArray, ref: FloatArray, margin: float = 0.005) -> bool:
+def _better(cand: FloatArray, ref: FloatArray, margin: float = 0.02) -> bool:
     """Take the more complex model only if it beats the simpler one on mean CV RMSE by a relative margin and
     in a majority of folds."""
     return bool(cand.mean() < ref.mean() * (1 - margin) and np.sum(cand < ref) * 2 > cand.size)
@@ -194,28 +243,40 @@ def choose_model(train: Dataset, robot: RobotModel, opts: CalibrationOptions) ->
     need_cv = opts.anchor == "auto" and n_planes > 1 or opts.drift == "auto" or opts.kinematics == "auto"
     k = min(opts.cv_folds, max(2, min(int(np.sum(train.plane == p)) for p in train.planes) // 4))
     folds = kfold(train, k, opts.seed) if need_cv else []
-    # anchors
+    # anchors: judged with the kinematic model that may be fitted, or robot errors would pass for a moved sensor
+    kin_for_anchor = "identifiable" if opts.kinematics in ("auto", "identifiable", "strong") else "nominal"
+    if opts.kinematics == "strong":
+        kin_for_anchor = "strong"
+    cache: dict[tuple[str, int, str], FloatArray] = {}
+
+    def score(anchor: str, drift: int, kin: str) -> FloatArray:
+        key = (anchor, drift, kin)
+        if key not in cache:
+            cache[key] = cv_rmse(train, robot, replace(cfg, anchor=anchor, drift_order=drift), kin, folds,
+                                 opts.loss, opts.f_scale)
+        return cache[key]
+
+    drift0 = parse_drift(opts.drift) or 0
     if n_planes == 1:
         cfg = replace(cfg, anchor="shared")
         evidence["anchor"] = {"choice": "shared", "reason": "one plane: one anchor"}
     elif opts.anchor == "auto":
-        scores = {m: cv_rmse(train, robot, replace(cfg, anchor=m, drift_order=0), "nominal", folds, opts.loss, opts.f_scale)
-                  for m in ("shared", "per-plane")}
+        scores = {m: score(m, drift0, kin_for_anchor) for m in ("shared", "per-plane")}
         choice = "per-plane" if _better(scores["per-plane"], scores["shared"]) else "shared"
         s, p = scores["shared"].mean(), scores["per-plane"].mean()
         reason = (f"per-plane anchors predict held-out cable lengths better ({p:.3f} mm vs {s:.3f} mm shared): "
                   "the drawstring sensor was evidently moved between recordings" if choice == "per-plane" else
                   f"one shared anchor explains the data as well as one per plane ({s:.3f} mm vs {p:.3f} mm)")
         cfg = replace(cfg, anchor=choice)
-        evidence["anchor"] = {"choice": choice, "reason": reason, "cv_rmse_mm": {m: v.tolist() for m, v in scores.items()}}
+        evidence["anchor"] = {"choice": choice, "reason": reason, "judged_with_kinematics": kin_for_anchor,
+                              "cv_rmse_mm": {m: v.tolist() for m, v in scores.items()}}
     else:
         cfg = replace(cfg, anchor=opts.anchor)
         evidence["anchor"] = {"choice": opts.anchor, "reason": "set by the user"}
     # drift
     order = parse_drift(opts.drift)
     if order is None:
-        scores_d = {K: cv_rmse(train, robot, replace(cfg, drift_order=K), "nominal", folds, opts.loss, opts.f_scale)
-                    for K in (0, 1, 2, 3)}
+        scores_d = {K: score(cfg.anchor, K, "nominal") for K in (0, 1, 2, 3)}
         best = 0
         for K in (1, 2, 3):
             if _better(scores_d[K], scores_d[best]):
@@ -227,7 +288,7 @@ def choose_model(train: Dataset, robot: RobotModel, opts: CalibrationOptions) ->
         evidence["drift"] = {"choice": order, "reason": "set by the user"}
     # kinematics
     if opts.kinematics == "auto":
-        scores_k = {m: cv_rmse(train, robot, cfg, m, folds, opts.loss, opts.f_scale) for m in KINEMATIC_MODES}
+        scores_k = {m: score(cfg.anchor, cfg.drift_order, m) for m in KINEMATIC_MODES}
         kin = "nominal"
         for m in ("strong", "identifiable"):
             if _better(scores_k[m], scores_k[kin]):
@@ -235,10 +296,10 @@ def choose_model(train: Dataset, robot: RobotModel, opts: CalibrationOptions) ->
         evidence["kinematics"] = {"choice": kin, "cv_rmse_mm": {m: v.tolist() for m, v in scores_k.items()}}
         ref, best_s = scores_k["nominal"], scores_k[kin]
         diffs = ref - best_s
+        half = 1.96 * float(diffs.std(ddof=1)) / np.sqrt(diffs.size)
         evidence["expected_change_mm"] = {
             "mean": float(diffs.mean()),
-            "band95": [float(diffs.mean() - 1.96 * diffs.std(ddof=1) / np.sqrt(diffs.size)),
-                       float(diffs.mean() + 1.96 * diffs.std(ddof=1) / np.sqrt(diffs.size))],
+            "band95": [float(diffs.mean()) - half, float(diffs.mean()) + half],
             "meaning": "CV estimate of how much the held-out cable RMSE drops against nominal kinematics",
         }
     else:
@@ -265,8 +326,12 @@ def dh_table(model: RobotModel, nominal: RobotModel, std: FloatArray | None = No
 
 
 def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = None,
-              callback: Callback | None = None) -> dict[str, Any]:
-    """Run the whole pipeline on a data set; returns the RESULT.json dictionary."""
+              callback: Callback | None = None, choice: ModelChoice | None = None) -> dict[str, Any]:
+    """Run the whole pipeline on a data set; returns the RESULT.json dictionary.
+
+    ``choice`` reuses a model choice made earlier on the same training split (the benchmark shares one
+    across methods); ``callback`` receives every solver iteration (return True to stop).
+    """
     opts = opts or CalibrationOptions()
     get_solver(opts.method)  # validate early
     t0 = time.perf_counter()
@@ -274,7 +339,8 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     train, test = ds.subset(train_idx), ds.subset(test_idx)
     if len(train) < 10:
         raise ValueError(f"only {len(train)} training samples; at least 10 are needed")
-    choice = choose_model(train, robot, opts)
+    if choice is None:
+        choice = choose_model(train, robot, opts)
     t_choice = time.perf_counter() - t0
     cfg = choice.config
     fit_data = train
@@ -302,6 +368,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     rc_train, rp_train = prob.predict(x)
     rc_test, _ = prob.predict(x, test) if len(test) else (np.zeros(0), None)
     std = posterior_std(prob, x)
+    assert f.report is not None
     fixed = [{"name": v.name, "reason": v.reason} for v in f.report.fixed]
     if choice.kinematics == "nominal":
         fixed_names = {d["name"] for d in fixed}
@@ -319,7 +386,9 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         "anchors": list(setup.anchors),
         "planes": list(setup.planes),
         "drift": {"order": cfg.drift_order, "coefficients_mm": setup.drift,
-                  "span_mm": _drift_span(prob, x)},
+                  "span_mm": _drift_span(prob, x),
+                  "order_span": {pl: list(v) for pl, v in prob.order_span.items()},
+                  "basis": "Legendre P1..PK of the sample order scaled to [-1, 1] over order_span"},
         "fixed_parameters": fixed,
         "weak_parameters": [{"name": v.name, "reason": v.reason} for v in f.report.weak],
         "identifiability": {
@@ -333,7 +402,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         "metrics": {
             "before": cable_metrics(rc_before),
             "train": cable_metrics(rc_train),
-            "test": cable_metrics(rc_test),
+            "test": cable_metrics(rc_test) if len(test) else None,
             "train_plane_rms_mm": float(np.sqrt(np.mean(rp_train**2))),
         },
         "iterations": int(f.result.nit),

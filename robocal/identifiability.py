@@ -80,6 +80,16 @@ def _explain(name: str, partners: list[str], independence: float, zero: bool) ->
     return f"{name} is barely distinguishable from {who} in this data; it is held near nominal by the prior"
 
 
+def _partners(problem: CalibrationProblem, Jd: FloatArray, norms: FloatArray, kept: list[int],
+              col: FloatArray) -> list[str]:
+    """The kept parameters whose effect looks most like this column (largest |cosine|), at most three."""
+    if not kept:
+        return []
+    cos = np.abs(col @ (Jd[:, kept] / norms[kept]))
+    top = np.argsort(-cos)[:3]
+    return [problem.names[kept[t]] for t in top if cos[t] > 0.05]
+
+
 def analyse(problem: CalibrationProblem, x: FloatArray, exact_tol: float = EXACT_TOL,
             weak_tol: float = WEAK_TOL, fix_weak: bool = False) -> IdentifiabilityReport:
     """Identifiability of the currently free parameters of ``problem`` at ``x``."""
@@ -100,17 +110,13 @@ def analyse(problem: CalibrationProblem, x: FloatArray, exact_tol: float = EXACT
         resid = resid - Q @ (Q.T @ resid)  # re-orthogonalise
         ind = float(np.linalg.norm(resid))
         if ind < exact_tol or (fix_weak and ind < weak_tol):
-            coef, *_ = np.linalg.lstsq(Jd[:, kept] / norms[kept], col, rcond=None) if kept else (np.zeros(0),)
-            top = np.argsort(-np.abs(coef))[:3] if len(kept) else []
-            partners = [problem.names[kept[t]] for t in top if abs(coef[t]) > 1e-3]
+            partners = _partners(problem, Jd, norms, kept, col)
             verdict[i] = ParameterVerdict(name, "fixed", _explain(name, partners, ind, False), ind)
             continue
         kept.append(i)
         Q = np.column_stack([Q, resid / ind])
         if ind < weak_tol:
-            coef, *_ = np.linalg.lstsq(Jd[:, kept[:-1]] / norms[kept[:-1]], col, rcond=None)
-            top = np.argsort(-np.abs(coef))[:3]
-            partners = [problem.names[kept[t]] for t in top if abs(coef[t]) > 1e-3]
+            partners = _partners(problem, Jd, norms, kept[:-1], col)
             verdict[i] = ParameterVerdict(name, "weak", _explain(name, partners, ind, False), ind)
         else:
             verdict[i] = ParameterVerdict(name, "identifiable", "", ind)

@@ -254,3 +254,36 @@ def fk_jacobian(model: RobotModel, q_deg: Any) -> tuple[FloatArray, FloatArray, 
 def perturbed(model: RobotModel, delta: Any, name: str | None = None) -> RobotModel:
     """Model with the packed (24,) DH vector shifted by ``delta`` (deg, mm)."""
     return model.with_params(model.params + np.asarray(delta, dtype=float), name=name)
+
+
+def fk_batch(params: Any, q_deg: Any) -> tuple[FloatArray, FloatArray]:
+    """TCP position p (M, N, 3) mm and tool z axis z (M, N, 3) for M packed DH vectors (M, 24) at q (N, 6) deg.
+
+    Vectorised over models and samples (population solvers): the tool point and axis are carried from the
+    flange back to the base through A_6 … A_1, each applied as RotX(α), Trans(a, d), RotZ(θ) on (M, N) arrays.
+    """
+    X = np.asarray(params, dtype=float)
+    if X.ndim != 2 or X.shape[1] != 4 * N_JOINTS:
+        raise ValueError(f"DH vectors: expected shape (M, 24), got {X.shape}")
+    q = _check_q(q_deg) * DEG
+    cq, sq = np.cos(q), np.sin(q)  # (N, 6)
+    al, a, d, off = X[:, 0:6] * DEG, X[:, 6:12], X[:, 12:18], X[:, 18:24] * DEG
+    ca, sa, co, so = np.cos(al), np.sin(al), np.cos(off), np.sin(off)  # (M, 6)
+    m, n = X.shape[0], q.shape[0]
+    # point (px, py, pz, w=1) and direction (zx, zy, zz, w=0) in the flange frame
+    px, py, pz = np.zeros((m, n)), np.zeros((m, n)), np.zeros((m, n))
+    zx, zy, zz = np.zeros((m, n)), np.zeros((m, n)), np.ones((m, n))
+    for i in range(N_JOINTS - 1, -1, -1):  # loop over joints, not samples
+        c_a, s_a = ca[:, i, None], sa[:, i, None]
+        ct = cq[None, :, i] * co[:, i, None] - sq[None, :, i] * so[:, i, None]  # cos(q + offset), (M, N)
+        st = sq[None, :, i] * co[:, i, None] + cq[None, :, i] * so[:, i, None]
+        # RotX(α)
+        py, pz = py * c_a - pz * s_a, py * s_a + pz * c_a
+        zy, zz = zy * c_a - zz * s_a, zy * s_a + zz * c_a
+        # TransX(a)·TransZ(d) (points only)
+        px = px + a[:, i, None]
+        pz = pz + d[:, i, None]
+        # RotZ(θ)
+        px, py = px * ct - py * st, px * st + py * ct
+        zx, zy = zx * ct - zy * st, zx * st + zy * ct
+    return np.stack([px, py, pz], axis=-1), np.stack([zx, zy, zz], axis=-1)

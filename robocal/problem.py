@@ -25,11 +25,11 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 from numpy.polynomial import legendre
+from numpy.typing import NDArray
 
 from .data import Dataset
-from .kinematics import DEG, DH_NAMES, DH_UNITS, RobotModel, fk_jacobian
+from .kinematics import DEG, DH_NAMES, DH_UNITS, RobotModel, fk_batch, fk_jacobian
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -41,21 +41,22 @@ SHARED = "shared"
 class ProblemConfig:
     """Modelling choices (documented defaults).
 
-    σ_L, σ_D: sensor noise (mm) weighting the blocks. Priors toward nominal: σ 0.5 mm on lengths, 0.05° on
-    angles. Plausibility bounds |Δa|, |Δd| ≤ 5 mm, |Δα|, |Δθ| ≤ 2° are hard box bounds for every solver.
+    σ_L, σ_D: sensor noise (mm) weighting the blocks. Priors toward nominal: σ 2 mm on lengths, 0.5° on
+    angles (a manufacturing tolerance: weak against good data, decisive where the data say nothing). Plausibility bounds |Δa|, |Δd| ≤ 5 mm, |Δα|, |Δθ| ≤ 2° are hard box bounds for every solver.
     """
 
     anchor: str = "per-plane"  # "shared" | "per-plane"
     sigma_L_mm: float = 0.1
     sigma_D_mm: float = 0.02
-    prior_len_mm: float = 0.5
-    prior_ang_deg: float = 0.05
+    prior_len_mm: float = 2.0
+    prior_ang_deg: float = 0.5
     bound_len_mm: float = 5.0
     bound_ang_deg: float = 2.0
     use_plane: bool = True
     drift_order: int = 0
     sigma_drift_mm: float = 1.0
     dh_free: tuple[bool, ...] | None = None  # None: all 24 (identifiability decides later)
+    auto_weights: bool = True  # raise σ_L, σ_D to the robust residual scale of the set-up fit
 
     def __post_init__(self) -> None:
         if self.anchor not in ("shared", "per-plane"):
@@ -204,12 +205,13 @@ class CalibrationProblem:
         if not cfg.use_plane:
             free[self.i_plane: self.i_drift] = False
         self.free: BoolArray = free
-        lo = np.full(self.n_params, -np.inf)
-        hi = np.full(self.n_params, np.inf)
+        lower = np.full(self.n_params, -np.inf)
+        upper = np.full(self.n_params, np.inf)
         bound = np.where(np.array([u == "deg" for u in DH_UNITS]), cfg.bound_ang_deg, cfg.bound_len_mm)
-        lo[:24] = robot.params - bound
-        hi[:24] = robot.params + bound
-        self.lower, self.upper = lo, hi
+        lower[:24] = robot.params - bound
+        upper[:24] = robot.params + bound
+        self.lower: FloatArray = lower
+        self.upper: FloatArray = upper
         self.prior_sigma = np.where(np.array([u == "deg" for u in DH_UNITS]), cfg.prior_ang_deg, cfg.prior_len_mm)
 
         # row layout
@@ -243,6 +245,30 @@ class CalibrationProblem:
         other.blocks["prior"] = slice(start, start + n_prior)
         other.blocks["drift_prior"] = slice(start + n_prior, start + n_prior + npl * K)
         other.n_rows = start + n_prior + npl * K
+        return other
+
+    def sample_subset(self, idx: Any) -> CalibrationProblem:
+        """Same parameter vector, bounds, free mask and plane references, only the samples ``idx`` (index array
+        or mask): the mini-batch of sequential solvers (EKF/UKF/PF). The prior blocks are kept."""
+        idx = np.flatnonzero(np.asarray(idx)) if np.asarray(idx).dtype == bool else np.asarray(idx, dtype=int)
+        if idx.size == 0:
+            raise ValueError("no samples to calibrate")
+        other = CalibrationProblem.__new__(CalibrationProblem)
+        other.__dict__.update(self.__dict__)
+        other.data = self.data.subset(idx)
+        other.n_samples = int(idx.size)
+        for name in ("plane_index", "group_index", "s", "drift_basis"):
+            setattr(other, name, getattr(self, name)[idx])
+        n, n_prior, n_dp = other.n_samples, int(self.free[:24].sum()), len(self.plane_labels) * self.config.drift_order
+        other.blocks = {"cable": slice(0, n)}
+        off = n
+        if self.config.use_plane:
+            other.blocks["plane"] = slice(off, off + n)
+            off += n
+        other.blocks["prior"] = slice(off, off + n_prior)
+        other.blocks["drift_prior"] = slice(off + n_prior, off + n_prior + n_dp)
+        other.n_rows = off + n_prior + n_dp
+        other.data_rows = off
         return other
 
     def robot_of(self, x: FloatArray) -> RobotModel:
@@ -317,6 +343,32 @@ class CalibrationProblem:
         """Weighted residual (n_rows,)."""
         return self._eval(x, jac=False)[0]
 
+    def residual_batch(self, X: FloatArray) -> FloatArray:
+        """Weighted residuals (M, n_rows) of M full parameter vectors X (M, n_params), vectorised over M."""
+        X = np.asarray(X, dtype=float)
+        if X.ndim != 2 or X.shape[1] != self.n_params:
+            raise ValueError(f"parameter vectors: expected shape (M, {self.n_params}), got {X.shape}")
+        cfg, d = self.config, self.data
+        m, npl, K = X.shape[0], len(self.plane_labels), cfg.drift_order
+        p, z = fk_batch(X[:, :24], d.q_deg)  # (M, N, 3)
+        ia = self.i_anchor + 4 * self.group_index
+        a = X[:, ia[:, None] + np.arange(3)]  # (M, N, 3)
+        dist = np.linalg.norm(p - a, axis=2)
+        drift = np.einsum("nk,mnk->mn", self.drift_basis,
+                          X[:, self.i_drift:self.i_drift + K * npl].reshape(m, npl, K)[:, self.plane_index]) if K else 0.0
+        parts = [(dist - X[:, ia + 3] - drift - d.L_mm) / cfg.sigma_L_mm]
+        if cfg.use_plane:
+            t = X[:, self.i_plane: self.i_plane + 3 * npl].reshape(m, npl, 3)
+            v = self.n0 + (t[..., 0:1] * DEG) * self.e1 + (t[..., 1:2] * DEG) * self.e2  # (M, P, 3)
+            nrm = v / np.linalg.norm(v, axis=2, keepdims=True)
+            j = self.plane_index
+            contact = p - d.D_mm[:, None] * z
+            parts.append((np.einsum("mnj,mnj->mn", nrm[:, j], contact) - t[:, j, 2]) / cfg.sigma_D_mm)
+        free_dh = self.free[:24]
+        parts.append((X[:, :24] - self.x_nominal_dh)[:, free_dh] / self.prior_sigma[free_dh])
+        parts.append(X[:, self.i_drift:self.i_drift + K * npl] / cfg.sigma_drift_mm)
+        return np.concatenate(parts, axis=1)
+
     def residual_and_jacobian(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Weighted residual (n_rows,) and Jacobian (n_rows, n_params) w.r.t. the full vector."""
         r, J = self._eval(x, jac=True)
@@ -348,7 +400,11 @@ class CalibrationProblem:
         d = self.data
         n, P = self.n_samples, self.n_params
         robot = self.robot_of(x)
-        p, z, Jp, Jz = fk_jacobian(robot, d.q_deg)
+        if jac:
+            p, z, Jp, Jz = fk_jacobian(robot, d.q_deg)
+        else:  # residual only: the vectorised FK without the DH Jacobian (same numbers, several times faster)
+            pb, zb = fk_batch(x[None, :24], d.q_deg)
+            p, z = pb[0], zb[0]
         gi = self.group_index
         ia = self.i_anchor + 4 * gi
         a = x[ia[:, None] + np.arange(3)]

@@ -13,7 +13,9 @@ Two optimisers:
   k_g largest keys among the group's members), so every individual decodes to k distinct indices.
 * :func:`select_exchange` — a greedy build followed by Fedorov exchange (best swap of a chosen and an unchosen
   configuration, repeated until no swap improves), with rank-r (build) and rank-2r (swap) Woodbury updates of
-  M⁻¹ so that all k·(N−k) swaps are scored with small (2r × 2r) systems. Exact criteria: O6 with V = 2
+  M⁻¹: all k·(N−k) swaps are scored at once from r×r blocks (Schur complement of the 2r×2r capacitance
+  matrix), never by refactorising M; each accepted swap is verified by a Cholesky factorisation of the new M.
+  Exact criteria: O6 with V = 2
   (A-optimality, O6 = sqrt(p / trace M⁻¹)) and O1 (D-optimality, O1 = det(M)^(1/2p) / √k). Any other index
   (O2–O5, O6 with V ≠ 2) first runs the A-optimal exchange as a surrogate, then refines by exchange with exact
   evaluation of every swap (eigenvalues of M − A_out + A_in), which is slower (≈ k·(N−k) p×p eigenproblems
@@ -27,8 +29,10 @@ pooled rows of all groups (exchange swaps stay within a group). With ``pooled=Fa
 independently on its own rows (each needs k_g·r ≥ p); the result's ``value`` is then the pooled index of the
 union and ``per_group`` holds the per-group results (``history`` is empty).
 
-The reported ``value`` is always the exact index (SVD of the stacked rows). Internal scores use the
-eigenvalues of M, which treat σ_i below ≈ 1e-7·σ_max (eigenvalue tolerance 10·p·eps·λ_max) as 0.
+The reported ``value`` is always the exact index (SVD of the stacked rows). Internal scores use M: its
+eigenvalues (σ_i below ≈ 1e-7·σ_max, i.e. λ below 10·p·eps·λ_max, count as 0) or, for O6 with V = 2,
+trace(M⁻¹). Mid-size matrix products are split into blocks below OpenBLAS's multithreading threshold (see
+``_gemm``): on the 2-core target machine, waking BLAS threads cost more than the products.
 """
 
 from __future__ import annotations
@@ -37,7 +41,6 @@ import inspect
 import math
 import multiprocessing
 import time
-import warnings
 from collections.abc import Callable, Hashable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -210,7 +213,19 @@ def _prepare(
 
 
 def _scores_from_info(M: FloatArray, name: str, n_configs: int, V: float) -> FloatArray:
-    """Index values (S,) of information matrices M (S, p, p) via their eigenvalues (= σ²)."""
+    """Index values (S,) of information matrices M (S, p, p) via their eigenvalues (= σ²).
+
+    O6 with V = 2 is sqrt(p / trace M⁻¹), from a batched inverse (half the cost of the eigenvalues); a
+    numerically singular M then gives a huge trace (O6 ≈ 0) or a non-positive one (O6 = 0).
+    """
+    if name == "O6" and V == 2.0:
+        try:
+            tr = np.trace(np.linalg.inv(M), axis1=-2, axis2=-1)
+        except np.linalg.LinAlgError:
+            pass
+        else:
+            with np.errstate(divide="ignore"):
+                return np.asarray(np.where(tr > 0, np.sqrt(M.shape[-1] / np.where(tr > 0, tr, 1.0)), 0.0))
     lam = np.linalg.eigvalsh(M)  # ascending
     p = lam.shape[-1]
     tol = 10.0 * p * np.finfo(float).eps * np.maximum(lam[..., -1:], 0.0)
@@ -323,7 +338,7 @@ class _KeyObjective:
         xa = np.asarray(x, dtype=float)
         keys = xa[None, :] if xa.ndim == 1 else xa.T
         W = self.decode(keys)
-        M = (W @ self.A_flat).reshape(-1, self.p, self.p)
+        M = _gemm(W, self.A_flat).reshape(-1, self.p, self.p)
         vals = _scores_from_info(M, self.index, self.k, self.V)
         self.n_calls += int(vals.size)
         if xa.ndim == 1:
@@ -360,7 +375,7 @@ def select_de(
     index: str = "O6",
     *,
     seed: int | np.random.Generator | None = None,
-    maxiter: int = 200,
+    maxiter: int = 150,
     popsize: int = 1,
     workers: int = 1,
     groups: ArrayLike | None = None,
@@ -383,13 +398,13 @@ def select_de(
     """
     t0 = time.perf_counter()
     prep = _prepare(J, k, index, groups, k_per_group, V, pooled)
-    if not pooled and len(prep.plan) > 1:
+    if not pooled and groups is not None:
         rng = np.random.default_rng(seed)
         seeds = rng.integers(0, 2**63 - 1, size=len(prep.plan))
         it = iter(seeds)
 
         def run(sub: _Prepared) -> SelectionResult:
-            return _de(sub, int(next(it)), maxiter, popsize, workers, mutation, recombination, tol, t0)
+            return _de(sub, int(next(it)), maxiter, popsize, workers, mutation, recombination, tol, time.perf_counter())
 
         return _independent(prep, "de", t0, run)
     return _de(prep, seed, maxiter, popsize, workers, mutation, recombination, tol, t0)
@@ -436,15 +451,13 @@ def _de(
     }
     mapper: _ChunkedPoolMap | None = None
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # e.g. popsize·N < 5 adjustments
-            if n_workers == 1:
-                res = differential_evolution(obj, vectorized=True, workers=1, **common)
-                n_eval = obj.n_calls
-            else:
-                mapper = _ChunkedPoolMap(n_workers)
-                res = differential_evolution(obj, workers=mapper, **common)
-                n_eval = mapper.n_calls
+        if n_workers == 1:
+            res = differential_evolution(obj, vectorized=True, workers=1, **common)
+            n_eval = obj.n_calls
+        else:
+            mapper = _ChunkedPoolMap(n_workers)
+            res = differential_evolution(obj, workers=mapper, **common)
+            n_eval = mapper.n_calls
     finally:
         if mapper is not None:
             mapper.close()
@@ -485,13 +498,76 @@ def _crit_to_index(c: float, crit: str, p: int, k: int) -> float:
     return math.exp(-c / (2.0 * p)) / math.sqrt(k)  # O1
 
 
+_GEMM_BLOCK = 400_000  # rows·cols·inner per block: below OpenBLAS's multithreading threshold (≈ 0.6–1e6)
+
+
+def _gemm(a: FloatArray, b: FloatArray) -> FloatArray:
+    """a (m, q) @ b (q, n) in row blocks small enough to stay single-threaded in OpenBLAS.
+
+    For the mid-size products here, waking OpenBLAS's threads costs far more (2–10 ms measured on the 2-core
+    machine) than the single-threaded product itself (0.05–1 ms).
+    """
+    m, q = a.shape
+    rows = max(1, _GEMM_BLOCK // max(1, q * b.shape[1]))
+    if m <= rows:
+        return np.asarray(a @ b, dtype=float)
+    return np.concatenate([a[i : i + rows] @ b for i in range(0, m, rows)], axis=0)
+
+
+def _inv_small(m: FloatArray) -> FloatArray:
+    """Batched inverse of small r×r matrices m (..., r, r); explicit for r ≤ 2 (inf/nan where singular)."""
+    r = m.shape[-1]
+    with np.errstate(all="ignore"):
+        if r == 1:
+            return np.asarray(1.0 / m, dtype=float)
+        if r == 2:
+            det = m[..., 0, 0] * m[..., 1, 1] - m[..., 0, 1] * m[..., 1, 0]
+            out = np.empty_like(m)
+            out[..., 0, 0] = m[..., 1, 1]
+            out[..., 1, 1] = m[..., 0, 0]
+            out[..., 0, 1] = -m[..., 0, 1]
+            out[..., 1, 0] = -m[..., 1, 0]
+            return np.asarray(out / det[..., None, None], dtype=float)
+    flat = m.reshape(-1, r, r)
+    out = np.full_like(flat, np.nan)
+    ok = np.linalg.cond(flat) < 1.0 / np.finfo(float).eps
+    out[ok] = np.linalg.inv(flat[ok])
+    return out.reshape(m.shape)
+
+
+def _logdet_small(m: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(sign, log|det|) of small matrices m (..., r, r); explicit for r ≤ 2."""
+    r = m.shape[-1]
+    if r <= 2:
+        det = m[..., 0, 0] if r == 1 else m[..., 0, 0] * m[..., 1, 1] - m[..., 0, 1] * m[..., 1, 0]
+        with np.errstate(divide="ignore"):
+            return np.sign(det), np.log(np.abs(det))
+    sign, logdet = np.linalg.slogdet(m)
+    return np.asarray(sign, dtype=float), np.asarray(logdet, dtype=float)
+
+
+def _mm(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Batched product of small matrices a (..., r, s) @ b (..., s, t) by broadcasting (no per-matrix BLAS call)."""
+    out = a[..., :, 0:1] * b[..., 0:1, :]
+    for j in range(1, a.shape[-1]):
+        out = out + a[..., :, j : j + 1] * b[..., j : j + 1, :]
+    return np.asarray(out, dtype=float)
+
+
+def _t(a: FloatArray) -> FloatArray:
+    return np.asarray(np.swapaxes(a, -1, -2), dtype=float)
+
+
 def _greedy(prep: _Prepared, crit: str, reg: float) -> tuple[IntArray, int]:
-    """Forward greedy build of k configurations on M + reg·I, respecting the group plan."""
+    """Forward greedy build of k configurations on M + reg·I, respecting the group plan.
+
+    Adding configuration c (rows X_c, r×p) to M with B = M⁻¹ lowers trace(B) by tr((I + X_c B X_cᵀ)⁻¹ X_c B²X_cᵀ)
+    and raises log det M by log det(I + X_c B X_cᵀ) (rank-r Woodbury / determinant lemma).
+    """
     X = prep.J
     n, r, p = X.shape
-    group_of = np.full(n, -1, dtype=np.intp)
-    for gi, g in enumerate(prep.plan):
-        group_of[g.members] = gi
+    Xt = X.transpose(0, 2, 1)
+    group_of = _group_of(prep)
     left = np.array([g.k for g in prep.plan], dtype=np.intp)
     avail = group_of >= 0
     M = reg * np.eye(p)
@@ -500,24 +576,72 @@ def _greedy(prep: _Prepared, crit: str, reg: float) -> tuple[IntArray, int]:
     n_eval = 0
     for _ in range(prep.k):
         B = np.linalg.inv(M)
-        B = 0.5 * (B + B.T)
-        XB = X @ B  # (N, r, p)
-        G = eye_r + np.einsum("nrq,nsq->nrs", XB, X)
+        XB = _gemm(X.reshape(n * r, p), 0.5 * (B + B.T)).reshape(n, r, p)
+        G = eye_r + XB @ Xt  # (N, r, r)
         if crit == "A":
-            H = np.einsum("nrq,nsq->nrs", XB, XB)
-            gain = np.trace(np.linalg.solve(G, H), axis1=1, axis2=2)
+            gain = np.sum(_inv_small(G) * (XB @ XB.transpose(0, 2, 1)), axis=(1, 2))
         else:
-            gain = np.linalg.slogdet(G)[1]
+            sign, gain = _logdet_small(G)
+            gain = np.where(sign > 0, gain, -np.inf)
         ok = avail.copy()
         ok[avail] &= left[group_of[avail]] > 0
         n_eval += int(ok.sum())
-        gain = np.where(ok, gain, -np.inf)
-        c = int(np.argmax(gain))
+        gain = np.where(ok & np.isfinite(gain), gain, -np.inf)
+        c = int(np.argmax(gain)) if np.isfinite(gain).any() else int(np.flatnonzero(ok)[0])
         chosen.append(c)
         avail[c] = False
         left[group_of[c]] -= 1
         M = M + prep.A[c]
     return np.asarray(chosen, dtype=np.intp), n_eval
+
+
+def _group_of(prep: _Prepared) -> IntArray:
+    """Group number (N,) of each configuration in the plan, −1 for configurations that cannot be chosen."""
+    group_of = np.full(prep.J.shape[0], -1, dtype=np.intp)
+    for gi, g in enumerate(prep.plan):
+        group_of[g.members] = gi
+    return group_of
+
+
+def _swap_gains(X: FloatArray, B: FloatArray, S: IntArray, C: IntArray, crit: str) -> FloatArray:
+    """Criterion gain (len(S), len(C)) of swapping chosen S[j] out and candidate C[c] in, for M⁻¹ = B.
+
+    M' = M + Uᵀ D U with U = [X_j; X_c] (2r×p), D = diag(−I, I). With the capacitance C4 = D + U B Uᵀ =
+    [[P, Q], [Qᵀ, R]] (P = −I + X_j B X_jᵀ, Q = X_j B X_cᵀ, R = I + X_c B X_cᵀ) and its Schur complement
+    Σ = P − Q R⁻¹ Qᵀ (Y = Q R⁻¹):
+      A: trace(M⁻¹) − trace(M'⁻¹) = tr(C4⁻¹ U B² Uᵀ) = tr(R⁻¹ H_cc) + tr(Σ⁻¹ (H_jj − Y H_cj − H_jc Yᵀ + Y H_cc Yᵀ)),
+         H_ab = X_a B² X_bᵀ;
+      D: log det M' − log det M = log det R + log|det Σ| (valid only where (−1)^r det Σ > 0).
+    Only r×r matrices per pair: all k·(N−k) swaps cost a few batched r×r products.
+    """
+    n, r, p = X.shape
+    XB = _gemm(X.reshape(n * r, p), B).reshape(n, r, p)
+    XS, XC, XBS, XBC = X[S], X[C], XB[S], XB[C]
+    ns, nc = S.size, C.size
+    eye_r = np.eye(r)
+
+    def cross(a: FloatArray, b: FloatArray) -> FloatArray:  # (ns, nc, r, r) of a_j b_cᵀ
+        return _gemm(a.reshape(ns * r, -1), b.reshape(nc * r, -1).T).reshape(ns, r, nc, r).transpose(0, 2, 1, 3)
+
+    P = (np.einsum("jrq,jsq->jrs", XBS, XS) - eye_r)[:, None]  # (ns, 1, r, r)
+    R = np.einsum("crq,csq->crs", XBC, XC) + eye_r  # (nc, r, r)
+    Rinv = _inv_small(R)
+    Q = cross(XBS, XC)  # (ns, nc, r, r)
+    Y = _mm(Q, Rinv[None])
+    Sig = P - _mm(Y, _t(Q))
+    with np.errstate(all="ignore"):
+        if crit == "A":
+            Hss = np.einsum("jrq,jsq->jrs", XBS, XBS)[:, None]
+            Hcc = np.einsum("crq,csq->crs", XBC, XBC)
+            YHcs = _mm(Y, _t(cross(XBS, XBC)))  # Y H_cj
+            T = Hss - YHcs - _t(YHcs) + _mm(_mm(Y, Hcc[None]), _t(Y))
+            gain = np.sum(Rinv * Hcc, axis=(1, 2))[None, :] + np.sum(_inv_small(Sig) * T, axis=(2, 3))
+        else:
+            sign_r, ld_r = _logdet_small(R)
+            sign_s, ld_s = _logdet_small(Sig)
+            ok = (sign_r > 0)[None, :] & (sign_s * (-1.0) ** r > 0)
+            gain = np.where(ok, ld_r[None, :] + ld_s, -np.inf)
+    return np.asarray(np.where(np.isfinite(gain), gain, -np.inf), dtype=float)
 
 
 def _exchange_fast(prep: _Prepared, crit: str, max_iter: int) -> tuple[IntArray, list[float], int]:
@@ -529,49 +653,27 @@ def _exchange_fast(prep: _Prepared, crit: str, max_iter: int) -> tuple[IntArray,
     chosen, n_eval = _greedy(prep, crit, reg0)
     in_set = np.zeros(n, dtype=bool)
     in_set[chosen] = True
-    group_of = np.full(n, -1, dtype=np.intp)
-    for gi, g in enumerate(prep.plan):
-        group_of[g.members] = gi
-    M0 = prep.A[in_set].sum(axis=0)
-    B = _inv_spd(M0)
-    reg = 0.0
+    group_of = _group_of(prep)
+    M = prep.A[in_set].sum(axis=0)
+    B = _inv_spd(M)
     if B is None:  # the candidates cannot determine all parameters: keep the regularisation (index stays 0)
-        reg = reg0
-        B = np.linalg.inv(M0 + reg * np.eye(p))
-    M = M0 + reg * np.eye(p)
+        M = M + reg0 * np.eye(p)
+        B = np.linalg.inv(M)
+        exact = False
+    else:
+        exact = True
     cur = _criterion_value(B, M, crit)
     k = prep.k
-    history = [_crit_to_index(cur, crit, p, k) if reg == 0.0 else 0.0]
-    D = np.concatenate([-np.ones(r), np.ones(r)])
+    history = [_crit_to_index(cur, crit, p, k) if exact else 0.0]
     for _ in range(max_iter):
         S = np.flatnonzero(in_set)
         C = np.flatnonzero(~in_set & (group_of >= 0))
         if C.size == 0:
             break
-        XB = X @ B  # (N, r, p)
-        XS, XC, XBS, XBC = X[S], X[C], XB[S], XB[C]
-        # 2r×2r capacitance C4 = D + U B Uᵀ, U = [X_out; X_in]; E4 = U B² Uᵀ
-        C4 = np.empty((S.size, C.size, 2 * r, 2 * r))
-        C4[:, :, :r, :r] = np.einsum("jrq,jsq->jrs", XBS, XS)[:, None]
-        C4[:, :, r:, r:] = np.einsum("crq,csq->crs", XBC, XC)[None, :]
-        C4[:, :, :r, r:] = np.einsum("jrq,csq->jcrs", XBS, XC)
-        C4[:, :, r:, :r] = np.swapaxes(C4[:, :, :r, r:], 2, 3)
-        idx = np.arange(2 * r)
-        C4[:, :, idx, idx] += D
+        gain = _swap_gains(X, 0.5 * (B + B.T), S, C, crit)
         same = group_of[S][:, None] == group_of[C][None, :]
         n_eval += int(same.sum())
-        if crit == "A":
-            E4 = np.empty_like(C4)
-            E4[:, :, :r, :r] = np.einsum("jrq,jsq->jrs", XBS, XBS)[:, None]
-            E4[:, :, r:, r:] = np.einsum("crq,csq->crs", XBC, XBC)[None, :]
-            E4[:, :, :r, r:] = np.einsum("jrq,csq->jcrs", XBS, XBC)
-            E4[:, :, r:, :r] = np.swapaxes(E4[:, :, :r, r:], 2, 3)
-            with np.errstate(all="ignore"):
-                gain = np.trace(np.linalg.solve(C4, E4), axis1=2, axis2=3)  # trace decrease
-        else:
-            sign, logdet = np.linalg.slogdet(C4)
-            gain = np.where(sign * (-1.0) ** r > 0, logdet, -np.inf)  # log det increase
-        gain = np.where(same & np.isfinite(gain), gain, -np.inf)
+        gain = np.where(same, gain, -np.inf)
         improved = False
         tol = 1e-10 * max(abs(cur), 1.0)
         for flat in np.argsort(gain, axis=None)[::-1][:8]:  # best swap that keeps M positive definite
@@ -591,7 +693,7 @@ def _exchange_fast(prep: _Prepared, crit: str, max_iter: int) -> tuple[IntArray,
                 break
         if not improved:
             break
-        history.append(_crit_to_index(cur, crit, p, k) if reg == 0.0 else 0.0)
+        history.append(_crit_to_index(cur, crit, p, k) if exact else 0.0)
     return np.flatnonzero(in_set).astype(np.intp), history, n_eval
 
 
@@ -600,9 +702,7 @@ def _exchange_exact(prep: _Prepared, start: IntArray, max_sweeps: int) -> tuple[
     n, _, p = prep.J.shape
     in_set = np.zeros(n, dtype=bool)
     in_set[start] = True
-    group_of = np.full(n, -1, dtype=np.intp)
-    for gi, g in enumerate(prep.plan):
-        group_of[g.members] = gi
+    group_of = _group_of(prep)
     M = prep.A[in_set].sum(axis=0)
     cur = float(_scores_from_info(M[None], prep.index, prep.k, prep.V)[0])
     history = [cur]
@@ -663,15 +763,16 @@ def select_exchange(
         raise ValueError(f"max_sweeps must be a non-negative integer, got {max_sweeps}")
 
     def run(sub: _Prepared) -> SelectionResult:
+        t_run = t0 if sub is prep else time.perf_counter()
         exact_a = sub.index == "O6" and sub.V == 2.0
         crit = "D" if sub.index == "O1" else "A"
         chosen, history, n_eval = _exchange_fast(sub, crit, int(max_iter))
         if not (exact_a or sub.index == "O1"):
             chosen, history, n2 = _exchange_exact(sub, chosen, int(max_sweeps))
             n_eval += n2
-        return _result(sub, chosen, "exchange", history, n_eval, t0)
+        return _result(sub, chosen, "exchange", history, n_eval, t_run)
 
-    if not pooled and len(prep.plan) > 1:
+    if not pooled and groups is not None:
         return _independent(prep, "exchange", t0, run)
     return run(prep)
 

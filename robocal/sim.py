@@ -111,7 +111,7 @@ class SimRig:
                     o = frac[sel]
                     span = max(float(o.max() - o.min()), 1e-12)
                     L[sel] += mm * (o - o.min()) / span
-        glitch = rng.random(n) < self.glitch_rate
+        glitch = np.asarray(rng.random(n) < self.glitch_rate, dtype=bool)
         L = L + glitch * rng.choice([-1.0, 1.0], n) * self.glitch_mm * (1.0 + rng.random(n))
         return L, D, glitch
 

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # small dense problems: one BLAS thread is much faster here
+
 from pathlib import Path
 
 import pytest

@@ -30,9 +30,9 @@ class ScaledView:
         self.idx = np.flatnonzero(problem.free)
         _, J = problem.residual_and_jacobian(self.x_ref)
         norms = np.linalg.norm(J[:, self.idx], axis=0)
-        self.scale = np.where(norms > 1e-12, 1.0 / np.maximum(norms, 1e-12), 1.0)
-        self.lower = (problem.lower[self.idx] - self.x_ref[self.idx]) / self.scale
-        self.upper = (problem.upper[self.idx] - self.x_ref[self.idx]) / self.scale
+        self.scale: FloatArray = np.where(norms > 1e-12, 1.0 / np.maximum(norms, 1e-12), 1.0)
+        self.lower: FloatArray = (problem.lower[self.idx] - self.x_ref[self.idx]) / self.scale
+        self.upper: FloatArray = (problem.upper[self.idx] - self.x_ref[self.idx]) / self.scale
         self.loss = loss
         self.f_scale = f_scale
         self.n = self.idx.size
@@ -47,23 +47,29 @@ class ScaledView:
     def clip(self, u: FloatArray) -> FloatArray:
         return np.clip(u, self.lower, self.upper)
 
+    def full_batch(self, U: FloatArray) -> FloatArray:
+        """Full parameter vectors (M, n_params) for a population of scaled points U (M, n)."""
+        X = np.tile(self.x_ref, (U.shape[0], 1))
+        X[:, self.idx] += self.scale * U
+        return X
+
     def _robust(self, r: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Per-row ρ-cost and sqrt(ρ') weights (data rows only; priors stay quadratic)."""
+        """Per-row ρ-cost and sqrt(ρ') weights (data rows only; priors stay quadratic); r (m,) or (M, m)."""
         m = self.data_rows
         cost = 0.5 * r**2
         w = np.ones_like(r)
         if self.loss == "linear":
             return cost, w
         c = self.f_scale
-        z = (r[:m] / c) ** 2
+        z = (r[..., :m] / c) ** 2
         if self.loss == "huber":
             rho = np.where(z <= 1, z, 2 * np.sqrt(z) - 1)
             d1 = np.where(z <= 1, 1.0, 1.0 / np.sqrt(np.maximum(z, 1e-300)))
         else:  # soft_l1
             rho = 2 * (np.sqrt(1 + z) - 1)
             d1 = 1.0 / np.sqrt(1 + z)
-        cost[:m] = 0.5 * c**2 * rho
-        w[:m] = np.sqrt(d1)
+        cost[..., :m] = 0.5 * c**2 * rho
+        w[..., :m] = np.sqrt(d1)
         return cost, w
 
     def cost(self, u: FloatArray) -> float:
@@ -72,8 +78,12 @@ class ScaledView:
         return float(np.sum(self._robust(r)[0]))
 
     def cost_batch(self, U: FloatArray) -> FloatArray:
-        """Costs for a population (M, n) — population methods use it."""
-        return np.array([self.cost(u) for u in U])
+        """Costs (M,) for a population U (M, n) — population methods use it; one vectorised residual evaluation
+        (CalibrationProblem.residual_batch), counted as M function evaluations."""
+        U = np.atleast_2d(np.asarray(U, dtype=float))
+        self.nfev += U.shape[0]
+        R = self.problem.residual_batch(self.full_batch(U))
+        return np.asarray(np.sum(self._robust(R)[0], axis=1), dtype=float)
 
     def linearize(self, u: FloatArray) -> tuple[float, FloatArray, FloatArray]:
         """(cost, weighted residual (m,), weighted scaled Jacobian (m, n)) at u."""

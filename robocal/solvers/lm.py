@@ -52,21 +52,31 @@ def solve_lm(
     nit = 0
     for nit in range(1, max_iter + 1):
         g = J.T @ r
-        if np.max(np.abs(g)) <= gtol:
+        gp = np.where(((u <= view.lower + 1e-12) & (g > 0)) | ((u >= view.upper - 1e-12) & (g < 0)), 0.0, g)
+        if np.max(np.abs(gp)) <= gtol:
             status, message = STATUS_CONVERGED_GRAD, "gradient below gtol"
             nit -= 1
             break
         H = J.T @ J
         d = np.maximum(np.diag(H), 1e-12)
+        # active set: parameters on a bound whose gradient pushes outwards do not move this step
+        act = ((u <= view.lower + 1e-12) & (g > 0)) | ((u >= view.upper - 1e-12) & (g < 0))
+        fr = ~act
+        step = np.zeros_like(u)
+        A = H[np.ix_(fr, fr)] + mu * np.diag(d[fr])
         try:
-            step = np.linalg.solve(H + mu * np.diag(d), -g)
+            step[fr] = np.linalg.solve(A, -g[fr])
         except np.linalg.LinAlgError:
-            step = -g / (d * (1 + mu))
+            step[fr] = -g[fr] / (d[fr] * (1 + mu))
+        if not fr.any():
+            status, message = STATUS_CONVERGED_GRAD, "every parameter held at a bound"
+            nit -= 1
+            break
         u_new = view.clip(u + step)
         step = u_new - u
         cost_new, r_new, J_new = view.linearize(u_new)
         predicted = -(g @ step + 0.5 * step @ (H @ step))
-        rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
+        rho = float((cost - cost_new) / predicted) if predicted > 0 else -1.0
         snorm = float(np.linalg.norm(step))
         if rho > 0 and cost_new < cost:
             code = converged(cost, cost_new, snorm, u_new, ftol, xtol)

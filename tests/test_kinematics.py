@@ -1,0 +1,107 @@
+"""DH kinematics: eq. (1), presets, robot JSON, analytic Jacobians against finite differences."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from robocal.kinematics import DH_NAMES, PRESETS, RobotModel, fk, fk_jacobian, get_robot, load_robot, save_robot
+
+
+def dh_matrix(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
+    """Eq. (1) written out element by element (radians)."""
+    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    return np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d], [0, 0, 0, 1]])
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_fk_matches_eq1_product(name: str) -> None:
+    m = PRESETS[name]
+    rng = np.random.default_rng(1)
+    q = rng.uniform(-170, 170, (7, 6))
+    T = fk(m, q)
+    for n in range(q.shape[0]):
+        ref = np.eye(4)
+        for i in range(6):
+            ref = ref @ dh_matrix(np.radians(q[n, i] + m.theta_offset_deg[i]), m.d_mm[i], m.a_mm[i], np.radians(m.alpha_deg[i]))
+        np.testing.assert_allclose(T[n], ref, atol=1e-9)
+
+
+def test_hsr_jr680_table1_and_home_pose() -> None:
+    m = PRESETS["HSR-JR680"]
+    np.testing.assert_array_equal(m.alpha_deg, [-90, 0, 90, -90, 90, 0])
+    np.testing.assert_array_equal(m.a_mm, [250, 900, -205, 0, 0, 0])
+    np.testing.assert_array_equal(m.d_mm, [653.5, 0, 0, 1030.2, 0, 200.6])
+    np.testing.assert_array_equal(m.theta_offset_deg, np.zeros(6))  # HSR-P joint readings are DH θ
+    np.testing.assert_array_equal(m.home_deg, [0, -90, 180, 0, 90, 0])
+    T = fk(m, m.home_deg)[0]
+    # at Table I's θ column: arm stretched forward, tool pointing down
+    np.testing.assert_allclose(T[:3, 3], [250 + 1030.2, 0, 653.5 + 900 + 205 - 200.6 + 0], atol=1e-6)
+    np.testing.assert_allclose(T[:3, 2], [0, 0, -1], atol=1e-12)
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_analytic_jacobian_matches_finite_differences(name: str) -> None:
+    m = PRESETS[name]
+    rng = np.random.default_rng(2)
+    q = rng.uniform(-150, 150, (9, 6))
+    p, z, Jp, Jz = fk_jacobian(m, q)
+    assert Jp.shape == (9, 3, 24) and Jz.shape == (9, 3, 24)
+    x, h = m.params, 1e-5
+    for k in range(24):
+        e = np.zeros(24)
+        e[k] = h
+        p1, z1, _, _ = fk_jacobian(m.with_params(x + e), q)
+        p0, z0, _, _ = fk_jacobian(m.with_params(x - e), q)
+        np.testing.assert_allclose(Jp[:, :, k], (p1 - p0) / (2 * h), atol=1e-5, err_msg=DH_NAMES[k])
+        np.testing.assert_allclose(Jz[:, :, k], (z1 - z0) / (2 * h), atol=1e-8, err_msg=DH_NAMES[k])
+
+
+def test_batch_shapes_and_validation() -> None:
+    m = PRESETS["UR5"]
+    assert fk(m, np.zeros(6)).shape == (1, 4, 4)
+    assert fk(m, np.zeros((5, 6))).shape == (5, 4, 4)
+    with pytest.raises(ValueError, match=r"expected shape \(N, 6\)"):
+        fk(m, np.zeros((5, 5)))
+
+
+def test_robot_json_round_trip(tmp_path) -> None:
+    m = PRESETS["PUMA560"]
+    path = tmp_path / "r.json"
+    save_robot(m, path)
+    obj = json.loads(path.read_text())
+    assert set(obj["dh"][0]) == {"alpha_deg", "a_mm", "d_mm", "theta_offset_deg"}
+    back = load_robot(path)
+    np.testing.assert_array_equal(back.params, m.params)
+    assert get_robot(str(path)).name == "PUMA560"
+    assert get_robot("hsr-jr680").name == "HSR-JR680"
+
+
+@pytest.mark.parametrize(
+    "obj, msg",
+    [
+        ([], "expected an object"),
+        ({"name": "x"}, "missing key 'dh'"),
+        ({"dh": [{}] * 5}, "list of 6 joints"),
+        ({"dh": [{"alpha_deg": 0, "a_mm": 0, "d_mm": 0}] * 6}, r"dh\[0\] missing key 'theta_offset_deg'"),
+        ({"dh": [{"alpha_deg": "x", "a_mm": 0, "d_mm": 0, "theta_offset_deg": 0}] * 6}, r"dh\[0\].alpha_deg must be a finite number"),
+    ],
+)
+def test_robot_json_validation(obj, msg) -> None:
+    with pytest.raises(ValueError, match=msg):
+        RobotModel.from_dict(obj)
+
+
+def test_unknown_preset_message() -> None:
+    with pytest.raises(ValueError, match="unknown robot preset 'KR6'"):
+        get_robot("KR6")
+
+
+def test_model_is_frozen() -> None:
+    m = PRESETS["HSR-JR680"]
+    with pytest.raises(AttributeError):
+        m.name = "x"  # type: ignore[misc]
+    with pytest.raises(ValueError):
+        m.a_mm[0] = 1.0

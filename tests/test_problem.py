@@ -1,0 +1,97 @@
+"""Calibration problem: residual blocks, analytic Jacobian vs finite differences, set-up initialisation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from robocal.identifiability import analyse
+from robocal.problem import CalibrationProblem, ProblemConfig, fit_anchor_linear
+from robocal.sim import make_rig
+
+
+@pytest.fixture(scope="module")
+def sim_data():
+    rig = make_rig(seed=4, per_plane_anchors=True)
+    ds, _ = rig.dataset(25, seed=2)
+    return rig, ds
+
+
+def fd_jacobian(pb: CalibrationProblem, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    J = np.zeros((pb.n_rows, pb.n_params))
+    for k in range(pb.n_params):
+        e = np.zeros(pb.n_params)
+        e[k] = h
+        J[:, k] = (pb.residual(x + e) - pb.residual(x - e)) / (2 * h)
+    return J
+
+
+@pytest.mark.parametrize("anchor", ["shared", "per-plane"])
+@pytest.mark.parametrize("drift", [0, 2])
+def test_jacobian_matches_finite_differences(sim_data, anchor: str, drift: int) -> None:
+    rig, ds = sim_data
+    pb = CalibrationProblem(ds, rig.nominal, ProblemConfig(anchor=anchor, drift_order=drift))
+    x = pb.x0 + np.random.default_rng(0).normal(0, 0.02, pb.n_params)
+    _, J = pb.residual_and_jacobian(x)
+    Jn = fd_jacobian(pb, x)
+    scale = np.abs(J).max(axis=0) + 1e-9
+    assert np.max(np.abs(J - Jn) / scale) < 1e-5
+
+
+def test_parameter_names_and_layout(sim_data) -> None:
+    rig, ds = sim_data
+    pb = CalibrationProblem(ds, rig.nominal, ProblemConfig(anchor="per-plane", drift_order=1))
+    assert pb.names[:2] == ("alpha1", "alpha2") and pb.names[23] == "theta6"
+    assert "anchor[P2].z" in pb.names and "cable_offset[P3]" in pb.names
+    assert "plane[P1].t1" in pb.names and "drift[P3].1" in pb.names
+    assert pb.n_params == 24 + 3 * 4 + 3 * 3 + 3
+    assert set(pb.blocks) == {"cable", "plane", "prior", "drift_prior"}
+
+
+def test_true_parameters_give_noise_level_residuals() -> None:
+    rig = make_rig(seed=1, sigma_L_mm=0.0, sigma_D_mm=0.0)
+    ds, _ = rig.dataset(20, seed=0)
+    pb = CalibrationProblem(ds, rig.true, ProblemConfig(anchor="shared"))
+    x = pb.x0.copy()
+    a = rig.anchors["P1"]
+    x[24:28] = [*a, rig.cable_offset_mm]
+    for j, pl in enumerate(rig.planes):
+        # express the true plane in the problem's tangent parametrisation
+        v = pl.normal / (pl.normal @ pb.n0[j])
+        x[pb.i_plane + 3 * j] = np.degrees(v @ pb.e1[j])
+        x[pb.i_plane + 3 * j + 1] = np.degrees(v @ pb.e2[j])
+        x[pb.i_plane + 3 * j + 2] = pl.offset_mm
+    rc, rp = pb.predict(x)
+    assert np.max(np.abs(rc)) < 1e-8 and np.max(np.abs(rp)) < 1e-8
+
+
+def test_linear_anchor_fit_exact() -> None:
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-300, 300, (40, 3)) + [1500, 0, 700]
+    a = np.array([1200.0, -400.0, 250.0])
+    L = np.linalg.norm(p - a, axis=1) - 75.0
+    a_hat, o_hat = fit_anchor_linear(p, L)
+    np.testing.assert_allclose(a_hat, a, atol=1e-6)
+    assert abs(o_hat - 75.0) < 1e-6
+
+
+def test_identifiability_names_the_gauge_freedoms(sim_data) -> None:
+    rig, ds = sim_data
+    pb = CalibrationProblem(ds, rig.nominal, ProblemConfig(anchor="shared"))
+    rep = analyse(pb, pb.x0)
+    fixed = {v.name for v in rep.fixed}
+    # rotation about / translation along the first axis is absorbed by the free anchor and planes;
+    # d2/d3 shift along parallel axes; θ6 turns the tool about its own axis with the TCP on it
+    assert {"theta1", "d1", "theta6"} <= fixed
+    assert len({"d2", "d3"} & fixed) == 1
+    assert all(v.reason for v in rep.fixed)
+    assert "cannot be separated" in next(v.reason for v in rep.verdicts if v.name == "d1")
+    assert not rep.free[pb.names.index("theta1")]
+    assert "fixed at nominal" in rep.markdown()
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="anchor must be 'shared' or 'per-plane'"):
+        ProblemConfig(anchor="both")
+    with pytest.raises(ValueError, match="sigma_L_mm must be a positive number"):
+        ProblemConfig(sigma_L_mm=0)
