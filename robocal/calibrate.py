@@ -53,6 +53,7 @@ class CalibrationOptions:
     loss: str = "linear"
     f_scale: float = 3.0
     cv_folds: int = 5
+    glitch_sigma: float = 5.0  # flag samples whose cable residual exceeds this many robust σ
     config: ProblemConfig = field(default_factory=ProblemConfig)
     solver_options: dict[str, Any] = field(default_factory=dict)
 
@@ -377,6 +378,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     elif choice.kinematics == "strong":
         fixed += [{"name": v.name, "reason": v.reason + "; fixed: CV preferred the model without it"} for v in f.report.weak]
     setup = prob.setup_of(x)
+    glitches = flag_glitches(prob, x, train, test, opts.glitch_sigma)
     result: dict[str, Any] = {
         "robocal_version": _version(),
         "robot": robot.name,
@@ -422,13 +424,41 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
             "after_mm": (rc_test if len(test) else rc_train).tolist(),
         },
         "config": {k: v for k, v in cfg.__dict__.items() if k != "dh_free"},
-        "data_issues": [i.to_dict() for i in ds.issues],
+        "data_issues": [i.to_dict() for i in ds.issues] + glitches,
         "source": ds.source,
     }
     if selected_rows is not None:
         result["selected_rows"] = selected_rows
         result["observability"] = observability
     return result
+
+
+def flag_glitches(prob: CalibrationProblem, x: FloatArray, train: Dataset, test: Dataset,
+                  threshold: float = 5.0) -> list[dict[str, Any]]:
+    """Robust residual screening after the fit: every sample whose cable residual exceeds ``threshold`` robust σ
+    (1.4826·MAD of the training residuals) is listed with its residual and a reason; nothing is dropped."""
+    rc_tr, _ = prob.predict(x)
+    sigma = 1.4826 * float(np.median(np.abs(rc_tr - np.median(rc_tr))))
+    sigma = max(sigma, 1e-6)
+    out: list[dict[str, Any]] = []
+    for part, ds in (("train", train), ("test", test)):
+        if not len(ds):
+            continue
+        rc = rc_tr if part == "train" else prob.predict(x, ds)[0]
+        z = rc / sigma
+        for i in np.flatnonzero(np.abs(z) > threshold):
+            d: dict[str, Any] = {
+                "row": int(ds.row[i]), "column": "L",
+                "message": (f"cable residual {rc[i]:+.3f} mm = {abs(z[i]):.1f} robust σ (σ = {sigma:.3f} mm) after the "
+                            f"fit ({part} sample): a gross reading error — cable snag or slack, a mistyped value, or the "
+                            "tool not settled on the plane; re-measure this pose"),
+                "excluded": False, "kind": "glitch", "residual_mm": float(rc[i]), "sigma_units": float(abs(z[i])),
+                "plane": str(ds.plane[i]), "q_deg": [float(v) for v in ds.q_deg[i]],
+            }
+            if ds.sheet[i]:
+                d["sheet"] = str(ds.sheet[i])
+            out.append(d)
+    return out
 
 
 def _rows(ds: Dataset) -> list[dict[str, Any]]:
