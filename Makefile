@@ -29,7 +29,7 @@ test: install browser lint
 	$(PY) -m pytest -q -p no:cacheprovider
 
 run: install
-	$(PY) -m robocal.launch
+	$(PY) -m app.launch
 
 bench: install
 	$(PY) benchmarks/run_all.py

@@ -188,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--exclude-outliers", action="store_true")
     c.add_argument("--out")
     c.add_argument("--anchor", default="auto", choices=["shared", "per-plane", "auto"])
-    c.add_argument("--drift", default="none", help="none, auto or poly:K")
+    c.add_argument("--drift", default="auto", help="none, auto (by cross-validation; default) or poly:K")
     c.add_argument("--kinematics", default="auto", choices=["auto", "nominal", "strong", "identifiable"])
     c.add_argument("--select", type=int, default=None, metavar="K", help="MCS: keep K configurations per plane")
     c.add_argument("--index", default="O6", help="observability index for --select (O1..O6)")

@@ -83,15 +83,17 @@ def main() -> None:
             "| run | before RMSE / mean / MAX (mm) | test RMSE / mean / MAX (mm) | seeds worse than before | DH within ±5 mm / ±2° | kinematics chosen | drift order | median time per calibration (s) |",
             "|---|---|---|---|---|---|---|---|",
         ]
-        h3 = hsrp_runs(ds, ["HSR-P1", "HSR-P2", "HSR-P3"], seeds)
+        h3 = hsrp_runs(ds, ["HSR-P1", "HSR-P2", "HSR-P3"], seeds, drift="none")
         lines += table(h3, "H3, LM, `--drift none`")
         h3d = hsrp_runs(ds, ["HSR-P1", "HSR-P2", "HSR-P3"], seeds, drift="auto")
-        lines += table(h3d, "H3, LM, `--drift auto`")
-        h3k = hsrp_runs(ds, ["HSR-P1", "HSR-P2", "HSR-P3"], seeds, kinematics="identifiable")
+        lines += table(h3d, "H3, LM, `--drift auto` (the default)")
+        h3k = hsrp_runs(ds, ["HSR-P1", "HSR-P2", "HSR-P3"], seeds, kinematics="identifiable", drift="none")
         lines += table(h3k, "H3, LM, kinematics forced on (no CV guard)")
-        p1 = hsrp_runs(ds, ["HSR-P1"], seeds)
-        lines += table(p1, "plane 1 alone, LM")
-        p1k = hsrp_runs(ds, ["HSR-P1"], seeds, kinematics="identifiable")
+        p1 = hsrp_runs(ds, ["HSR-P1"], seeds, drift="none")
+        lines += table(p1, "plane 1 alone, LM, `--drift none`")
+        p1d = hsrp_runs(ds, ["HSR-P1"], seeds)
+        lines += table(p1d, "plane 1 alone, LM, `--drift auto`")
+        p1k = hsrp_runs(ds, ["HSR-P1"], seeds, kinematics="identifiable", drift="none")
         lines += table(p1k, "plane 1 alone, kinematics forced on")
         # the LM solve itself on 480 samples
         sub = ds.plane_subset(["HSR-P1", "HSR-P2", "HSR-P3"])
@@ -119,7 +121,8 @@ def main() -> None:
     for seed in seeds:
         rig = make_rig(seed=100 + seed)
         data, _ = rig.dataset(80, seed=seed)
-        res = calibrate(data, rig.nominal, CalibrationOptions(seed=seed, config=ProblemConfig(sigma_L_mm=0.02, sigma_D_mm=0.005)))
+        res = calibrate(data, rig.nominal, CalibrationOptions(seed=seed, drift="none",
+                                                              config=ProblemConfig(sigma_L_mm=0.02, sigma_D_mm=0.005)))
         qh, _ = rig.plan_poses(40, np.random.default_rng(1000 + seed))
         b = rms(tcp_distance_error(rig.nominal, rig.true, qh))
         a = rms(tcp_distance_error(RobotModel.from_dict({"dh": res["dh"]}), rig.true, qh))

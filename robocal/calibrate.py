@@ -42,7 +42,7 @@ class CalibrationOptions:
 
     method: str = "lm"
     anchor: str = "auto"  # shared | per-plane | auto
-    drift: str = "none"  # none | auto | poly:K
+    drift: str = "auto"  # none | auto | poly:K
     kinematics: str = "auto"  # auto | nominal | strong | identifiable
     test_fraction: float = 0.2
     seed: int = 0

@@ -498,19 +498,23 @@ def _crit_to_index(c: float, crit: str, p: int, k: int) -> float:
     return math.exp(-c / (2.0 * p)) / math.sqrt(k)  # O1
 
 
-_GEMM_BLOCK = 400_000  # rows·cols·inner per block: below OpenBLAS's multithreading threshold (≈ 0.6–1e6)
+_GEMM_BLOCK = 600_000  # rows·cols·inner per block: below OpenBLAS's multithreading threshold (≈ 1e6 measured)
 
 
 def _gemm(a: FloatArray, b: FloatArray) -> FloatArray:
-    """a (m, q) @ b (q, n) in row blocks small enough to stay single-threaded in OpenBLAS.
+    """a (m, q) @ b (q, n), split along the longer of m and n into blocks that stay single-threaded in OpenBLAS.
 
     For the mid-size products here, waking OpenBLAS's threads costs far more (2–10 ms measured on the 2-core
     machine) than the single-threaded product itself (0.05–1 ms).
     """
     m, q = a.shape
-    rows = max(1, _GEMM_BLOCK // max(1, q * b.shape[1]))
-    if m <= rows:
+    n = b.shape[1]
+    if m * q * n <= _GEMM_BLOCK:
         return np.asarray(a @ b, dtype=float)
+    if n > m:
+        cols = max(1, _GEMM_BLOCK // max(1, m * q))
+        return np.concatenate([a @ b[:, j : j + cols] for j in range(0, n, cols)], axis=1)
+    rows = max(1, _GEMM_BLOCK // max(1, q * n))
     return np.concatenate([a[i : i + rows] @ b for i in range(0, m, rows)], axis=0)
 
 

@@ -6,6 +6,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from robocal.data import Dataset
 from robocal.kinematics import RobotModel
 
@@ -14,22 +16,22 @@ from .recorder import Recorder, get_recorder
 
 
 def import_samples(session: store.Session, ds: Dataset, source: str) -> int:
-    """Append the rows of ``ds`` that the session does not have yet (keyed by source file row); returns count."""
-    done = store.existing_keys(session, "source_row")
-    n = 0
-    for i in range(len(ds)):
-        key = f"{ds.sheet[i]}:{int(ds.row[i])}" if ds.sheet[i] else str(int(ds.row[i]))
-        if key in done:
-            continue
-        store.append_sample(session, ds.q_deg[i], float(ds.L_mm[i]), float(ds.D_mm[i]), str(ds.plane[i]),
-                            timestamp=None, source=source, source_row=key)
-        n += 1
-    return n
+    """Append the rows of ``ds`` that the session does not have yet (keyed by source sheet and row, so an
+    import run twice adds nothing); one write and one fsync. Returns the number added."""
+    keys = [f"{s}:{int(r)}" if s else str(int(r)) for s, r in zip(ds.sheet, ds.row, strict=True)]
+    done = store.existing_keys(session, "pose_id")
+    todo = np.array([k not in done for k in keys], dtype=bool)
+    if not todo.any():
+        return 0
+    sub = ds.subset(np.flatnonzero(todo))
+    store.append_samples(session, sub.q_deg, sub.L_mm, sub.D_mm, sub.plane, source=source,
+                         pose_id=[k for k, t in zip(keys, todo, strict=True) if t])
+    return int(todo.sum())
 
 
 def open_for_calibration(session_dir: Path, robot: RobotModel, ds: Dataset) -> tuple[store.Session, Recorder]:
     """Open (or create) the session at ``session_dir``, store the data's samples in it, and start its recorder."""
-    session = store.session_at(session_dir, create=True, robot=robot, extra_columns=("source_row",))
+    session = store.session_at(session_dir, create=True, robot=robot)
     import_samples(session, ds, source=ds.source or "import")
     rec = get_recorder(session)  # replays the stored samples, so the recording holds every one
     return session, rec

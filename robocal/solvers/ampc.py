@@ -6,54 +6,62 @@ Lagrange multiplier Γ_j per plane. With φ_ij = γ_j·(P_ij − W_j)/σ_D (P_ij
 problem's plane row) and ω_i the robust IRLS weight (1 for ``loss="linear"``), the augmented Lagrangian is, in
 sum form,
 
-    ℒ = ½ Σ_i ω_i r_cable,i² + ½ ‖r_prior‖² + Σ_j [ Γ_j Σ_{i∈j} ω_i φ_ij + ρ/2 Σ_{i∈j} ω_i φ_ij² ]        (9)
+    ℒ = ½ Σ_i r_cable,i² + ½ ‖r_prior‖² + Σ_j [ Γ_j Σ_{i∈j} ω_i φ_ij + ρ/2 Σ_{i∈j} φ_ij² ]           (9)
 
-plus the proximal terms λ/2 (‖Δu‖² + ‖ΔW‖² + ‖Δγ‖²). Each iteration linearises the residuals at
-(u_t, W_t, γ_t) — as (9) does — and takes the primal steps (10) W, (11) γ, (12) u, then (13)
-Γ_j ← Γ_j + η ρ mean_ω φ_ij at the new point.
+(each ½r² replaced by the robust loss for ``loss != "linear"``) plus the proximal terms
+λ/2 (‖Δu‖² + ‖ΔW‖² + ‖Δγ‖²). Each iteration linearises the residuals at (u_t, W_t, γ_t), as (9) does, takes the
+primal steps (10) W, (11) γ, (12) u, and then (13) Γ_j ← Γ_j + η ρ mean_ω φ_ij at the new point.
 
 Primal steps (``sweep``):
 
 - ``"joint"`` (default): the exact minimiser of the linearised (9) over (ΔW, Δγ, Δu) together, i.e. the
-  stationarity equations (10)–(12) solved simultaneously (one small dense system; the plane blocks have three
-  unknowns each). (9) is one quadratic model in all three increments; (10)–(12) as printed are its block
-  equations with the cross terms dropped. Measured on the simulated rig, dropping them costs two orders of
-  magnitude in iterations (the plane tilts/offsets and the DH lengths/angles are strongly correlated, so the
-  alternation zig-zags), hence the default.
-- ``"gauss-seidel"``: the literal sequence: (10) W with u, γ held, (11) γ with the new W, (12) one Gauss–Newton
-  step in u with the new plane, each exactly as printed (up to the choices below). Kept for comparison; it
-  converges linearly and slowly here (hundreds of iterations; see docs/benchmarks.md).
+  stationarity equations (10)–(12) solved simultaneously (one small dense system; each plane adds three
+  unknowns). (9) is one quadratic model in all three increments; (10)–(12) as printed are its block equations
+  with the cross terms dropped.
+- ``"gauss-seidel"``: the literal sequence (10) W with u and γ held, (11) γ with the new W, (12) one damped
+  Gauss–Newton step in u on the new plane, each as printed (up to the choices below). Kept for comparison: the
+  plane offsets/tilts are strongly correlated with the DH lengths/angles, so the alternation zig-zags and
+  converges linearly and very slowly (simulated rig: still 2× above the optimal cost after 1000 iterations,
+  where "joint" and LM converge in 6–10).
 
 Mapping onto the problem: γ_j is kept in the problem's chart n(t) = normalize(n0 + t1·e1 + t2·e2), so it is a
-unit vector by construction (the normalisation after the update is implicit); W_j starts at the weighted
-centroid of plane j's contact points (projected onto the plane), and the problem's offset is c_j = γ_j·W_j. The
-returned ``x`` is the problem's full vector; ``problem.residual(result.x)`` is exactly the residual AMPC saw.
+unit vector by construction (the normalisation after the update is implicit); W_j starts at the centroid of
+plane j's contact points (projected onto the plane) and the problem's offset is c_j = γ_j·W_j. The returned
+``x`` is the problem's full vector; ``problem.residual(result.x)`` is exactly the residual AMPC saw.
 
 Documented choices where the paper is ambiguous or inconsistent:
 
 - Multiplier: one scalar Γ_j per plane as in (13) (one per sample would ask N noisy dial readings to be met
   exactly by ~40 parameters: infeasible). It enforces mean_ω φ_ij = 0 per plane; the spread of φ is held by the
-  ρ penalty. With the offset free, the fixed point has Γ_j = 0, and ρ = 1 (default) makes it the problem's own
-  weighted least-squares optimum (cable/σ_L, plane/σ_D, prior): the optimum LM (M3) seeks. ρ ≠ 1 re-weights the
+  ρ penalty. With the offset free the fixed point has Γ_j = 0, and ρ = 1 (default) makes it the problem's own
+  weighted least-squares optimum (cable/σ_L, plane/σ_D, prior), the optimum LM (M3) seeks. ρ ≠ 1 re-weights the
   plane block (a stiffer or softer constraint), which changes the solution.
-- Normalisation 1/n vs 1/N: (9)–(12) mix 1/(nN), 1/N and, in (11), 1/n on the gradient against 1/N on the
-  Hessian; 1/n there would scale the γ step by N/n (~50–160×) and is taken as a typo. Every data term here is a
-  plain sum (the problem's cost), so N and n cancel between Hessian and gradient as in (10) and (12).
+- 1/n vs 1/N: (9)–(12) mix 1/(nN), 1/N and, in (11), 1/n on the gradient against 1/N on the Hessian; 1/n there
+  would scale the γ step by N/n (~50–160×) and is taken as a typo. Every data term here is a plain sum (the
+  problem's cost), so N and n cancel between Hessian and gradient as they do in (10) and (12).
 - Proximal term vs λI: the λ/2 (u_{t+1} − u_t)² term of (9) is what produces λI in the inverses of (10)–(12);
-  they are one damping here, relative (Marquardt-like) so it is unit-free: λ·I on the u block (whose scaled
-  Hessian has a unit diagonal at the start) and λ·diag(H) on the W and γ blocks. One λ for all planes (λ_j = λ);
-  likewise ρ_j = ρ and η_j = η.
-- Signs of Φ: (12) adds the constraint gradients with '+' while the cable term uses (L − L̂); read literally
-  that ascends the constraint. All terms are taken as the descent direction of (9); Φ is the problem's sign
+  they are one damping here, made unit-free: λ·I on the u block (whose scaled Hessian has a unit diagonal at the
+  start) and λ·diag(H) on the W and γ blocks; one λ for all planes (λ_j = λ, likewise ρ_j = ρ, η_j = η). A
+  proximal term vanishes at the fixed point, so λ does not regularise the solution (the paper's stated purpose);
+  what keeps the DH parameters plausible is the problem's prior block, kept in (12). ``lam`` is the initial λ.
+  With ``adapt=True`` (default) λ follows the gain ratio of each sweep (actual over predicted decrease of ℒ,
+  Nielsen's rule with a 1/10 floor on the shrink factor); a sweep that would raise ℒ is redone with a larger λ
+  (counted as a function evaluation, not an iteration). The paper's fixed λ is ``adapt=False``: measured, it
+  converges from the set-up solution (fewer iterations on HSR-P: the first full step raises the cost 3× and
+  then recovers) but from the nominal start it oscillated without converging on one HSR-P split where the
+  adaptive rule converged in 12 iterations: hence the default.
+- Signs: (12) adds the constraint gradients with '+' while the cable term uses (L − L̂); read literally that
+  ascends the constraint. All terms are taken as the descent direction of (9); Φ has the problem's sign
   (n·(P − D z) − c, n pointing to the tool side).
 - W step (10): ∂φ/∂W = −γ/σ_D, so its Hessian ργγᵀ is rank one and the step is along γ_j only (only the offset
   changes). γ step (11): restricted to the tangent plane of the unit sphere (the free tilt coordinates of the
-  chart); the radial component only rescales γ, which normalisation undoes, and the Hessian along γ is ~0. W_j
-  is held while γ_j turns, so the plane pivots about its data centroid (decoupling tilt from offset).
+  chart): the radial component only rescales γ, which normalisation undoes, and the Hessian along γ is ~0. W_j is
+  held while γ_j turns, so the plane pivots about its data centroid (decoupling tilt from offset).
 - Multiplier update (13) uses Φ at t+1 (after the primal steps), the standard ADMM dual ascent, not Φ at t: it
-  costs nothing extra (that residual is evaluated for the record anyway) and makes Γ_j → 0 at the fixed point.
-- Box bounds: the problem's plausibility box is respected by a projected step in (12): parameters at a bound
-  whose gradient points outwards are held (active set), the step on the rest is clipped to the box.
+  costs nothing extra (that residual is evaluated anyway) and makes Γ_j → 0 consistent at the fixed point.
+- Box bounds: the u step (12) is the exact minimiser of the damped quadratic model inside the problem's
+  plausibility box (bounded-variable least squares when the Newton step leaves the box), not a clipped Newton
+  step: clipping made parameters at a bound cycle on and off it and stalled HSR-P fits for 100+ iterations.
 - Robust losses (``loss``, ``f_scale`` as in LM): IRLS weights ω from :class:`ScaledView` on the cable and plane
   rows, refreshed every iteration, so the fixed point is LM's robust optimum; ``cost`` in the history is the
   problem's cost under that loss (LM's definition).
@@ -61,18 +69,18 @@ Documented choices where the paper is ambiguous or inconsistent:
   point instead); without a plane block AMPC reduces to damped Gauss–Newton on the cable and prior rows.
 
 Stopping: status 1 when the relative change of the cost is ≤ ``tol`` and the constraint residual
-max_j |mean_ω φ_ij| (in units of σ_D) is ≤ √tol; status 0 at ``max_iter``; -1 when the callback returns True;
--2 on a non-finite residual (the last finite iterate is returned). No step is ever rejected: one iteration is one
-ADMM sweep and gets one :class:`IterationRecord` with ``extra``: ``constraint_rms`` (RMS of Φ, mm),
-``constraint_mean`` (max_j |mean Φ_j|, mm), ``multiplier_norm`` (‖Γ‖), ``lagrangian`` (ℒ at the new point,
-without the proximal terms), ``held`` (parameters held at a bound).
+max_j |mean_ω φ_ij| (in units of σ_D) is ≤ √tol; status 2 when no damping makes ℒ decrease any more
+(stationary); status 0 at ``max_iter``; -1 when the callback returns True; -2 on a non-finite residual (the last
+finite iterate is returned). History: iteration 0 is the start, then one :class:`IterationRecord` per ADMM
+iteration, ``extra``: ``constraint_rms`` (RMS of Φ, mm), ``constraint_mean`` (max_j |mean Φ_j|, mm),
+``multiplier_norm`` (‖Γ‖ after (13)), ``lagrangian`` (ℒ at the new point with the new Γ, without the proximal
+terms), ``at_bound`` (u parameters on a bound), ``lam`` (λ for the next sweep).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-
 from scipy.optimize import lsq_linear
 
 from ..kinematics import fk
@@ -98,6 +106,8 @@ __all__ = ["solve_ampc", "SWEEPS"]
 
 SWEEPS = ("joint", "gauss-seidel")
 LAM_MIN = 1e-12  # floor of the adapted damping
+LAM_MAX = 1e12  # beyond this no step can lower the merit: stationary
+LAM_SHRINK = 0.1  # strongest decrease of λ after a sweep that went as the model predicted
 
 
 class _Point:
@@ -110,6 +120,7 @@ class _Point:
         self.r = r
         self.J = J
         self.w = w
+        self.rows = cost_rows  # per-row cost under the loss (½r² for "linear")
         self.cost = float(np.sum(cost_rows))
         self.finite = bool(np.isfinite(self.cost) and np.all(np.isfinite(J)))
 
@@ -121,7 +132,7 @@ def solve_ampc(
     callback: Callback | None = None,
     max_iter: int = 100,
     rho: float = 1.0,
-    lam: float = 1e-6,
+    lam: float = 1e-9,
     eta: float = 1.0,
     tol: float = 1e-9,
     sweep: str = "joint",
@@ -133,10 +144,13 @@ def solve_ampc(
 ) -> SolverResult:
     """AMPC (M8) from ``x0`` (default ``problem.x0``; the pipeline passes the set-up-only LM solution).
 
-    ``rho``: constraint coefficient ρ_j (1 = the problem's own plane weighting); ``lam``: relative damping λ_j of
-    the primal steps; ``eta``: multiplier learning rate η_j in (0, 2); ``tol``: relative cost change (and √tol on
-    the mean plane residual in σ_D units); ``sweep``: "joint" or "gauss-seidel" (module docstring). All planes
-    share ρ, λ, η. ``max_iter`` counts ADMM iterations. Unknown options are ignored.
+    ``rho``: constraint coefficient ρ_j (1 = the problem's own plane weighting); ``lam``: initial relative damping
+    λ_j of the primal steps; ``eta``: multiplier learning rate η_j in (0, 2); ``tol``: relative cost change (and
+    √tol on the mean plane residual in σ_D units); ``sweep``: "joint" or "gauss-seidel"; ``adapt``: gain-ratio
+    control of λ (False: the paper's fixed λ); ``max_retries``: redone primal steps per iteration before the
+    point is declared stationary; ``loss``/``f_scale``: robust loss as in LM. All planes share ρ, λ, η;
+    ``max_iter`` counts ADMM iterations (history records). Unknown options are ignored. Module docstring: the
+    equations and every choice made where the paper is ambiguous.
     """
     if max_iter < 1:
         raise ValueError(f"max_iter must be at least 1, got {max_iter}")
@@ -145,13 +159,16 @@ def solve_ampc(
             raise ValueError(f"{name} must be a positive number, got {v!r}")
     if eta >= 2.0:
         raise ValueError(f"eta must be below 2 (the multiplier update diverges otherwise), got {eta!r}")
+    if max_retries < 0:
+        raise ValueError(f"max_retries must be at least 0, got {max_retries}")
     if sweep not in SWEEPS:
         raise ValueError(f"sweep must be one of {', '.join(SWEEPS)}, got {sweep!r}")
     watch = StopWatch()
     x_start = np.asarray(problem.x0 if x0 is None else x0, dtype=float).copy()
     if x_start.shape != (problem.n_params,):
         raise ValueError(f"x0 must have shape ({problem.n_params},), got {x_start.shape}")
-    x_start = np.clip(x_start, problem.lower, problem.upper)
+    free_idx = np.flatnonzero(problem.free)
+    x_start[free_idx] = np.clip(x_start[free_idx], problem.lower[free_idx], problem.upper[free_idx])
     view = ScaledView(problem, x_start, loss=loss, f_scale=f_scale)
     sig_d = problem.config.sigma_D_mm
     n = problem.n_samples
@@ -169,6 +186,8 @@ def solve_ampc(
     ulo, uhi = view.lower[kin], view.upper[kin]
     nu = uidx.size
     u = np.zeros(nu)
+    width = uhi - ulo
+    snap = 1e-10 * np.where(np.isfinite(width), width, 0.0)  # rounding of u + (bound − u)
 
     # plane blocks: tilt coordinates t (P, 2) in the problem's chart (deg) and a point W_j (P, 3) on each plane
     ip = problem.i_plane + 3 * np.arange(npl)
@@ -181,7 +200,7 @@ def solve_ampc(
     contact = tf[:, :3, 3] - problem.data.D_mm[:, None] * tf[:, :3, 2]
     W = np.zeros((npl, 3))
     for j in range(npl):  # loop over planes (a handful), not samples
-        m = contact[pj == j].mean(axis=0)
+        m = contact[pj == j].mean(axis=0) if np.any(pj == j) else np.zeros(3)
         W[j] = m - (gamma[j] @ m - c_start[j]) * gamma[j]
     Gam = np.zeros(npl)
     # plane unknowns of the joint system: (plane, kind) with kind 0 = offset step s_j along γ_j, 1/2 = tilt t1/t2
@@ -191,6 +210,7 @@ def solve_ampc(
     def compose(u_: FloatArray, t_: FloatArray, W_: FloatArray) -> FloatArray:
         x: FloatArray = x_start.copy()
         x[uidx] += uscale * u_
+        x[uidx] = np.where(u_ <= ulo, problem.lower[uidx], np.where(u_ >= uhi, problem.upper[uidx], x[uidx]))
         if on:
             x[ip], x[ip + 1] = t_[:, 0], t_[:, 1]
             g, _, _, _ = problem._normals(x)
@@ -224,10 +244,11 @@ def solve_ampc(
         return np.asarray((Jt - piv[pj] / sig_d) * tilt_free[pj], dtype=float)
 
     def lagrangian(e: _Point) -> float:
-        val = 0.5 * float(np.sum((e.w[cable_rows] * e.r[cable_rows]) ** 2) + np.sum(e.r[prior_rows] ** 2))
+        """(9) at e without the proximal terms; for a robust loss ½ω r² is the loss itself (IRLS model of it)."""
+        val = float(np.sum(e.rows[cable_rows]) + np.sum(e.rows[prior_rows]))
         if plane_rows is not None:
             phi, om, _ = plane_terms(e)
-            val += float(np.sum(om * (Gam[pj] * phi + 0.5 * rho * phi**2)))
+            val += float(np.sum(om * Gam[pj] * phi) + rho * np.sum(e.rows[plane_rows]))
         return val
 
     def record(nit: int, e: _Point, step: float, held: int, lam_used: float) -> IterationRecord:
@@ -277,7 +298,8 @@ def solve_ampc(
         H_up = rho * (Jf.T * om) @ A
         H = np.block([[H_uu, H_up], [H_up.T, H_pp]])
         g = np.concatenate([g_u, A.T @ (om * (rho * phi + Gam[pj]))])
-        return H, g, np.concatenate([np.ones(nu), np.diag(H_pp)])
+        dpp = np.diag(H_pp)
+        return H, g, np.concatenate([np.ones(nu), np.where(dpp > 0, dpp, 1.0)])
 
     def split(step: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         s, d = np.zeros(npl), np.zeros((npl, 2))
@@ -298,6 +320,8 @@ def solve_ampc(
         d = np.zeros((npl, 2))
         for j in np.flatnonzero(tilt_free.any(axis=1)):  # loop over planes, not samples
             sel = pj == j
+            if not sel.any():
+                continue
             mask = tilt_free[j]
             G = Gt[sel][:, mask]
             Hj = rho * (G.T * om[sel]) @ G
@@ -337,24 +361,25 @@ def solve_ampc(
             step = _box_qp(H + np.diag(lam_t * damp), g, lo, hi)
             du, s, d = split(step) if sweep == "joint" else (step, np.zeros(npl), np.zeros((npl, 2)))
             u_try = np.clip(u + du, ulo, uhi)
+            u_try = np.where(u_try - ulo <= snap, ulo, np.where(uhi - u_try <= snap, uhi, u_try))  # exactly on a bound
             W_try, t_try = W_mid + s[:, None] * gamma, t_mid + d
             trial = evaluate(compose(u_try, t_try, W_try))
+            if not adapt:  # the paper's fixed λ: every finite sweep is taken
+                accepted = trial if trial.finite else None
+                break
             predicted = -float(g @ step + 0.5 * step @ (H @ step))
             gain = (merit - lagrangian(trial)) / predicted if trial.finite and predicted > 0 else -1.0
-            if not adapt and trial.finite:
+            if gain > 0:
                 accepted = trial
-                break
-            if adapt and gain > 0:
-                accepted = trial
-                lam_t = max(lam_t * max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3), LAM_MIN)
+                lam_t = max(lam_t * max(LAM_SHRINK, 1.0 - (2.0 * gain - 1.0) ** 3), LAM_MIN)
                 nu_t = 2.0
-                break
-            if not adapt:
                 break
             lam_t *= nu_t
             nu_t *= 2.0
+            if lam_t > LAM_MAX:
+                break
         if accepted is None:
-            if adapt and cur.finite:
+            if adapt:
                 status, message = STATUS_CONVERGED_STEP, "no step lowers the augmented Lagrangian any more"
             else:
                 status, message = STATUS_FAILED, "non-finite residual; returning the last finite iterate"
@@ -387,14 +412,16 @@ def _box_qp(M: FloatArray, g: FloatArray, lo: FloatArray, hi: FloatArray) -> Flo
     the Cholesky form ‖Lᵀs + L⁻¹g‖² (exact for the box, unlike clipping the Newton step)."""
     try:
         L = np.linalg.cholesky(M)
-    except np.linalg.LinAlgError:
-        return np.clip(-g / np.maximum(np.diag(M), 1e-300), lo, hi)
+    except np.linalg.LinAlgError:  # not expected: M = JᵀJ + λ·D with λ > 0
+        fallback: FloatArray = np.clip(-g / np.maximum(np.diag(M), 1e-300), lo, hi)
+        return fallback
     y = np.linalg.solve(L, -g)
     s = np.asarray(np.linalg.solve(L.T, y), dtype=float)
     if np.all(s >= lo) and np.all(s <= hi):
         return s
     sol = lsq_linear(L.T, y, bounds=(lo, hi), method="bvls")
-    return np.clip(np.asarray(sol.x, dtype=float), lo, hi)
+    out: FloatArray = np.clip(np.asarray(sol.x, dtype=float), lo, hi)
+    return out
 
 
 register("ampc", solve_ampc)

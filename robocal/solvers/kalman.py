@@ -6,15 +6,18 @@ its weighted cable and plane residual rows, whose target is 0 with unit noise (t
 DH parameters (0.5 mm / 0.05° by default) and broad σ for the set-up parameters (``setup_len_mm``,
 ``setup_ang_deg``; σ_drift for drift coefficients). The prior rows of the problem are therefore *not* processed as
 measurements — P0 is the prior (no double counting). Process noise Q = ``process_noise``·diag(P0) per update keeps
-P positive definite. After each update the state is projected onto the plausibility box.
+P positive definite. After each update the estimate is clipped to the plausibility box (tried and dropped: the
+Simon–Chia estimate projection, which conditions the other components on the clipped ones through P — it froze
+parameters for the rest of a pass and did worse on tight boxes).
 
 One iteration = one pass (epoch) over all samples in mini-batches of ``batch_size`` (strided, so every batch mixes
 the planes). Later passes restart from the previous pass's estimate with the initial covariance P0 (a restarted,
 re-linearising filter): the first pass alone is the classic filter; re-running it from a better point removes the
-linearisation error of the early updates. Safeguard: if a pass does not lower the problem cost (prior rows
-included), it is run again from the same estimate with the initial covariance divided by 4 (a more cautious filter:
-smaller gains, updates that stay where the linearisation holds), at most ``max_retries`` times; the reduced P0 is kept
-for later passes. If no retry lowers the cost the run ends (status 1). On data the kinematic model fits poorly (HSR-P:
+linearisation error of the early updates (in those passes P0 is centred on the current estimate, so the filter's own
+prior acts as a trust region; the cost that decides and is recorded is the problem's, with its prior rows).
+Safeguard: if a pass does not lower the problem cost (prior rows included), it is run again from the same estimate
+with the initial covariance divided by 4 (a more cautious filter: smaller gains, updates that stay where the
+linearisation holds), at most ``max_retries`` times; the reduced P0 is kept for later passes. If no retry lowers the cost the run ends (status 1). On data the kinematic model fits poorly (HSR-P:
 the linearised solution would move a1 by 50 mm) a pass with the prior P0 overshoots along a curved valley; halving
 the pass's change does not help there (the chord leaves the valley), shrinking P0 does. A relative cost decrease
 below ``ftol`` also ends the run. ``extra["p0_scale"]`` records the factor on P0 a pass used.
@@ -29,8 +32,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..problem import CalibrationProblem
-from .base import STATUS_CONVERGED_COST, STATUS_MAX_ITER, STATUS_STOPPED, Callback, IterationRecord, SolverResult, StopWatch
 from ._shared import batches, check_int, check_positive, parameter_sigma, result
+from .base import (
+    STATUS_CONVERGED_COST,
+    STATUS_MAX_ITER,
+    STATUS_STOPPED,
+    Callback,
+    IterationRecord,
+    SolverResult,
+    StopWatch,
+)
 from .common import ScaledView
 
 FloatArray = NDArray[np.float64]
@@ -85,12 +96,11 @@ def _run_epochs(problem: CalibrationProblem, x0: FloatArray | None, callback: Ca
 
 def _kalman_update(u: FloatArray, P: FloatArray, innov: FloatArray, Pxy: FloatArray, S: FloatArray,
                    view: ScaledView) -> tuple[FloatArray, FloatArray]:
-    """u + K·innov, P − K S Kᵀ with K = Pxy S⁻¹ (S symmetric positive definite)."""
+    """u + K·innov clipped to the box, P − K S Kᵀ, with K = Pxy S⁻¹ (S symmetric positive definite)."""
     c = np.linalg.cholesky(S)
     Kt = np.linalg.solve(c.T, np.linalg.solve(c, Pxy.T))  # Kᵀ = S⁻¹ Pxyᵀ
-    u_new = view.clip(u + Kt.T @ innov)
     P_new = P - Pxy @ Kt
-    return u_new, 0.5 * (P_new + P_new.T)
+    return view.clip(u + Kt.T @ innov), 0.5 * (P_new + P_new.T)
 
 
 def solve_ekf(
@@ -105,7 +115,7 @@ def solve_ekf(
     setup_ang_deg: float = 1.0,
     process_noise: float = 1e-8,
     ftol: float = 1e-6,
-    max_retries: int = 6,
+    max_retries: int = 10,
     **ignored: Any,
 ) -> SolverResult:
     """Extended Kalman filter (M2).
@@ -114,12 +124,12 @@ def solve_ekf(
     S = H P Hᵀ + I, K = P Hᵀ S⁻¹, u ← u − K r, P ← P − K S Kᵀ. Hyper-parameters: ``batch_size`` (32 samples, 64
     rows with plane constraints; 1 is the per-sample EKF), P0 from the prior σ and broad set-up σ
     (``setup_len_mm`` 10 mm, ``setup_ang_deg`` 1°), ``process_noise`` (1e-8 of P0 per update), ``max_iter`` (20)
-    passes, ``ftol`` (1e-6) relative cost decrease per pass, ``max_retries`` (6) of the pass safeguard. ``seed``, ``loss`` and ``f_scale`` are accepted and
-    unused (deterministic, Gaussian measurement model).
+    passes, ``ftol`` (1e-6) relative cost decrease per pass, ``max_retries`` (10) of the pass safeguard.
+    ``seed``, ``loss`` and ``f_scale`` are accepted and unused (deterministic, Gaussian measurement model).
     """
     check_int("max_iter", max_iter, 1)
     check_int("batch_size", batch_size, 1)
-    check_int("max_halvings", max_retries, 0)
+    check_int("max_retries", max_retries, 0)
     check_positive(setup_len_mm=setup_len_mm, setup_ang_deg=setup_ang_deg, ftol=ftol)
     if not (np.isfinite(process_noise) and process_noise >= 0):
         raise ValueError(f"process_noise must be a non-negative number, got {process_noise!r}")
@@ -161,7 +171,7 @@ def solve_ukf(
     setup_ang_deg: float = 1.0,
     process_noise: float = 1e-8,
     ftol: float = 1e-6,
-    max_retries: int = 6,
+    max_retries: int = 10,
     **ignored: Any,
 ) -> SolverResult:
     """Unscented Kalman filter (M5): scaled unscented transform (Wan & van der Merwe).
@@ -171,7 +181,8 @@ def solve_ukf(
     one vectorised call (CalibrationProblem.residual_batch), then ŷ = Σ Wm y, S = Σ Wc (y−ŷ)(y−ŷ)ᵀ + I,
     Pxy = Σ Wc (χ−u)(y−ŷ)ᵀ, u ← u − K ŷ, P ← P − K S Kᵀ. Hyper-parameters: ``alpha`` (1.0), ``beta`` (2.0, Gaussian
     prior), ``kappa`` (0.0), ``batch_size`` (32), P0, ``process_noise`` and ``max_retries`` as the EKF,
-    ``max_iter`` (20) passes, ``ftol`` (1e-6). No Jacobian is used. ``seed``, ``loss``, ``f_scale`` are accepted and unused.
+    ``max_iter`` (20) passes, ``ftol`` (1e-6). No Jacobian is used. ``seed``, ``loss``, ``f_scale`` are accepted
+    and unused.
     """
     check_int("max_iter", max_iter, 1)
     check_int("batch_size", batch_size, 1)

@@ -36,8 +36,13 @@ def solve_lm(
     loss: str = "linear",
     f_scale: float = 3.0,
     mu0: float = 1e-4,
+    seed: int | None = None,
 ) -> SolverResult:
-    """Levenberg–Marquardt. ``max_iter`` counts accepted and rejected steps alike; ftol/xtol relative."""
+    """Levenberg–Marquardt. ``max_iter`` counts accepted and rejected steps alike; ftol/xtol relative.
+
+    Deterministic: ``seed`` is accepted for interface symmetry with the stochastic solvers and unused.
+    """
+    del seed
     if max_iter < 1:
         raise ValueError(f"max_iter must be at least 1, got {max_iter}")
     watch = StopWatch()

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..problem import CalibrationProblem
+from ._shared import check_int, result
 from .base import (
     STATUS_CONVERGED_GRAD,
     STATUS_CONVERGED_STEP,
@@ -25,7 +26,6 @@ from .base import (
     SolverResult,
     StopWatch,
 )
-from ._shared import check_int, result
 from .common import ScaledView, converged
 
 FloatArray = NDArray[np.float64]
@@ -70,16 +70,14 @@ def solve_ls(
         if not (~act).any() or np.max(np.abs(np.where(act, 0.0, g))) <= gtol:
             status, message = STATUS_CONVERGED_GRAD, "gradient below gtol"
             break
-        step = np.zeros(view.n)
-        step[~act] = np.linalg.lstsq(J[:, ~act], -r, rcond=None)[0]
-        t, accepted = 1.0, False
-        for halvings in range(max_halvings + 1):
-            u_new = view.clip(u + t * step)
+        step = _bounded_gn_step(J, r, u, act, view.lower, view.upper)
+        accepted, halvings = False, 0
+        for k in range(max_halvings + 1):
+            u_new = view.clip(u + 0.5**k * step)
             cost_new, r_new, J_new = view.linearize(u_new)
             if cost_new < cost:
-                accepted = True
+                accepted, halvings = True, k
                 break
-            t *= 0.5
         if not accepted:
             status, message = STATUS_CONVERGED_STEP, "no decrease along the Gauss–Newton direction"
             break
@@ -96,3 +94,25 @@ def solve_ls(
             message = "relative cost reduction below ftol" if code == 1 else "step below xtol"
             break
     return result(view, u, status, message, cost, history, watch(), "ls")
+
+
+def _bounded_gn_step(J: FloatArray, r: FloatArray, u: FloatArray, held: NDArray[np.bool_], lower: FloatArray,
+                     upper: FloatArray) -> FloatArray:
+    """Gauss–Newton step of min ‖r + J·δ‖² keeping u + δ in [lower, upper]: parameters in ``held`` stay put, any
+    the unconstrained step would carry across a bound is fixed on it and the rest re-solved (≤ n rounds)."""
+    fixed = held.copy()
+    step = np.zeros_like(u)
+    for _ in range(u.size):
+        free = ~fixed
+        if not free.any():
+            break
+        rhs = -(r + J[:, fixed] @ step[fixed])
+        step[free] = np.linalg.lstsq(J[:, free], rhs, rcond=None)[0]
+        target = u + step
+        over = free & ((target < lower) | (target > upper))
+        if not over.any():
+            break
+        step[over] = np.clip(target[over], lower[over], upper[over]) - u[over]
+        fixed |= over
+    return step
+

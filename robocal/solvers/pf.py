@@ -28,8 +28,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..problem import CalibrationProblem
-from .base import STATUS_CONVERGED_COST, STATUS_MAX_ITER, STATUS_STOPPED, Callback, IterationRecord, SolverResult, StopWatch
 from ._shared import Patience, batches, check_int, check_positive, parameter_sigma, result
+from .base import (
+    STATUS_CONVERGED_COST,
+    STATUS_MAX_ITER,
+    STATUS_STOPPED,
+    Callback,
+    IterationRecord,
+    SolverResult,
+    StopWatch,
+)
 from .common import ScaledView
 
 FloatArray = NDArray[np.float64]
@@ -52,6 +60,15 @@ def _temper(logw: FloatArray, ll: FloatArray, target: float) -> float:
         else:
             hi = mid
     return float(np.exp(lo))
+
+
+def _sqrt_psd(A: FloatArray) -> FloatArray:
+    """L with L Lᵀ = A for a symmetric positive semi-definite A (Cholesky, eigen fallback on round-off)."""
+    try:
+        return np.asarray(np.linalg.cholesky(A), dtype=float)
+    except np.linalg.LinAlgError:
+        ev, vec = np.linalg.eigh(0.5 * (A + A.T))
+        return np.asarray(vec * np.sqrt(np.maximum(ev, 0.0)), dtype=float)
 
 
 def _systematic(w: FloatArray, rng: np.random.Generator) -> NDArray[np.int64]:
@@ -132,7 +149,8 @@ def solve_pf(
             C = (w[:, None] * dev).T @ dev
             est = mean
             U = U[_systematic(w, rng)]
-            jitter = rng.standard_normal(U.shape) @ np.linalg.cholesky((roughening**2 + inflation - 1.0) * C + 1e-12 * np.diag(sig**2)).T
+            kernel = _sqrt_psd((roughening**2 + inflation - 1.0) * C + 1e-12 * np.diag(sig**2))
+            jitter = rng.standard_normal(U.shape) @ kernel.T
             U = view.clip(a * U + (1.0 - a) * mean + jitter)
             logw = np.zeros(n_particles)
         u_new = view.clip(est)

@@ -20,8 +20,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..problem import CalibrationProblem
-from .base import STATUS_CONVERGED_COST, STATUS_MAX_ITER, STATUS_STOPPED, Callback, IterationRecord, SolverResult, StopWatch
 from ._shared import Patience, check_int, check_positive, parameter_sigma, result
+from .base import (
+    STATUS_CONVERGED_COST,
+    STATUS_MAX_ITER,
+    STATUS_STOPPED,
+    Callback,
+    IterationRecord,
+    SolverResult,
+    StopWatch,
+)
 from .common import ScaledView
 
 FloatArray = NDArray[np.float64]
@@ -33,7 +41,7 @@ def solve_pso(
     *,
     callback: Callback | None = None,
     seed: int = 0,
-    max_iter: int = 150,
+    max_iter: int = 120,
     n_particles: int = 32,
     inertia: tuple[float, float] = (0.9, 0.4),
     cognitive: float = 1.5,
@@ -43,7 +51,7 @@ def solve_pso(
     setup_len_mm: float = 2.0,
     setup_ang_deg: float = 0.2,
     ftol: float = 1e-6,
-    patience: int = 25,
+    patience: int = 50,
     loss: str = "linear",
     f_scale: float = 3.0,
     **ignored: Any,
@@ -54,8 +62,8 @@ def solve_pso(
     c1 = 1.5 (pull to the particle's own best), ``social`` c2 = 1.5 (pull to the swarm's best); ``radius`` (0.3) of
     the initial box in parameter spreads (prior σ: 0.5 mm / 0.05° by default; set-up: ``setup_len_mm`` 2 mm,
     ``setup_ang_deg`` 0.2°); ``v_max`` (1.0) velocity clamp in the same units per iteration. Stop: ``max_iter``
-    (150) iterations (status 0), or the global best improved by at most ``ftol`` (1e-6, relative) in each of
-    ``patience`` (25) consecutive iterations (status 1). One iteration = one swarm update (``n_particles``
+    (120) iterations (status 0), or the global best improved by at most ``ftol`` (1e-6, relative) in each of
+    ``patience`` (50) consecutive iterations (status 1). One iteration = one swarm update (``n_particles``
     evaluations). ``loss``/``f_scale`` act through the robust cost.
     """
     check_int("max_iter", max_iter, 1)

@@ -28,8 +28,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..problem import CalibrationProblem
-from .base import STATUS_CONVERGED_COST, STATUS_MAX_ITER, STATUS_STOPPED, Callback, IterationRecord, SolverResult, StopWatch
 from ._shared import Patience, check_int, check_positive, parameter_sigma, result
+from .base import (
+    STATUS_CONVERGED_COST,
+    STATUS_MAX_ITER,
+    STATUS_STOPPED,
+    Callback,
+    IterationRecord,
+    SolverResult,
+    StopWatch,
+)
 from .common import ScaledView
 
 FloatArray = NDArray[np.float64]
