@@ -229,6 +229,10 @@ def build_parser() -> argparse.ArgumentParser:
             parser = sub.choices[name]
             if parser.get_default("func") is None and hasattr(mod, "run"):
                 parser.set_defaults(func=mod.run)
+    if "capture" in sub.choices:
+        from sessions.capture_sink import session_sink_factory
+
+        sub.choices["capture"].set_defaults(sink_factory=session_sink_factory)
     return ap
 
 
