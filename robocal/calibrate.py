@@ -177,8 +177,7 @@ def fit(
     prob = base.with_free(free)
     solver = get_solver(method)
     opts = dict(solver_options or {})
-    if method in ("lm", "M3"):
-        opts.update(loss=loss, f_scale=f_scale)
+    opts.update(loss=loss, f_scale=f_scale)  # every solver takes them (the filters ignore them)
     res = solver(prob, sres.x, callback=callback, **opts)
     if config.auto_weights:
         for _ in range(3):

@@ -21,8 +21,8 @@ Primal steps (``sweep``):
 - ``"gauss-seidel"``: the literal sequence (10) W with u and γ held, (11) γ with the new W, (12) one damped
   Gauss–Newton step in u on the new plane, each as printed (up to the choices below). Kept for comparison: the
   plane offsets/tilts are strongly correlated with the DH lengths/angles, so the alternation zig-zags and
-  converges linearly and very slowly (simulated rig: still 2× above the optimal cost after 1000 iterations,
-  where "joint" and LM converge in 6–10).
+  converges linearly and very slowly (six simulated rigs: after 200 sweeps the cost is still 1.1–18× the
+  optimum, which "joint" reaches in 5 iterations and LM in 10).
 
 Mapping onto the problem: γ_j is kept in the problem's chart n(t) = normalize(n0 + t1·e1 + t2·e2), so it is a
 unit vector by construction (the normalisation after the update is implicit); W_j starts at the centroid of
@@ -48,8 +48,8 @@ Documented choices where the paper is ambiguous or inconsistent:
   Nielsen's rule with a 1/10 floor on the shrink factor); a sweep that would raise ℒ is redone with a larger λ
   (counted as a function evaluation, not an iteration). The paper's fixed λ is ``adapt=False``: measured, it
   converges from the set-up solution (fewer iterations on HSR-P: the first full step raises the cost 3× and
-  then recovers) but from the nominal start it oscillated without converging on one HSR-P split where the
-  adaptive rule converged in 12 iterations: hence the default.
+  then recovers) but from the nominal start it oscillated without converging (100 iterations, cost 8× the
+  optimum) on an HSR-P split where the adaptive rule converged in 9: hence the default.
 - Signs: (12) adds the constraint gradients with '+' while the cable term uses (L − L̂); read literally that
   ascends the constraint. All terms are taken as the descent direction of (9); Φ has the problem's sign
   (n·(P − D z) − c, n pointing to the tool side).
@@ -81,7 +81,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import lsq_linear
 
 from ..kinematics import fk
 from ..problem import CalibrationProblem
@@ -97,7 +96,7 @@ from .base import (
     SolverResult,
     StopWatch,
 )
-from .common import ScaledView
+from .common import ScaledView, box_qp
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -358,7 +357,7 @@ def solve_ampc(
         merit = lagrangian(base)
         accepted: _Point | None = None
         for _ in range(max_retries + 1):
-            step = _box_qp(H + np.diag(lam_t * damp), g, lo, hi)
+            step = box_qp(H + np.diag(lam_t * damp), g, lo, hi)
             du, s, d = split(step) if sweep == "joint" else (step, np.zeros(npl), np.zeros((npl, 2)))
             u_try = np.clip(u + du, ulo, uhi)
             u_try = np.where(u_try - ulo <= snap, ulo, np.where(uhi - u_try <= snap, uhi, u_try))  # exactly on a bound
@@ -403,25 +402,6 @@ def solve_ampc(
             status, message = STATUS_CONVERGED_COST, "relative cost change and mean constraint residual below tol"
             break
     return finish(cur, status, message, history)
-
-
-def _box_qp(M: FloatArray, g: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
-    """argmin_s gᵀs + ½ sᵀMs subject to lo ≤ s ≤ hi (M symmetric positive definite, n ≲ 100).
-
-    The unconstrained Newton step when it is feasible (the usual case), else bounded-variable least squares on
-    the Cholesky form ‖Lᵀs + L⁻¹g‖² (exact for the box, unlike clipping the Newton step)."""
-    try:
-        L = np.linalg.cholesky(M)
-    except np.linalg.LinAlgError:  # not expected: M = JᵀJ + λ·D with λ > 0
-        fallback: FloatArray = np.clip(-g / np.maximum(np.diag(M), 1e-300), lo, hi)
-        return fallback
-    y = np.linalg.solve(L, -g)
-    s = np.asarray(np.linalg.solve(L.T, y), dtype=float)
-    if np.all(s >= lo) and np.all(s <= hi):
-        return s
-    sol = lsq_linear(L.T, y, bounds=(lo, hi), method="bvls")
-    out: FloatArray = np.clip(np.asarray(sol.x, dtype=float), lo, hi)
-    return out
 
 
 register("ampc", solve_ampc)

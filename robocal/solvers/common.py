@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import lsq_linear
 
 from ..problem import CalibrationProblem
 from .base import IterationRecord
@@ -107,3 +108,22 @@ def converged(cost_old: float, cost_new: float, step: float, u: FloatArray, ftol
     if step <= xtol * (xtol + float(np.linalg.norm(u))):
         return 2
     return 0
+
+
+def box_qp(M: FloatArray, g: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+    """argmin_s gᵀs + ½ sᵀMs subject to lo ≤ s ≤ hi (M symmetric positive definite, n ≲ 100).
+
+    The unconstrained Newton step when it is feasible (the usual case), else bounded-variable least squares on
+    the Cholesky form ‖Lᵀs + L⁻¹g‖² (exact for the box, unlike clipping the Newton step)."""
+    try:
+        L = np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:  # not expected: M = JᵀJ + λ·D with λ > 0
+        fallback: FloatArray = np.clip(-g / np.maximum(np.diag(M), 1e-300), lo, hi)
+        return fallback
+    y = np.linalg.solve(L, -g)
+    s = np.asarray(np.linalg.solve(L.T, y), dtype=float)
+    if np.all(s >= lo) and np.all(s <= hi):
+        return s
+    sol = lsq_linear(L.T, y, bounds=(lo, hi), method="bvls")
+    out: FloatArray = np.clip(np.asarray(sol.x, dtype=float), lo, hi)
+    return out

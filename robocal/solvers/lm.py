@@ -19,7 +19,7 @@ from .base import (
     SolverResult,
     StopWatch,
 )
-from .common import ScaledView, converged
+from .common import ScaledView, box_qp, converged
 
 FloatArray = NDArray[np.float64]
 
@@ -64,19 +64,9 @@ def solve_lm(
             break
         H = J.T @ J
         d = np.maximum(np.diag(H), 1e-12)
-        # active set: parameters on a bound whose gradient pushes outwards do not move this step
-        act = ((u <= view.lower + 1e-12) & (g > 0)) | ((u >= view.upper - 1e-12) & (g < 0))
-        fr = ~act
-        step = np.zeros_like(u)
-        A = H[np.ix_(fr, fr)] + mu * np.diag(d[fr])
-        try:
-            step[fr] = np.linalg.solve(A, -g[fr])
-        except np.linalg.LinAlgError:
-            step[fr] = -g[fr] / (d[fr] * (1 + mu))
-        if not fr.any():
-            status, message = STATUS_CONVERGED_GRAD, "every parameter held at a bound"
-            nit -= 1
-            break
+        # the damped step is the exact minimiser of the quadratic model inside the plausibility box
+        # (clipping a Newton step instead makes parameters cycle on and off a bound: a long tail)
+        step = box_qp(H + mu * np.diag(d), g, view.lower - u, view.upper - u)
         u_new = view.clip(u + step)
         step = u_new - u
         cost_new, r_new, J_new = view.linearize(u_new)
