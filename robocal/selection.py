@@ -346,19 +346,37 @@ class _KeyObjective:
         return np.asarray(-vals, dtype=float)
 
 
-class _ChunkedPoolMap:
-    """Map-like for SciPy DE: splits the population into one chunk per process, evaluates chunks vectorized."""
+_WORKER_OBJECTIVE: _KeyObjective | None = None
 
-    def __init__(self, workers: int) -> None:
+
+def _init_worker(obj: _KeyObjective) -> None:
+    global _WORKER_OBJECTIVE
+    _WORKER_OBJECTIVE = obj
+
+
+def _eval_chunk(x: FloatArray) -> FloatArray | float:
+    if _WORKER_OBJECTIVE is None:  # pragma: no cover - only if the pool was not initialised
+        raise RuntimeError("worker objective not initialised")
+    return _WORKER_OBJECTIVE(x)
+
+
+class _ChunkedPoolMap:
+    """Map-like for SciPy DE: one vectorized chunk of the population per worker process.
+
+    The objective is sent once to each worker (pool initializer), not with every generation; ``func`` passed
+    by SciPy wraps that same objective and is not pickled again.
+    """
+
+    def __init__(self, workers: int, obj: _KeyObjective) -> None:
         self.workers = workers
-        self.pool = multiprocessing.get_context().Pool(workers)
+        self.pool = multiprocessing.get_context().Pool(workers, initializer=_init_worker, initargs=(obj,))
         self.n_calls = 0
 
     def __call__(self, func: Callable[[FloatArray], Any], iterable: Iterable[Any]) -> list[float]:
         X = np.asarray(list(iterable), dtype=float)  # (S, N)
         self.n_calls += X.shape[0]
         chunks = [c.T for c in np.array_split(X, self.workers) if c.shape[0] > 0]
-        parts = self.pool.map(func, chunks)
+        parts = self.pool.map(_eval_chunk, chunks)
         return [float(v) for part in parts for v in np.atleast_1d(part)]
 
     def close(self) -> None:
@@ -455,7 +473,7 @@ def _de(
             res = differential_evolution(obj, vectorized=True, workers=1, **common)
             n_eval = obj.n_calls
         else:
-            mapper = _ChunkedPoolMap(n_workers)
+            mapper = _ChunkedPoolMap(n_workers, obj)
             res = differential_evolution(obj, workers=mapper, **common)
             n_eval = mapper.n_calls
     finally:
@@ -498,14 +516,15 @@ def _crit_to_index(c: float, crit: str, p: int, k: int) -> float:
     return math.exp(-c / (2.0 * p)) / math.sqrt(k)  # O1
 
 
-_GEMM_BLOCK = 600_000  # rows·cols·inner per block: below OpenBLAS's multithreading threshold (≈ 1e6 measured)
+_GEMM_BLOCK = 250_000  # m·n·k per block: OpenBLAS runs gemm single-threaded up to 65536·4 = 262144
 
 
 def _gemm(a: FloatArray, b: FloatArray) -> FloatArray:
     """a (m, q) @ b (q, n), split along the longer of m and n into blocks that stay single-threaded in OpenBLAS.
 
-    For the mid-size products here, waking OpenBLAS's threads costs far more (2–10 ms measured on the 2-core
-    machine) than the single-threaded product itself (0.05–1 ms).
+    For the mid-size products here, a multithreaded gemm costs far more than the single-threaded product
+    (measured on the 2-core machine: (200×26)·(26×120) 2–10 ms instead of 0.1 ms inside the exchange loop;
+    (160×160)·(160×900) 5–16 ms instead of 1–2 ms), worst when the other core is busy.
     """
     m, q = a.shape
     n = b.shape[1]

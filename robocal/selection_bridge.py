@@ -37,10 +37,8 @@ def configuration_jacobian(data: Dataset, robot: RobotModel, cfg: ProblemConfig,
         if kinematics == "strong":
             for v in rep.weak:
                 free[pb.names.index(v.name)] = False
-    Js = pb.sample_jacobian(x)[:, :, free]
-    N, r, p = Js.shape
-    _, scale = scale_columns(Js.reshape(N * r, p))
-    return Js * scale, [pb.names[i] for i in np.flatnonzero(free)]
+    Js, _ = scale_columns(pb.sample_jacobian(x)[:, :, free])  # unit-norm columns over all configurations
+    return Js, [pb.names[i] for i in np.flatnonzero(free)]
 
 
 def select_configurations(train: Dataset, robot: RobotModel, cfg: ProblemConfig, kinematics: str, k: int,
