@@ -213,13 +213,21 @@ def _robust_sigmas(prob: CalibrationProblem, x: FloatArray, config: ProblemConfi
 
 def cv_rmse(data: Dataset, robot: RobotModel, config: ProblemConfig, kinematics: str, folds: list[tuple[IntArray, IntArray]],
             loss: str = "linear", f_scale: float = 3.0) -> FloatArray:
-    """Held-out cable RMSE (mm) per fold for one model choice (LM)."""
+    """Held-out cable RMSE (mm, gross outliers trimmed) per fold for one model choice (LM)."""
     out = []
     for tr, va in folds:
         f = fit(data.subset(tr), robot, config, kinematics, "lm", loss=loss, f_scale=f_scale, report=False)
         rc, _ = f.problem.predict(f.result.x, data.subset(va))
-        out.append(float(np.sqrt(np.mean(rc**2))))
+        out.append(_trimmed_rms(rc))
     return np.asarray(out)
+
+
+def _trimmed_rms(r: FloatArray, k: float = 5.0) -> float:
+    """RMS of the residuals within k robust σ: model choice is judged on clean samples, since a few gross
+    glitches (flagged separately) would otherwise decide every comparison."""
+    s = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    keep = np.abs(r - np.median(r)) <= k * max(s, 1e-9)
+    return float(np.sqrt(np.mean(r[keep] ** 2)))
 
 
 def _better(cand: FloatArray, ref: FloatArray, margin: float = 0.02) -> bool:
@@ -237,7 +245,8 @@ class ModelChoice:
 
 def choose_model(train: Dataset, robot: RobotModel, opts: CalibrationOptions) -> ModelChoice:
     """Anchor grouping, drift order and kinematic subset by K-fold CV on the training data."""
-    evidence: dict[str, Any] = {"folds": opts.cv_folds, "criterion": "held-out cable RMSE (mm), K-fold CV on training"}
+    evidence: dict[str, Any] = {"folds": opts.cv_folds, "criterion": "held-out cable RMSE (mm) of the samples within "
+                                "5 robust σ, K-fold CV on the training data"}
     cfg = opts.config
     n_planes = len(train.planes)
     need_cv = opts.anchor == "auto" and n_planes > 1 or opts.drift == "auto" or opts.kinematics == "auto"
@@ -276,7 +285,8 @@ def choose_model(train: Dataset, robot: RobotModel, opts: CalibrationOptions) ->
     # drift
     order = parse_drift(opts.drift)
     if order is None:
-        scores_d = {K: score(cfg.anchor, K, "nominal") for K in (0, 1, 2, 3)}
+        # judged with the kinematic model that may be fitted: robot errors would hide a drift otherwise
+        scores_d = {K: score(cfg.anchor, K, kin_for_anchor) for K in (0, 1, 2, 3)}
         best = 0
         for K in (1, 2, 3):
             if _better(scores_d[K], scores_d[best]):

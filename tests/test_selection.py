@@ -316,4 +316,3 @@ def test_blocked_gemm_matches_matmul() -> None:
     for m, q, n in [(3, 4, 5), (160, 160, 900), (900, 30, 30), (200, 30, 120)]:
         a, b = rng.normal(size=(m, q)), rng.normal(size=(q, n))
         np.testing.assert_allclose(sel._gemm(a, b), a @ b, rtol=1e-12, atol=1e-12)
-
