@@ -109,7 +109,7 @@ class BenchmarkOptions:
     per_plane: int = 200
     select_k: int = 100
     jobs: int = 2
-    drift: str = "none"
+    drift: str = "auto"
     kinematics: str = "auto"
     anchor: str = "auto"
     robot: str = "HSR-JR680"

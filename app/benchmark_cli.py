@@ -29,7 +29,7 @@ def add_subparsers(subparsers: Any) -> None:
     b.add_argument("--train-fraction", type=float, default=0.8,
                    help="training share per plane (default 0.8; our reading of the paper's '2:8')")
     b.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    b.add_argument("--drift", default="none", help="none, auto or poly:K (default none)")
+    b.add_argument("--drift", default="auto", help="none, auto (by cross-validation) or poly:K (default auto, as calibrate)")
     b.add_argument("--kinematics", default="auto", choices=["auto", "nominal", "strong", "identifiable"],
                    help="kinematic model: auto = chosen by CV on each training split (default)")
     b.add_argument("--anchor", default="auto", choices=["shared", "per-plane", "auto"])

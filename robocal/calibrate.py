@@ -54,6 +54,7 @@ class CalibrationOptions:
     f_scale: float = 3.0
     cv_folds: int = 5
     glitch_sigma: float = 5.0  # flag samples whose cable residual exceeds this many robust σ
+    cv_max_per_plane: int | None = 250  # model choice on at most this many training samples per plane
     config: ProblemConfig = field(default_factory=ProblemConfig)
     solver_options: dict[str, Any] = field(default_factory=dict)
 
@@ -248,6 +249,13 @@ def choose_model(train: Dataset, robot: RobotModel, opts: CalibrationOptions) ->
     evidence: dict[str, Any] = {"folds": opts.cv_folds, "criterion": "held-out cable RMSE (mm) of the samples within "
                                 "5 robust σ, K-fold CV on the training data"}
     cfg = opts.config
+    if opts.cv_max_per_plane is not None and any(np.sum(train.plane == p) > opts.cv_max_per_plane for p in train.planes):
+        # the choice is about model structure: a seeded subsample per plane decides it as well, in bounded time
+        rng = np.random.default_rng(opts.seed + 104729)
+        keep = np.concatenate([np.sort(rng.permutation(np.flatnonzero(train.plane == p))[: opts.cv_max_per_plane])
+                               for p in train.planes])
+        train = train.subset(keep)
+        evidence["subsample_per_plane"] = opts.cv_max_per_plane
     n_planes = len(train.planes)
     need_cv = opts.anchor == "auto" and n_planes > 1 or opts.drift == "auto" or opts.kinematics == "auto"
     k = min(opts.cv_folds, max(2, min(int(np.sum(train.plane == p)) for p in train.planes) // 4))
@@ -286,11 +294,14 @@ def choose_model(train: Dataset, robot: RobotModel, opts: CalibrationOptions) ->
     order = parse_drift(opts.drift)
     if order is None:
         # judged with the kinematic model that may be fitted: robot errors would hide a drift otherwise
-        scores_d = {K: score(cfg.anchor, K, kin_for_anchor) for K in (0, 1, 2, 3)}
+        # forward selection: a higher order is tried only while the previous one helped
+        scores_d = {0: score(cfg.anchor, 0, kin_for_anchor)}
         best = 0
         for K in (1, 2, 3):
-            if _better(scores_d[K], scores_d[best]):
-                best = K
+            scores_d[K] = score(cfg.anchor, K, kin_for_anchor)
+            if not _better(scores_d[K], scores_d[best]):
+                break
+            best = K
         cfg = replace(cfg, drift_order=best)
         evidence["drift"] = {"choice": best, "cv_rmse_mm": {str(K): v.tolist() for K, v in scores_d.items()}}
     else:

@@ -48,7 +48,15 @@ def select_configurations(train: Dataset, robot: RobotModel, cfg: ProblemConfig,
     from .calibrate import fit
 
     f = fit(train, robot, cfg, "nominal")  # set-up solution: where the Jacobian is evaluated
-    J, names = configuration_jacobian(train, robot, cfg, kinematics, f.setup_result.x)
+    # gross glitches are no candidates: the most informative poses are the extreme ones, and a glitch there
+    # would weigh most (they stay flagged in data_issues either way)
+    rc, _ = f.setup_problem.predict(f.setup_result.x)
+    sigma = 1.4826 * float(np.median(np.abs(rc - np.median(rc))))
+    clean = np.abs(rc - np.median(rc)) <= 5.0 * max(sigma, 1e-9)
+    pool = np.flatnonzero(clean)
+    J_all, names = configuration_jacobian(train, robot, cfg, kinematics, f.setup_result.x)
+    J = J_all[pool]
+    train_all, train = train, train.subset(pool)
     groups = train.plane.astype(str)
     kpg = {pl: min(k, int(np.sum(groups == pl))) for pl in train.planes} if per_plane else None
     kk = sum(kpg.values()) if kpg else k
@@ -61,7 +69,8 @@ def select_configurations(train: Dataset, robot: RobotModel, cfg: ProblemConfig,
     N, r, p = J.shape
     idx = np.asarray(sel.indices, dtype=np.int64)
     return {
-        "indices": idx,
+        "indices": pool[idx],
+        "excluded_as_glitches": [int(v) for v in train_all.row[~clean]],
         "observability": {
             "index": sel.index,
             "value": float(sel.value),
