@@ -237,6 +237,16 @@ def _better(cand: FloatArray, ref: FloatArray, margin: float = 0.02) -> bool:
     return bool(cand.mean() < ref.mean() * (1 - margin) and np.sum(cand < ref) * 2 > cand.size)
 
 
+def _significant(gain: FloatArray) -> bool:
+    """Paired fold gains: the lower end of the 95 % band (t-based, small K) is above zero."""
+    if gain.size < 2:
+        return False
+    from scipy import stats
+
+    half = float(stats.t.ppf(0.975, gain.size - 1)) * float(gain.std(ddof=1)) / np.sqrt(gain.size)
+    return bool(gain.mean() - half > 0)
+
+
 @dataclass(frozen=True)
 class ModelChoice:
     config: ProblemConfig
@@ -310,14 +320,18 @@ def choose_model(train: Dataset, robot: RobotModel, opts: CalibrationOptions) ->
     # kinematics
     if opts.kinematics == "auto":
         scores_k = {m: score(cfg.anchor, cfg.drift_order, m) for m in KINEMATIC_MODES}
+        # a kinematic correction must win clearly: on average, in most folds, and with the paired 95 % band of
+        # its gain above zero — a calibration must not come out worse than nominal on held-out data
         kin = "nominal"
         for m in ("strong", "identifiable"):
-            if _better(scores_k[m], scores_k[kin]):
+            if _better(scores_k[m], scores_k[kin]) and _significant(scores_k[kin] - scores_k[m]):
                 kin = m
         evidence["kinematics"] = {"choice": kin, "cv_rmse_mm": {m: v.tolist() for m, v in scores_k.items()}}
         ref, best_s = scores_k["nominal"], scores_k[kin]
         diffs = ref - best_s
-        half = 1.96 * float(diffs.std(ddof=1)) / np.sqrt(diffs.size)
+        from scipy import stats
+
+        half = float(stats.t.ppf(0.975, diffs.size - 1)) * float(diffs.std(ddof=1)) / np.sqrt(diffs.size)
         evidence["expected_change_mm"] = {
             "mean": float(diffs.mean()),
             "band95": [float(diffs.mean()) - half, float(diffs.mean()) + half],
