@@ -1,0 +1,82 @@
+"""``python -m app.launch`` (``make run``): make sure a demo session exists, then run the wizard on 127.0.0.1.
+
+Data root: ``$ROBOCAL_DATA`` if set, else ``$XDG_DATA_HOME/robocal`` or ``~/.local/share/robocal``
+(``sessions.store.data_root``). Extra arguments are passed to ``streamlit run`` (e.g. ``--server.port 8600``).
+No hardware is needed: the capture step offers the simulated rig, and the demo session holds simulated samples.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+MAIN = Path(__file__).resolve().parent / "main.py"
+DEMO_ID = "demo-simulated-rig"
+# One BLAS thread per solve: the server also runs the UI threads (and, locally, the browser). Measured on the
+# 2-core box with HSR-P + AMPC: 0.9 s single-threaded vs 1.8 s with OpenBLAS's default 2 threads, and 1.8 s vs
+# 3.1 s with one busy core; multi-threaded OpenBLAS spinning against the UI made solves in the app 7-10x slower.
+BLAS_THREADS = "1"
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+# The security-relevant settings of .streamlit/config.toml, also passed as flags so that they hold whatever the
+# working directory (an installed package has no .streamlit/ next to it). ``extra`` arguments come later and win.
+HARDENED = {
+    "server.address": "127.0.0.1",
+    "server.headless": "true",
+    "server.maxUploadSize": "50",
+    "server.enableXsrfProtection": "true",
+    "server.fileWatcherType": "none",
+    "server.runOnSave": "false",
+    "browser.gatherUsageStats": "false",
+    "client.showErrorDetails": "type",
+}
+
+
+def streamlit_argv(extra: list[str]) -> list[str]:
+    """The ``streamlit run`` command line: the hardened settings, then ``extra`` (e.g. ``--server.port 8600``)."""
+    argv = [sys.executable, "-m", "streamlit", "run", str(MAIN)]
+    given = {a.split("=")[0][2:] for a in extra if a.startswith("--")}
+    for key, value in HARDENED.items():
+        if key not in given:
+            argv += [f"--{key}", value]
+    return argv + extra
+
+
+def demo_ready(root: Path, demo_id: str) -> bool:
+    """True when the demo session exists and is complete (cheap check: no numerics imported)."""
+    import json
+
+    try:
+        m = json.loads((root / "sessions" / demo_id / "manifest.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(m, dict) and m.get("status") not in (None, "new", "capturing")
+
+
+def main(argv: list[str] | None = None) -> int:
+    extra = list(sys.argv[1:] if argv is None else argv)
+    from sessions.store import data_root
+
+    root = data_root()
+    try:
+        if not demo_ready(root, DEMO_ID):
+            from .services import ensure_demo_session
+
+            ensure_demo_session()
+        print(f"robocal: data in {root}; demo session {DEMO_ID!r} ready", file=sys.stderr, flush=True)
+    except (OSError, ValueError) as exc:  # the wizard still works without the demo
+        print(f"robocal: demo session not created ({exc})", file=sys.stderr, flush=True)
+    if (REPO / ".streamlit" / "config.toml").exists():
+        os.chdir(REPO)  # a source checkout: .streamlit/config.toml is read from the working directory
+    for var in BLAS_THREAD_VARS:  # see BLAS_THREADS; an explicit setting wins
+        os.environ.setdefault(var, BLAS_THREADS)
+    cmd = streamlit_argv(extra)
+    os.execv(cmd[0], cmd)
+    return 0  # pragma: no cover - execv does not return
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,693 @@
+"""What the wizard pages do, callable without streamlit: sessions, data, selection, calibration set-up, exports.
+
+State of record is the session folder (``sessions.store``). Uploaded files are kept verbatim in
+``<session>/upload/<name>`` and parsed as data only (``robocal.io``); captured samples live in ``samples.csv``.
+Parsed data sets are cached in-process by file identity (path, size, mtime), so a page rerun never re-reads a
+large XLSX.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+import sessions as store
+from robocal.calibrate import CalibrationOptions, fit, split_indices
+from robocal.data import DataIssue, Dataset
+from robocal.io import DataFormatError, load_dataset_bytes
+from robocal.kinematics import PRESETS, RobotModel, fk_jacobian
+from robocal.observability import all_indices
+from robocal.problem import ProblemConfig, fit_plane_svd
+from robocal.selection import index_curve, select_de, select_exchange
+from robocal.selection_bridge import configuration_jacobian
+from robocal.solvers import PAPER_IDS, available
+from sessions.store import jsonable
+
+from . import model_cache
+from .launch import DEMO_ID
+from .state import DEFAULT_METHOD, MIN_SAMPLES, PlaneSpec, Progress, WizardState, planes_problems
+
+UPLOAD_DIR = "upload"
+DATA_EXT = (".csv", ".tsv", ".txt", ".xlsx", ".xlsm")
+MAX_UPLOAD_BYTES = 50_000_000
+MAX_ROBOT_JSON_BYTES = 1_000_000
+SAMPLE_TABLE_COLUMNS = ("key", "sheet", "row", "plane", "q1", "q2", "q3", "q4", "q5", "q6", "L", "D")
+METHOD_LABELS = {v: k for k, v in PAPER_IDS.items() if k != "M9"}
+
+
+class ReadOnlyError(ValueError):
+    """The session is archived (read-only)."""
+
+
+# ------------------------------------------------------------------------------------------------ sessions
+def create_wizard_session(state: WizardState, root: str | Path | None = None) -> tuple[store.Session, WizardState]:
+    """Create a session folder from the wizard's session step; returns it and its state."""
+    if not state.operator.strip():
+        raise ValueError("operator: enter the name of the person calibrating")
+    robot = state.robot_model()
+    session = store.create_session(
+        root, operator=state.operator.strip(), robot=robot, planes=[p.to_dict() for p in state.planes]
+    )
+    m = store.update_manifest(session, wizard=state.wizard_dict())
+    return session, WizardState.from_manifest(m)
+
+
+def load_state(session: store.Session) -> WizardState:
+    return WizardState.from_manifest(store.read_manifest(session))
+
+
+def save_fields(session: store.Session, **changes: Any) -> WizardState:
+    """Change some wizard fields: read-modify-write of the manifest under the session lock (so two tabs that
+    change different fields never lose each other's change). Archived sessions raise :class:`ReadOnlyError`."""
+    known = set(WizardState.__dataclass_fields__) - {"session_id", "status"}
+    bad = sorted(set(changes) - known)
+    if bad:
+        raise ValueError(f"unknown wizard field(s): {', '.join(bad)}")
+    if "planes" in changes:
+        changes["planes"] = tuple(changes["planes"])
+    for k in ("excluded", "compare"):
+        if k in changes:
+            changes[k] = tuple(changes[k])
+
+    def fn(m: dict[str, Any]) -> None:
+        if m.get("status") == "archived":
+            raise ReadOnlyError(f"session {session.id!r} is archived; it is read-only (open it to view only)")
+        st = replace(WizardState.from_manifest(m), **changes)
+        m.update(st.manifest_fields())
+
+    return WizardState.from_manifest(store.update_manifest(session, fn=fn))
+
+
+def session_choices(root: str | Path | None = None) -> list[dict[str, Any]]:
+    """Sessions for the resume list (newest first)."""
+    return sorted(store.list_sessions(root), key=lambda e: str(e.get("created") or e["id"]), reverse=True)
+
+
+# --------------------------------------------------------------------------------------------------- robot
+def robot_from_json_bytes(data: bytes, filename: str) -> dict[str, Any]:
+    """Parse and validate an uploaded robot JSON; returns the robot dict (RobotModel.to_dict)."""
+    name = Path(filename).name or "robot.json"
+    if len(data) > MAX_ROBOT_JSON_BYTES:
+        raise ValueError(f"{name}: larger than {MAX_ROBOT_JSON_BYTES // 1000} kB; a robot JSON is a few hundred bytes")
+    try:
+        obj = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{name}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{name}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    return RobotModel.from_dict(obj, where=name).to_dict()
+
+
+def preset_robot(name: str) -> dict[str, Any]:
+    if name not in PRESETS:
+        raise ValueError(f"unknown robot preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return PRESETS[name].to_dict()
+
+
+# ---------------------------------------------------------------------------------------------------- data
+@dataclass(frozen=True)
+class LoadedData:
+    """A session's samples as parsed: ``ds`` holds every valid row (flagged outliers included unless
+    excluded on import); ``keys`` (N,) identify rows for the operator's exclude toggles."""
+
+    ds: Dataset
+    keys: np.ndarray
+    origin: str  # "upload:<name>" | "samples.csv"
+
+    @property
+    def rejected(self) -> list[DataIssue]:
+        """Issues of rows that are not in ``ds`` (invalid on import)."""
+        return [i for i in self.ds.issues if i.excluded]
+
+
+_CACHE: OrderedDict[tuple[Any, ...], LoadedData] = OrderedDict()
+_CACHE_LOCK = threading.Lock()
+_CACHE_SIZE = 8
+
+
+def sample_keys(ds: Dataset) -> np.ndarray:
+    """Stable key per row: ``<sheet>!<row>`` for spreadsheet rows, else ``<row>`` (1-based data row)."""
+    rows = ds.row.astype(str)
+    sheets = ds.sheet.astype(str)
+    return np.where(sheets == "", rows, np.char.add(np.char.add(sheets, "!"), rows)).astype(str)
+
+
+def _cached(key: tuple[Any, ...], make: Callable[[], LoadedData | None]) -> LoadedData | None:
+    with _CACHE_LOCK:
+        hit = _CACHE.get(key)
+        if hit is not None:
+            _CACHE.move_to_end(key)
+            return hit
+    val = make()
+    if val is None:
+        return None
+    with _CACHE_LOCK:
+        _CACHE[key] = val
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return val
+
+
+def safe_filename(filename: str) -> str:
+    """A file name safe to store: the base name with characters outside [A-Za-z0-9_.-] replaced by '_'."""
+    base = Path(str(filename).replace("\\", "/")).name
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", base).lstrip(".") or "upload"
+    if ".." in stem:
+        stem = stem.replace("..", "_")
+    return stem[:120]
+
+
+def parse_upload(data: bytes, filename: str, exclude_outliers: bool = False) -> Dataset:
+    """Parse an uploaded measurement file as data only; raises DataFormatError with the user-facing message."""
+    name = safe_filename(filename)
+    if Path(name).suffix.lower() not in DATA_EXT:
+        raise DataFormatError(
+            f"{name}: unsupported file type; expected a CSV (.csv, .tsv, .txt) or an Excel workbook (.xlsx, .xlsm)"
+        )
+    if len(data) > MAX_UPLOAD_BYTES:
+        raise DataFormatError(f"{name}: {len(data) / 1e6:.1f} MB is larger than the {MAX_UPLOAD_BYTES // 1_000_000} MB limit")
+    return load_dataset_bytes(data, name, exclude_outliers=exclude_outliers, max_bytes=MAX_UPLOAD_BYTES)
+
+
+def import_upload(session: store.Session, filename: str, data: bytes) -> tuple[WizardState, Dataset, list[str]]:
+    """Validate an upload, keep it in the session and make it the session's data. Returns the new state, the data
+    set and notices for the operator (e.g. plane labels adopted from the file). Raises DataFormatError."""
+    state = load_state(session)
+    if state.status == "archived":
+        raise ReadOnlyError(f"session {session.id!r} is archived; it is read-only")
+    ds = parse_upload(data, filename, state.exclude_outliers)
+    name = safe_filename(filename)
+    d = session.path / UPLOAD_DIR
+    d.mkdir(exist_ok=True)
+    store.atomic_write_bytes(d / name, data)
+    notices: list[str] = []
+    changes: dict[str, Any] = {"source": "upload", "upload_file": name, "excluded": (), "selection_done": False}
+    new_planes = adopt_planes(state.planes, ds.planes)
+    if new_planes is not None:
+        changes["planes"] = new_planes
+        notices.append(
+            f"The file's planes ({', '.join(ds.planes)}) replace the configured ones "
+            f"({', '.join(state.plane_labels())}); nominal tilts kept in order — check them in step 2."
+        )
+    new_state = save_fields(session, **changes)
+    if store.read_manifest(session)["status"] in ("new", "capturing"):
+        store.mark_captured(session)
+        new_state = load_state(session)
+    return new_state, ds, notices
+
+
+def adopt_planes(configured: tuple[PlaneSpec, ...], found: tuple[str, ...]) -> tuple[PlaneSpec, ...] | None:
+    """New plane list when the data's labels differ from the configured ones (tilts kept by position)."""
+    if set(found) <= set(p.label for p in configured) or not found:
+        return None
+    out = []
+    for i, lab in enumerate(found):
+        tilt = configured[i].tilt_deg if i < len(configured) else 0.0
+        out.append(PlaneSpec(lab, tilt))
+    return tuple(out) if not planes_problems(out) else None
+
+
+def load_session_data(session: store.Session, state: WizardState) -> LoadedData | None:
+    """The session's samples (upload file or samples.csv), cached by file identity; None when there are none."""
+    if state.source == "upload":
+        if not state.upload_file:
+            return None
+        p = session.path / UPLOAD_DIR / state.upload_file
+        try:
+            stt = p.stat()
+        except FileNotFoundError:
+            raise DataFormatError(f"{state.upload_file}: the uploaded file is missing from the session folder") from None
+        key = ("upload", str(p), stt.st_size, stt.st_mtime_ns, state.exclude_outliers)
+
+        def make_upload() -> LoadedData:
+            ds = load_dataset_bytes(p.read_bytes(), state.upload_file, exclude_outliers=state.exclude_outliers,
+                                    max_bytes=MAX_UPLOAD_BYTES)
+            return LoadedData(ds, sample_keys(ds), f"upload:{state.upload_file}")
+
+        return _cached(key, make_upload)
+    p = session.samples_path
+    try:
+        stt = p.stat()
+    except FileNotFoundError:
+        return None
+    key = ("samples", str(p), stt.st_size, stt.st_mtime_ns, state.exclude_outliers)
+
+    def make_samples() -> LoadedData | None:
+        raw = p.read_bytes()
+        raw = raw[: raw.rfind(b"\n") + 1]  # a line being written is not a sample yet
+        if raw.count(b"\n") <= 1:
+            return None
+        ds = load_dataset_bytes(raw, "samples.csv", exclude_outliers=state.exclude_outliers,
+                                max_bytes=MAX_UPLOAD_BYTES)
+        return LoadedData(ds, sample_keys(ds), "samples.csv")
+
+    if store.sample_count(session) == 0:
+        return None
+    return _cached(key, make_samples)
+
+
+def active_dataset(loaded: LoadedData, excluded: tuple[str, ...] | list[str]) -> Dataset:
+    """The samples used for selection and calibration: all valid rows minus the operator's exclusions."""
+    if not excluded:
+        return loaded.ds
+    keep = ~np.isin(loaded.keys, np.asarray(list(excluded), dtype=str))
+    return loaded.ds.subset(np.flatnonzero(keep))
+
+
+def progress(session: store.Session | None, state: WizardState) -> Progress:
+    """Facts for :func:`app.state.step_status` (never raises: a broken upload counts as no data)."""
+    if session is None:
+        return Progress()
+    try:
+        loaded = load_session_data(session, state)
+    except (DataFormatError, OSError, ValueError):
+        loaded = None
+    n_valid = 0
+    mismatch: tuple[str, ...] = ()
+    if loaded is not None:
+        act = active_dataset(loaded, state.excluded)
+        n_valid = len(act)
+        mismatch = tuple(p for p in act.planes if p not in state.plane_labels())
+    return Progress(n_valid=n_valid, n_runs=len(store.list_runs(session)), plane_mismatch=mismatch)
+
+
+def row_flags(ds: Dataset) -> dict[tuple[str, int], list[str]]:
+    """(sheet, row) → messages of the import issues on rows that are in ``ds`` (kept outliers, duplicates)."""
+    out: dict[tuple[str, int], list[str]] = {}
+    for i in ds.issues:
+        if i.excluded or i.row <= 0:
+            continue
+        out.setdefault((i.sheet or "", int(i.row)), []).append(f"{i.kind}: {i.message}")
+    return out
+
+
+def sample_table(loaded: LoadedData, state: WizardState) -> pd.DataFrame:
+    """One row per valid sample: exclude toggle, validation flags, key, sheet, row, plane, q1..q6, L, D."""
+    ds = loaded.ds
+    flags = row_flags(ds)
+    configured = set(state.plane_labels())
+    msgs = []
+    for sh, r, pl in zip(ds.sheet.tolist(), ds.row.tolist(), ds.plane.tolist(), strict=True):
+        m = list(flags.get((str(sh), int(r)), []))
+        if pl not in configured:
+            m.append(f"plane {pl!r} is not one of the configured planes")
+        msgs.append("; ".join(m))
+    df = pd.DataFrame({
+        "exclude": np.isin(loaded.keys, np.asarray(list(state.excluded), dtype=str)),
+        "flags": msgs,
+        "key": loaded.keys,
+        "sheet": ds.sheet,
+        "row": ds.row,
+        "plane": ds.plane,
+        **{f"q{i + 1}": ds.q_deg[:, i] for i in range(6)},
+        "L": ds.L_mm,
+        "D": ds.D_mm,
+    })
+    if not ds.sheet.astype(bool).any():
+        df = df.drop(columns=["sheet"])
+    return df
+
+
+def issue_summary(ds: Dataset) -> dict[str, int]:
+    """Import issue counts by kind (rows rejected vs kept-but-flagged)."""
+    out: dict[str, int] = {}
+    for i in ds.issues:
+        k = f"{i.kind} ({'rejected' if i.excluded else 'kept, flagged'})"
+        out[k] = out.get(k, 0) + 1
+    return out
+
+
+def flagged_keys(loaded: LoadedData) -> list[str]:
+    """Keys of rows with an import flag (outlier, glitch, duplicate) — candidates for "exclude all flagged"."""
+    flags = row_flags(loaded.ds)
+    sel = [bool(flags.get((str(s), int(r)))) for s, r in zip(loaded.ds.sheet.tolist(), loaded.ds.row.tolist(), strict=True)]
+    return [str(k) for k, f in zip(loaded.keys.tolist(), sel, strict=True) if f]
+
+
+def tcp_points(ds: Dataset, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
+    """Nominal TCP (N,3) mm and dial contact points TCP − D·z (N,3) mm."""
+    if len(ds) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    p, z, _, _ = fk_jacobian(robot, ds.q_deg)
+    return p, p - ds.D_mm[:, None] * z
+
+
+def plane_check(ds: Dataset, robot: RobotModel, planes: tuple[PlaneSpec, ...]) -> pd.DataFrame:
+    """Per configured plane: samples, fitted tilt of the contact points (nominal kinematics) vs nominal tilt."""
+    _, contact = tcp_points(ds, robot)
+    rows = []
+    for p in planes:
+        sel = ds.plane == p.label
+        n = int(sel.sum())
+        tilt = float("nan")
+        rms = float("nan")
+        if n >= 3:
+            nrm, c = fit_plane_svd(contact[sel], np.array(p.normal()))
+            tilt = float(np.degrees(np.arccos(np.clip(abs(nrm[2]), 0.0, 1.0))))
+            rms = float(np.sqrt(np.mean((contact[sel] @ nrm - c) ** 2)))
+        dev = abs(tilt - p.tilt_deg) if np.isfinite(tilt) else float("nan")
+        rows.append({"plane": p.label, "samples": n, "nominal tilt (deg)": p.tilt_deg,
+                     "fitted tilt (deg)": round(tilt, 2) if np.isfinite(tilt) else None,
+                     "flatness RMS (mm)": round(rms, 3) if np.isfinite(rms) else None,
+                     "check": "no samples" if n == 0 else ("too few samples" if n < 3 else
+                              ("tilt differs by more than 10°: label or orientation wrong?" if dev > 10 else "ok"))})
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------- calibration set-up
+def methods() -> list[str]:
+    """Registered solver names, the default (AMPC, else LM) first."""
+    names = available()
+    first = DEFAULT_METHOD if DEFAULT_METHOD in names else "lm"
+    return [first] + [m for m in names if m != first]
+
+
+def method_label(name: str) -> str:
+    pid = METHOD_LABELS.get(name)
+    return f"{name.upper()} ({pid})" if pid else name.upper()
+
+
+def resolve_method(name: str) -> str:
+    """``name`` if registered, else the default fallback (ampc → lm)."""
+    names = available()
+    return name if name in names else methods()[0]
+
+
+def build_options(state: WizardState, method: str, select: bool | None = None) -> CalibrationOptions:
+    """CalibrationOptions from the wizard state (sensor noise → ProblemConfig; MCS when enabled)."""
+    use_sel = state.select_enabled if select is None else select
+    cfg = ProblemConfig(sigma_L_mm=state.sigma_L_mm, sigma_D_mm=state.sigma_D_mm)
+    return CalibrationOptions(
+        method=method, anchor=state.anchor, drift="auto", kinematics=state.kinematics,
+        test_fraction=state.test_fraction, seed=state.seed, select_k=state.select_k if use_sel else None,
+        index=state.select_index, selector=state.selector, config=cfg,
+    )
+
+
+def run_name(method: str, state: WizardState) -> str:
+    return f"{method}-mcs" if state.select_enabled else method
+
+
+# ------------------------------------------------------------------------------------------------ selection
+def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_points: int = 8) -> dict[str, Any]:
+    """MCS preview on the training split, exactly as calibrate() will select: the same model choice (anchors,
+    kinematic subset; by cross-validation when set to auto), the same Jacobian and optimiser. Returns the selected
+    sample positions in ``ds``, their rows/keys, the index value, and the index-vs-k curve."""
+    opts = build_options(state, "lm", select=True)
+    train_idx, _ = split_indices(ds, opts.test_fraction, opts.seed)
+    train = ds.subset(train_idx)
+    choice = model_cache.get(ds, robot, opts)  # the model calibrate() will use (deterministic, same split)
+    cfg, kin, anchor = choice.config, choice.kinematics, choice.config.anchor
+    k = int(state.select_k)
+    smallest = min(int(np.sum(train.plane == p)) for p in train.planes)
+    if k < 1:
+        raise ValueError(f"k must be at least 1, got {k}")
+    # The same steps as robocal.selection_bridge.select_configurations (which calibrate() calls), done here so the
+    # Jacobian is formed once for the selection and the curve (tests/test_app_services.py checks they agree).
+    f = fit(train, robot, cfg, "nominal")
+    J, names = configuration_jacobian(train, robot, cfg, kin, f.setup_result.x)
+    groups = train.plane.astype(str)
+    kpg = {pl: min(k, int(np.sum(groups == pl))) for pl in train.planes}
+    kk = sum(kpg.values())
+    if state.selector == "exchange":
+        res = select_exchange(J, kk, state.select_index, groups=groups, k_per_group=kpg)
+    elif state.selector == "de":
+        res = select_de(J, kk, state.select_index, seed=state.seed, groups=groups, k_per_group=kpg)
+    else:
+        raise ValueError(f"selector must be 'exchange' or 'de', got {state.selector!r}")
+    idx_train = np.asarray(res.indices, dtype=np.int64)
+    pos = train_idx[idx_train]
+    N, r, p = J.shape
+    n_pl = len(train.planes)
+    kmin = max(1, int(np.ceil(p / (r * n_pl))))
+    kmax = max(kmin + 1, min(smallest, max(3 * k, kmin + 1)))
+    ks_per = sorted({int(round(v)) for v in np.geomspace(kmin, kmax, curve_points)} | {min(k, smallest)})
+    ks_per = [kp for kp in ks_per if kp * r * n_pl >= p]
+    ks_arr, vals = index_curve(J, [kp * n_pl for kp in ks_per], state.select_index, "exchange", groups=groups)
+    observability = {
+        "index": res.index, "value": float(res.value), "method": res.method, "time_s": float(res.time_s),
+        "history": [float(v) for v in res.history], "parameters": names,
+        "all_candidates": all_indices(J.reshape(N * r, p), N),
+        "selected": all_indices(J[idx_train].reshape(idx_train.size * r, p), int(idx_train.size)),
+    }
+    keys = sample_keys(ds)
+    return {
+        "indices": [int(v) for v in ds.row[pos] - 1] if not ds.sheet.astype(bool).any() else [int(v) for v in pos],
+        "positions": [int(v) for v in pos],
+        "keys": [str(v) for v in keys[pos]],
+        "rows": [int(v) for v in ds.row[pos]],
+        "planes": [str(v) for v in ds.plane[pos]],
+        "k_per_plane": k,
+        "index": state.select_index,
+        "selector": state.selector,
+        "value": float(res.value),
+        "observability": observability,
+        "parameters": names,
+        "k": [int(v) // n_pl for v in ks_arr],
+        "values": [float(v) for v in vals],
+        "n_train": len(train),
+        "settings": {"anchor": anchor, "kinematics": kin, "seed": state.seed, "test_fraction": state.test_fraction},
+    }
+
+
+def save_selection(session: store.Session, sel: Mapping[str, Any]) -> WizardState:
+    store.save_selection(session, sel)
+    return save_fields(session, selection_done=True)
+
+
+def selection_positions(sel: Mapping[str, Any] | None, loaded: LoadedData, ds: Dataset) -> np.ndarray:
+    """Positions in ``ds`` of a stored selection's keys (those still present)."""
+    if not sel or "keys" not in sel:
+        return np.zeros(0, dtype=np.int64)
+    keys = sample_keys(ds)
+    return np.flatnonzero(np.isin(keys, np.asarray(sel["keys"], dtype=str)))
+
+
+def poses_csv(ds: Dataset, positions: np.ndarray) -> bytes:
+    """Poses to measure: q1..q6, plane, pose_id (the drivers' POSES.csv format, read by ``robocal capture``)."""
+    buf = io.StringIO()
+    buf.write("q1,q2,q3,q4,q5,q6,plane,pose_id\n")
+    keys = sample_keys(ds)
+    for i in np.asarray(positions, dtype=np.int64).tolist():
+        q = ",".join(repr(float(v)) for v in ds.q_deg[i])
+        pid = re.sub(r"[^A-Za-z0-9_.-]", "_", f"{ds.plane[i]}-{keys[i]}")
+        buf.write(f"{q},{ds.plane[i]},{pid}\n")
+    return buf.getvalue().encode("utf-8")
+
+
+def plan_from_candidates(data: bytes, filename: str, robot: RobotModel, k: int, index: str, selector: str,
+                         seed: int) -> dict[str, Any]:
+    """Pose planning before measuring (``robocal select``): which candidate rows to measure."""
+    import tempfile
+
+    from robocal.planning import plan_selection
+
+    name = safe_filename(filename)
+    if Path(name).suffix.lower() not in (".csv", ".txt", ".tsv"):
+        raise ValueError(f"{name}: expected a CSV of candidate poses (q1..q6[, plane])")
+    if len(data) > 20_000_000:
+        raise ValueError(f"{name}: larger than 20 MB")
+    with tempfile.TemporaryDirectory(prefix="robocal-plan-") as d:
+        p = Path(d) / name
+        p.write_bytes(data)
+        try:
+            return plan_selection(p, robot, k=k, index=index, method=selector, seed=seed)
+        except ValueError as exc:
+            raise ValueError(f"{name}: {exc}") from None
+
+
+# -------------------------------------------------------------------------------------------------- results
+def list_results(session: store.Session) -> list[str]:
+    return store.list_runs(session)
+
+
+def load_result(session: store.Session, run: str) -> dict[str, Any]:
+    return store.load_result(session, run)
+
+
+def test_rmse(result: Mapping[str, Any]) -> float | None:
+    try:
+        v = float(result["metrics"]["test"]["rmse_mm"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return v if np.isfinite(v) else None
+
+
+def metrics_table(result: Mapping[str, Any]) -> pd.DataFrame:
+    m = result.get("metrics", {})
+    rows = []
+    for key, label in (("before", "before (nominal kinematics)"), ("train", "after, training samples"),
+                       ("test", "after, held-out test samples")):
+        v = m.get(key) or {}
+        rows.append({"cable-length residual": label, "RMSE (mm)": v.get("rmse_mm"), "mean |e| (mm)": v.get("mean_mm"),
+                     "MAX (mm)": v.get("max_mm")})
+    return pd.DataFrame(rows)
+
+
+def dh_frame(result: Mapping[str, Any]) -> pd.DataFrame:
+    """result["dh_table"] as a table: per joint, calibrated value, delta and standard deviation per parameter."""
+    return pd.DataFrame(result.get("dh_table") or [])
+
+
+def runs_table(session: store.Session, threshold_mm: float) -> pd.DataFrame:
+    """One row per run: method, test RMSE, pass/fail, iterations, time."""
+    from .state import verdict
+
+    rows = []
+    for run in store.list_runs(session):
+        try:
+            r = store.load_result(session, run)
+        except (OSError, ValueError):
+            continue
+        t = test_rmse(r)
+        ok, _ = verdict(t, threshold_mm)
+        rows.append({"run": run, "method": r.get("method"), "before RMSE (mm)": _get(r, "metrics", "before", "rmse_mm"),
+                     "test RMSE (mm)": t, "acceptance": "—" if ok is None else ("PASS" if ok else "FAIL"),
+                     "kinematics": _get(r, "model_selection", "kinematics"), "iterations": r.get("iterations"),
+                     "status": r.get("message"), "time (s)": r.get("time_s")})
+    return pd.DataFrame(rows)
+
+
+def _get(d: Mapping[str, Any], *keys: str) -> Any:
+    cur: Any = d
+    for k in keys:
+        if not isinstance(cur, Mapping) or k not in cur:
+            return None
+        cur = cur[k]
+    return cur
+
+
+def result_json_bytes(result: Mapping[str, Any]) -> bytes:
+    return (json.dumps(jsonable(result), indent=2, allow_nan=False) + "\n").encode("utf-8")
+
+
+def calibrated_robot(result: Mapping[str, Any], nominal: RobotModel, run: str) -> RobotModel:
+    return RobotModel.from_dict(
+        {"name": f"{nominal.name} calibrated ({run})", "dh": result["dh"], "home_deg": nominal.home_deg.tolist()},
+        where="RESULT.json",
+    )
+
+
+def robot_json_bytes(result: Mapping[str, Any], nominal: RobotModel, run: str) -> bytes:
+    return (json.dumps(calibrated_robot(result, nominal, run).to_dict(), indent=2) + "\n").encode("utf-8")
+
+
+def predictions_csv_bytes(result: Mapping[str, Any], ds: Dataset) -> bytes:
+    """Per sample: measured and predicted L and D with the calibrated model, residuals, and train/test role."""
+    from robocal.predict import predict_rows
+
+    df = predict_rows(dict(result), ds)
+    role = np.full(len(ds), "unused", dtype=object)
+    keyset = {("" if "sheet" not in r else r["sheet"], int(r["row"])): "train" for r in result.get("train_rows", [])}
+    keyset.update({("" if "sheet" not in r else r["sheet"], int(r["row"])): "test" for r in result.get("test_rows", [])})
+    for i, (sh, rw) in enumerate(zip(ds.sheet.tolist(), ds.row.tolist(), strict=True)):
+        role[i] = keyset.get((str(sh), int(rw)), "unused")
+    df["role"] = role
+    return df.to_csv(index=False).encode("utf-8")
+
+
+def min_samples_message(n: int) -> str:
+    return f"{n} valid samples; at least {MIN_SAMPLES} are needed to calibrate (20 % are held out for the test)"
+
+
+# -------------------------------------------------------------------------------------------------- archive
+_SUMMARY_CACHE: dict[tuple[str, int], dict[str, Any]] = {}
+
+
+def _run_summary(session: store.Session, run: str) -> dict[str, Any] | None:
+    p = session.results_dir / f"{run}.json"
+    try:
+        key = (str(p), p.stat().st_mtime_ns)
+    except OSError:
+        return None
+    hit = _SUMMARY_CACHE.get(key)
+    if hit is None:
+        try:
+            r = store.load_result(session, run)
+        except (OSError, ValueError):
+            return None
+        hit = {"run": run, "method": r.get("method"), "test_rmse_mm": test_rmse(r),
+               "before_rmse_mm": _get(r, "metrics", "before", "rmse_mm")}
+        _SUMMARY_CACHE[key] = hit
+    return hit
+
+
+def archive_rows(root: str | Path | None = None) -> list[dict[str, Any]]:
+    """One row per session: id, status, created, operator, robot, data, runs, best test RMSE, acceptance."""
+    from .state import verdict
+
+    rows = []
+    for e in session_choices(root):
+        row: dict[str, Any] = {"id": e["id"], "status": e.get("status"), "created": e.get("created"),
+                               "operator": e.get("operator"), "robot": e.get("robot"), "data": None, "runs": "",
+                               "best test RMSE (mm)": None, "acceptance": "—", "error": e.get("error")}
+        if e.get("error"):
+            rows.append(row)
+            continue
+        session = store.Session(e["id"], Path(e["path"]))
+        try:
+            state = load_state(session)
+        except (OSError, ValueError) as exc:
+            row["error"] = str(exc)
+            rows.append(row)
+            continue
+        row["data"] = f"upload {state.upload_file}" if state.source == "upload" and state.upload_file else \
+            f"{e.get('n_samples') or 0} captured samples"
+        sums = [s for s in (_run_summary(session, r) for r in e.get("runs", [])) if s is not None]
+        row["runs"] = ", ".join(str(s["run"]) for s in sums)
+        vals = [s["test_rmse_mm"] for s in sums if s["test_rmse_mm"] is not None]
+        if vals:
+            best = min(vals)
+            ok, _ = verdict(best, state.threshold_mm)
+            row["best test RMSE (mm)"] = round(best, 4)
+            row["acceptance"] = "PASS" if ok else "FAIL"
+        rows.append(row)
+    return rows
+
+
+# ----------------------------------------------------------------------------------------------------- demo
+
+
+def ensure_demo_session(root: str | Path | None = None, n_per_plane: int = 40) -> store.Session:
+    """A session with samples captured on the simulated rig (seed 0), planes confirmed: the wizard can go
+    straight to selection and calibration. Idempotent: a demo interrupted while being written is completed
+    (pose ids), a complete one is left as it is."""
+    from robocal.sim import make_rig
+
+    rig = make_rig(0)
+    try:
+        session = store.open_session(DEMO_ID, root)
+    except FileNotFoundError:
+        planes = tuple(PlaneSpec(p.label, p.tilt_deg) for p in rig.planes)
+        state = WizardState(operator="demo", robot=rig.nominal.to_dict(), source="sim", planes_confirmed=True,
+                            planes=planes)
+        try:
+            session = store.create_session(root, session_id=DEMO_ID, operator=state.operator, robot=rig.nominal,
+                                           planes=[p.to_dict() for p in planes], notes="simulated demo data (seed 0)")
+        except FileExistsError:  # created concurrently
+            session = store.open_session(DEMO_ID, root)
+        else:
+            store.update_manifest(session, wizard=state.wizard_dict())
+    status = store.read_manifest(session)["status"]
+    if status not in ("new", "capturing"):
+        return session
+    done = store.done_pose_ids(session)
+    ds, _ = rig.dataset(n_per_plane, seed=1)
+    t0 = 1_700_000_000.0
+    for i in range(len(ds)):
+        pid = f"demo-{i + 1:04d}"
+        if pid not in done:
+            store.append_sample(session, ds.q_deg[i], float(ds.L_mm[i]), float(ds.D_mm[i]), str(ds.plane[i]),
+                                timestamp=t0 + i, source="simulated rig (seed 0)", pose_id=pid)
+    store.mark_captured(session)
+    return session

@@ -1,0 +1,276 @@
+"""The typed wizard state and the rules that lock and unlock the steps (no streamlit here).
+
+The state of record is the session folder (``sessions.store``): ``manifest.json`` holds the operator, robot and
+planes in its own fields and everything else the wizard needs under the key ``"wizard"``. A page run rebuilds
+:class:`WizardState` from the manifest, so a reload, a second tab or a resumed session see the same state;
+``st.session_state`` only remembers which session the browser tab has open.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from robocal.kinematics import PRESETS, RobotModel
+
+STEPS: tuple[str, ...] = ("session", "planes", "capture", "select", "calibrate", "results", "archive")
+STEP_TITLES: dict[str, str] = {
+    "session": "1 · Session",
+    "planes": "2 · Planes",
+    "capture": "3 · Capture",
+    "select": "4 · Select poses",
+    "calibrate": "5 · Calibrate",
+    "results": "6 · Results",
+    "archive": "7 · Archive",
+}
+SOURCES: tuple[str, ...] = ("upload", "sim", "serial")
+ANCHORS: tuple[str, ...] = ("auto", "per-plane", "shared")
+KINEMATICS: tuple[str, ...] = ("auto", "identifiable", "strong")
+SELECTORS: tuple[str, ...] = ("exchange", "de")
+INDICES: tuple[str, ...] = ("O1", "O2", "O3", "O4", "O5", "O6")
+MIN_SAMPLES = 12  # calibrate() needs >= 10 training samples after the 20 % test split
+MAX_PLANES = 8
+DEFAULT_METHOD = "ampc"
+
+
+@dataclass(frozen=True)
+class PlaneSpec:
+    """One reference plane: label and nominal tilt to the ground (deg; 0 = parallel, 90 = perpendicular)."""
+
+    label: str
+    tilt_deg: float = 0.0
+
+    def normal(self) -> tuple[float, float, float]:
+        """Nominal unit normal (base frame) of a plane tilted towards the robot (−x), as in robocal.sim."""
+        t = math.radians(self.tilt_deg)
+        return (-math.sin(t), 0.0, math.cos(t))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"label": self.label, "tilt_deg": float(self.tilt_deg), "normal": list(self.normal())}
+
+    @staticmethod
+    def from_dict(d: Any) -> PlaneSpec:
+        if not isinstance(d, dict):
+            raise ValueError("plane: expected an object with 'label'")
+        tilt = d.get("tilt_deg", 0.0)
+        return PlaneSpec(str(d.get("label", "")), float(tilt) if isinstance(tilt, (int, float)) else 0.0)
+
+
+def default_planes(n: int = 3) -> list[PlaneSpec]:
+    """P1..Pn at 0°, 45°, 90° (then 0° again): the paper's and the simulated rig's layout."""
+    tilts = (0.0, 45.0, 90.0)
+    return [PlaneSpec(f"P{i + 1}", tilts[i] if i < 3 else 0.0) for i in range(n)]
+
+
+@dataclass(frozen=True)
+class WizardState:
+    """Everything the wizard asks for; ``session_id`` None means no session is open."""
+
+    session_id: str | None = None
+    operator: str = ""
+    robot: dict[str, Any] | None = None  # robot JSON (RobotModel.to_dict)
+    robot_source: str = "preset:HSR-JR680"
+    status: str = "new"
+    # 2 planes
+    planes: tuple[PlaneSpec, ...] = field(default_factory=lambda: tuple(default_planes()))
+    planes_confirmed: bool = False
+    sigma_L_mm: float = 0.1
+    sigma_D_mm: float = 0.02
+    threshold_mm: float = 0.3
+    anchor: str = "auto"  # decided by cross-validation unless the operator knows
+    # 3 capture
+    source: str = "upload"
+    upload_file: str = ""  # file name inside <session>/upload/
+    exclude_outliers: bool = False
+    excluded: tuple[str, ...] = ()  # sample keys (see services.sample_keys) excluded by the operator
+    sim_seed: int = 0
+    sim_faults: float = 0.0
+    n_poses: int = 60
+    rig_toml: str = ""
+    # 4 select
+    select_enabled: bool = False
+    select_index: str = "O6"
+    select_k: int = 20
+    selector: str = "exchange"
+    selection_done: bool = False
+    # 5 calibrate
+    method: str = DEFAULT_METHOD
+    compare: tuple[str, ...] = ()
+    kinematics: str = "auto"  # nominal / strong / identifiable subset by cross-validation
+    test_fraction: float = 0.2
+    seed: int = 0
+    last_run: str = ""
+
+    # ------------------------------------------------------------------------------------------ (de)serialise
+    def robot_model(self) -> RobotModel:
+        """The session's robot (preset HSR-JR680 when none is set)."""
+        if self.robot is None:
+            return PRESETS["HSR-JR680"]
+        return RobotModel.from_dict(self.robot, where="session robot")
+
+    def plane_labels(self) -> tuple[str, ...]:
+        return tuple(p.label for p in self.planes)
+
+    def wizard_dict(self) -> dict[str, Any]:
+        """The part stored under manifest["wizard"] (operator, robot, planes, status live in the manifest)."""
+        d = asdict(self)
+        for k in ("session_id", "operator", "robot", "planes", "status"):
+            d.pop(k)
+        d["excluded"] = list(self.excluded)
+        d["compare"] = list(self.compare)
+        return d
+
+    def manifest_fields(self) -> dict[str, Any]:
+        return {
+            "operator": self.operator,
+            "robot": self.robot,
+            "planes": [p.to_dict() for p in self.planes],
+            "wizard": self.wizard_dict(),
+        }
+
+    @staticmethod
+    def from_manifest(manifest: dict[str, Any]) -> WizardState:
+        """Rebuild the state from a manifest; unknown or ill-typed wizard keys fall back to the defaults."""
+        base = WizardState()
+        raw = manifest.get("wizard") if isinstance(manifest.get("wizard"), dict) else {}
+        assert isinstance(raw, dict)
+        kw: dict[str, Any] = {}
+        for f in fields(WizardState):
+            if f.name in ("session_id", "operator", "robot", "planes", "status") or f.name not in raw:
+                continue
+            kw[f.name] = _coerce(getattr(base, f.name), raw[f.name])
+        planes_raw = manifest.get("planes")
+        planes = base.planes
+        if isinstance(planes_raw, list) and planes_raw:
+            try:
+                planes = tuple(PlaneSpec.from_dict(p) for p in planes_raw)
+            except (ValueError, TypeError):
+                planes = base.planes
+        robot = manifest.get("robot") if isinstance(manifest.get("robot"), dict) else None
+        return replace(
+            base,
+            session_id=str(manifest.get("id")) if manifest.get("id") else None,
+            operator=str(manifest.get("operator") or ""),
+            robot=robot,
+            status=str(manifest.get("status") or "new"),
+            planes=planes,
+            **kw,
+        )
+
+
+def _coerce(default: Any, value: Any) -> Any:
+    """``value`` converted to the type of ``default``; the default if that is not possible."""
+    try:
+        if isinstance(default, bool):
+            return bool(value)
+        if isinstance(default, int):
+            return int(value) if not isinstance(value, bool) else default
+        if isinstance(default, float):
+            v = float(value)
+            return v if math.isfinite(v) else default
+        if isinstance(default, str):
+            return str(value)
+        if isinstance(default, tuple):
+            return tuple(str(v) for v in value) if isinstance(value, (list, tuple)) else default
+    except (TypeError, ValueError):
+        return default
+    return value
+
+
+# ---------------------------------------------------------------------------------------------- validation
+def planes_problems(planes: tuple[PlaneSpec, ...] | list[PlaneSpec]) -> list[str]:
+    """Messages for an invalid plane list (empty list = valid)."""
+    out: list[str] = []
+    if not planes:
+        return ["at least one plane is needed"]
+    if len(planes) > MAX_PLANES:
+        out.append(f"at most {MAX_PLANES} planes")
+    seen: set[str] = set()
+    for i, p in enumerate(planes, start=1):
+        lab = p.label.strip()
+        if not lab:
+            out.append(f"plane {i}: the label is empty")
+        elif lab in seen:
+            out.append(f"plane {i}: label {lab!r} is used twice")
+        elif len(lab) > 40 or any(c in lab for c in ",\n\r\"'"):
+            out.append(f"plane {i}: label {lab!r} must be at most 40 characters without , ' \" or line breaks")
+        seen.add(lab)
+        if not (0.0 <= p.tilt_deg <= 180.0):
+            out.append(f"plane {i}: tilt must be between 0 and 180 degrees, got {p.tilt_deg:g}")
+    return out
+
+
+def settings_problems(state: WizardState) -> list[str]:
+    """Messages for invalid noise / threshold / anchor settings."""
+    out = []
+    for name, v in (("cable noise σ_L", state.sigma_L_mm), ("dial noise σ_D", state.sigma_D_mm)):
+        if not (math.isfinite(v) and 0.0 < v <= 10.0):
+            out.append(f"{name} must be in (0, 10] mm, got {v:g}")
+    if not (math.isfinite(state.threshold_mm) and 0.0 < state.threshold_mm <= 100.0):
+        out.append(f"acceptance threshold must be in (0, 100] mm, got {state.threshold_mm:g}")
+    if state.anchor not in ANCHORS:
+        out.append(f"anchor must be one of {', '.join(ANCHORS)}, got {state.anchor!r}")
+    return out
+
+
+@dataclass(frozen=True)
+class StepStatus:
+    """``unlocked``: the page can be used; ``done``: its output is there; ``reason``: why it is locked."""
+
+    unlocked: bool
+    done: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Facts about the session that the step rules need (computed by services from the store)."""
+
+    n_valid: int = 0
+    n_runs: int = 0
+    plane_mismatch: tuple[str, ...] = ()
+
+
+def step_status(state: WizardState, progress: Progress) -> dict[str, StepStatus]:
+    """Which steps are unlocked/done. A step is unlocked once every earlier required step is valid."""
+    st: dict[str, StepStatus] = {}
+    has_session = state.session_id is not None
+    robot_ok = True
+    try:
+        state.robot_model()
+    except ValueError:
+        robot_ok = False
+    s_ok = has_session and robot_ok
+    st["session"] = StepStatus(True, s_ok, "")
+    planes_ok = s_ok and state.planes_confirmed and not planes_problems(state.planes) and not settings_problems(state)
+    st["planes"] = StepStatus(s_ok, planes_ok, "" if s_ok else "open or create a session first (step 1)")
+    cap_ok = planes_ok and progress.n_valid >= MIN_SAMPLES and not progress.plane_mismatch
+    st["capture"] = StepStatus(planes_ok, cap_ok, "" if planes_ok else "confirm the planes first (step 2)")
+    reason = "" if cap_ok else f"capture or upload at least {MIN_SAMPLES} valid samples first (step 3)"
+    st["select"] = StepStatus(cap_ok, cap_ok and (state.selection_done or not state.select_enabled), reason)
+    st["calibrate"] = StepStatus(cap_ok, cap_ok and progress.n_runs > 0, reason)
+    st["results"] = StepStatus(has_session and progress.n_runs > 0, progress.n_runs > 0,
+                               "" if progress.n_runs else "run a calibration first (step 5)")
+    st["archive"] = StepStatus(True, False, "")
+    return st
+
+
+def first_open_step(status: dict[str, StepStatus]) -> str:
+    """The first unlocked step that is not done (where a resumed session continues)."""
+    for s in STEPS[:-1]:  # the archive is never "the next thing to do"
+        if status[s].unlocked and not status[s].done:
+            return s
+    return "results"
+
+
+def verdict(test_rmse_mm: float | None, threshold_mm: float) -> tuple[bool | None, str]:
+    """(passed, sentence) for the acceptance test on the held-out cable RMSE."""
+    if test_rmse_mm is None or not np.isfinite(test_rmse_mm):
+        return None, "no held-out test samples: the acceptance test cannot be evaluated"
+    ok = bool(test_rmse_mm <= threshold_mm)
+    rel = "≤" if ok else ">"
+    word = "PASS" if ok else "FAIL"
+    return ok, f"{word}: test RMSE {test_rmse_mm:.3f} mm {rel} acceptance threshold {threshold_mm:.3f} mm"

@@ -1,0 +1,113 @@
+"""Step 4 · Select poses (MCS): observability index, k, DE or exchange; index-vs-k curve; selected poses in 3D;
+export of the poses to measure. Optional: planning from candidate poses before measuring."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import streamlit as st
+
+import sessions as store
+from app import figures, services, ui
+from app.state import INDICES, SELECTORS
+
+c = ui.ctx()
+if not ui.page_header("select"):
+    st.stop()
+assert c.session is not None
+session = c.session
+s = c.state
+
+INDEX_HELP = {
+    "O1": "O1 Borm–Menq: geometric mean of the singular values (D-optimality)",
+    "O2": "O2 Driels–Pathre: inverse condition number",
+    "O3": "O3 Nahvi: smallest singular value",
+    "O4": "O4 Nahvi–Hollerbach: noise amplification index",
+    "O5": "O5 Sun–Hollerbach: 1 / Σ 1/σᵢ",
+    "O6": "O6 Wang et al. eq. (8): power mean of the singular values (A-optimality, the paper's choice)",
+}
+SELECTOR_LABELS = {"exchange": "greedy + Fedorov exchange (fast)", "de": "differential evolution (the paper's)"}
+
+loaded = services.load_session_data(session, s)
+assert loaded is not None
+act = services.active_dataset(loaded, s.excluded)
+robot = s.robot_model()
+
+ui.bound(st.toggle, "Select a subset of the configurations (measurement configuration selection, MCS)",
+         "select_enabled", also={"selection_done": False})
+s = ui.ctx().state
+if not s.select_enabled:
+    st.info(f"All {len(act)} samples are used; {round(len(act) * (1 - s.test_fraction))} of them for training, "
+            "the rest are held out to test the calibration.")
+else:
+    a, b, d = st.columns([3, 1, 3])
+    with a:
+        ui.bound(st.selectbox, "Observability index", "select_index", options=list(INDICES),
+                 format_func=lambda k: INDEX_HELP[k], also={"selection_done": False})
+    with b:
+        ui.bound(st.number_input, "k per plane", "select_k", min_value=1, max_value=2000, step=1, cast=int,
+                 also={"selection_done": False})
+    with d:
+        ui.bound(st.radio, "Optimiser", "selector", options=list(SELECTORS), format_func=lambda k: SELECTOR_LABELS[k],
+                 also={"selection_done": False})
+    s = ui.ctx().state
+    st.caption("The selection is made on the training split for the model the calibration will use (with automatic "
+               "choice: the one cross-validation picks), so these are exactly the poses it will be fitted on.")
+    if st.button("Compute the selection", key="select.compute", type="primary", icon=":material/query_stats:",
+                 disabled=c.readonly):
+        try:
+            with st.spinner("Selecting configurations …"):
+                sel = services.compute_selection(act, robot, s)
+                services.save_selection(session, sel)
+            st.rerun()
+        except ValueError as exc:
+            st.error(str(exc))
+    sel = store.load_selection(session)
+    if sel and s.selection_done:
+        pos = services.selection_positions(sel, loaded, act)
+        cols = st.columns(3)
+        cols[0].metric(f"{sel['index']} of the selection", f"{sel['value']:.4g}")
+        cols[1].metric("configurations selected", f"{len(pos)} ({sel['k_per_plane']} per plane)")
+        cols[2].metric("of training candidates", sel.get("n_train", "—"))
+        st.caption(f"model: anchors {sel['settings']['anchor']}, kinematics {sel['settings']['kinematics']}; "
+                   f"{len(sel['parameters'])} parameters")
+        st.plotly_chart(figures.index_curve_figure(sel["k"], sel["values"], sel["index"], sel["k_per_plane"]),
+                        key="select.curve", width="stretch")
+        st.plotly_chart(figures.tcp_figure(act, robot, s.planes, selected=pos), key="select.3d", width="stretch")
+        table = pd.DataFrame({"plane": act.plane[pos], "row": act.row[pos],
+                              **{f"q{i + 1}": act.q_deg[pos, i] for i in range(6)}})
+        if act.sheet.astype(bool).any():
+            table.insert(1, "sheet", act.sheet[pos])
+        st.dataframe(table, hide_index=True, width="stretch", height=240)
+        st.download_button("Download the poses to measure (POSES.csv)", services.poses_csv(act, pos),
+                           file_name=f"{session.id}-poses.csv", mime="text/csv", key="select.poses",
+                           icon=":material/download:")
+    else:
+        st.info("Compute the selection to see and export the chosen poses.")
+
+with st.expander("Plan poses before measuring (candidate poses CSV: q1..q6[, plane])"):
+    with st.form("plan"):
+        cand = st.file_uploader("Candidate poses", type=["csv", "txt", "tsv"], key="plan.file")
+        kk = st.number_input("k per plane", min_value=1, max_value=2000, value=int(s.select_k), key="plan.k")
+        go = st.form_submit_button("Plan")
+    if go:
+        if cand is None:
+            st.error("choose a CSV of candidate poses first")
+        else:
+            try:
+                with st.spinner("Planning …"):
+                    plan = services.plan_from_candidates(cand.getvalue(), cand.name, robot, int(kk), s.select_index,
+                                                         s.selector, s.seed)
+                st.session_state["plan.result"] = plan
+            except ValueError as exc:
+                st.error(str(exc))
+    plan = st.session_state.get("plan.result")
+    if plan:
+        st.write(f"Measure {len(plan['selected_rows'])} of {plan['n_candidates']} candidates "
+                 f"({plan['index']} = {plan['value']:.4g}); rows: " + ", ".join(map(str, plan["selected_rows"])))
+        st.caption(plan.get("assumptions", ""))
+        st.download_button("Download the plan (JSON)", json.dumps(plan, indent=2), file_name="plan.json",
+                           mime="application/json", key="plan.download")
+
+ui.next_button("select")
