@@ -425,6 +425,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
                   "span_mm": _drift_span(prob, x),
                   "order_span": {pl: list(v) for pl, v in prob.order_span.items()},
                   "basis": "Legendre P1..PK of the sample order scaled to [-1, 1] over order_span"},
+        "base_transform": setup.base,
         "fixed_parameters": fixed,
         "weak_parameters": [{"name": v.name, "reason": v.reason} for v in f.report.weak],
         "identifiability": {

@@ -55,6 +55,7 @@ class ProblemConfig:
     use_plane: bool = True
     drift_order: int = 0
     sigma_drift_mm: float = 1.0
+    sigma_P_mm: float = 0.05  # 3D point (laser tracker) noise per coordinate
     dh_free: tuple[bool, ...] | None = None  # None: all 24 (identifiability decides later)
     auto_weights: bool = True  # raise σ_L, σ_D to the robust residual scale of the set-up fit
 
@@ -76,6 +77,7 @@ class SetupState:
     anchors: tuple[dict[str, Any], ...]
     planes: tuple[dict[str, Any], ...]
     drift: dict[str, list[float]] = field(default_factory=dict)
+    base: dict[str, Any] | None = None  # tracker-frame base transform when 3D points were measured
 
 
 def _tangent_basis(n0: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -113,7 +115,8 @@ class CalibrationProblem:
 
     def __init__(self, data: Dataset, robot: RobotModel, config: ProblemConfig | None = None,
                  plane_refs: dict[str, FloatArray] | None = None,
-                 order_span: dict[str, tuple[float, float]] | None = None) -> None:
+                 order_span: dict[str, tuple[float, float]] | None = None,
+                 base_ref: FloatArray | None = None) -> None:
         self.data = data
         self.robot = robot
         self.config = config or ProblemConfig()
@@ -145,12 +148,27 @@ class CalibrationProblem:
             for k in range(1, K + 1):
                 names.append(f"drift[{pl}].{k}")
                 units.append("mm")
+        # 3D points (laser tracker): columns x, y, z (mm, tracker frame) where measured
+        pts = np.full((self.n_samples, 3), np.nan)
+        if all(c in data.extra for c in ("x", "y", "z")):
+            try:
+                pts = np.column_stack([np.asarray(data.extra[c], dtype=float) for c in ("x", "y", "z")])
+            except (TypeError, ValueError):
+                pts = np.full((self.n_samples, 3), np.nan)
+        pmask = np.all(np.isfinite(pts), axis=1)
+        self.point_idx = np.flatnonzero(pmask) if pmask.sum() >= 3 else np.zeros(0, dtype=int)
+        self.point_meas = pts[self.point_idx]
+        self.n_points = int(self.point_idx.size)
+        if self.n_points:
+            names += ["base.rx", "base.ry", "base.rz", "base.x", "base.y", "base.z"]
+            units += ["deg", "deg", "deg", "mm", "mm", "mm"]
         self.names: tuple[str, ...] = tuple(names)
         self.units: tuple[str, ...] = tuple(units)
         self.n_params = len(names)
         self.i_anchor = 24
         self.i_plane = 24 + 4 * ng
         self.i_drift = self.i_plane + 3 * npl
+        self.i_base = self.i_drift + K * npl
         self.is_dh = np.zeros(self.n_params, dtype=bool)
         self.is_dh[:24] = True
 
@@ -196,6 +214,18 @@ class CalibrationProblem:
             self.n0[j] = n0
             self.e1[j], self.e2[j] = _tangent_basis(n0)
             x0[self.i_plane + 3 * j + 2] = float(np.mean(contact[sel] @ n0))
+        self.R0 = np.eye(3)
+        if self.n_points:
+            # tracker frame ≈ R0·base + t0 (Kabsch on the nominal TCPs); the solver refines small angles about R0
+            pn = p[self.point_idx]
+            if base_ref is not None:
+                self.R0 = np.asarray(base_ref, dtype=float)
+            else:
+                cp, cm = pn.mean(axis=0), self.point_meas.mean(axis=0)
+                U, _, Vt = np.linalg.svd((pn - cp).T @ (self.point_meas - cm))
+                dfix = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(Vt.T @ U.T)))])
+                self.R0 = Vt.T @ dfix @ U.T
+            x0[self.i_base + 3: self.i_base + 6] = (self.point_meas - pn @ self.R0.T).mean(axis=0)
         self.x0 = x0
         self.x_nominal_dh = robot.params.copy()
 
@@ -223,6 +253,9 @@ class CalibrationProblem:
         if cfg.use_plane:
             self.blocks["plane"] = slice(off, off + n)
             off += n
+        if self.n_points:
+            self.blocks["point"] = slice(off, off + 3 * self.n_points)
+            off += 3 * self.n_points
         self.blocks["prior"] = slice(off, off + n_prior)
         off += n_prior
         self.blocks["drift_prior"] = slice(off, off + n_dp)
@@ -265,6 +298,15 @@ class CalibrationProblem:
         if self.config.use_plane:
             other.blocks["plane"] = slice(off, off + n)
             off += n
+        if self.n_points:
+            keep = np.isin(self.point_idx, idx)
+            pos = {int(v): i for i, v in enumerate(idx.tolist())}
+            other.point_idx = np.array([pos[int(v)] for v in self.point_idx[keep]], dtype=int)
+            other.point_meas = self.point_meas[keep]
+            other.n_points = int(other.point_idx.size)
+            if other.n_points:
+                other.blocks["point"] = slice(off, off + 3 * other.n_points)
+                off += 3 * other.n_points
         other.blocks["prior"] = slice(off, off + n_prior)
         other.blocks["drift_prior"] = slice(off + n_prior, off + n_prior + n_dp)
         other.n_rows = off + n_prior + n_dp
@@ -304,7 +346,13 @@ class CalibrationProblem:
             pl: [float(v) for v in x[self.i_drift + K * j: self.i_drift + K * (j + 1)]]
             for j, pl in enumerate(self.plane_labels)
         } if K else {}
-        return SetupState(tuple(anchors), tuple(planes), drift)
+        base = None
+        if self.n_points:
+            R, _ = self._base_rotation(x)
+            base = {"rotation": [[float(v) for v in row] for row in R],
+                    "translation_mm": [float(v) for v in x[self.i_base + 3: self.i_base + 6]],
+                    "meaning": "tracker point = rotation · robot-base point + translation"}
+        return SetupState(tuple(anchors), tuple(planes), drift, base)
 
     # ----------------------------------------------------------------- model
     def predict(self, x: FloatArray, data: Dataset | None = None) -> tuple[FloatArray, FloatArray]:
@@ -317,7 +365,7 @@ class CalibrationProblem:
             return rc, rp
         other = CalibrationProblem(data, self.robot, self.config,
                                    plane_refs={pl: self.n0[j] for j, pl in enumerate(self.plane_labels)},
-                                   order_span=self.order_span)
+                                   order_span=self.order_span, base_ref=self.R0)
         missing = set(other.plane_labels) - set(self.plane_labels)
         if missing:
             raise ValueError(f"planes not in the calibration data: {', '.join(sorted(missing))}")
@@ -337,6 +385,8 @@ class CalibrationProblem:
             src = self.plane_labels.index(pl)
             y[other.i_plane + 3 * j: other.i_plane + 3 * j + 3] = x[self.i_plane + 3 * src: self.i_plane + 3 * src + 3]
             y[other.i_drift + K * j: other.i_drift + K * (j + 1)] = x[self.i_drift + K * src: self.i_drift + K * (src + 1)]
+        if self.n_points and other.n_points:
+            y[other.i_base: other.i_base + 6] = x[self.i_base: self.i_base + 6]
         return y
 
     def residual(self, x: FloatArray) -> FloatArray:
@@ -348,6 +398,8 @@ class CalibrationProblem:
         X = np.asarray(X, dtype=float)
         if X.ndim != 2 or X.shape[1] != self.n_params:
             raise ValueError(f"parameter vectors: expected shape (M, {self.n_params}), got {X.shape}")
+        if self.n_points:  # the tracker block is not vectorised over M; rarely used with population solvers
+            return np.stack([self.residual(xi) for xi in X])
         cfg, d = self.config, self.data
         m, npl, K = X.shape[0], len(self.plane_labels), cfg.drift_order
         p, z = fk_batch(X[:, :24], d.q_deg)  # (M, N, 3)
@@ -393,6 +445,9 @@ class CalibrationProblem:
         out = {"cable": float(np.sqrt(np.mean(rc**2)))}
         if self.config.use_plane:
             out["plane"] = float(np.sqrt(np.mean(rp**2)))
+        if self.n_points:
+            e = self.residual(x)[self.blocks["point"]].reshape(-1, 3) * self.config.sigma_P_mm
+            out["point"] = float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
         return out
 
     def _eval(self, x: FloatArray, jac: bool) -> tuple[FloatArray, FloatArray | None]:
@@ -427,7 +482,13 @@ class CalibrationProblem:
         free_dh = self.free[:24]
         r_prior = (x[:24] - self.x_nominal_dh)[free_dh] / self.prior_sigma[free_dh]
         r_dp = x[self.i_drift:self.i_drift + K * len(self.plane_labels)] / cfg.sigma_drift_mm
-        parts = [r_cable] + ([r_plane] if cfg.use_plane else []) + [r_prior, r_dp]
+        parts = [r_cable] + ([r_plane] if cfg.use_plane else [])
+        if self.n_points:
+            R, dR = self._base_rotation(x)
+            tb = x[self.i_base + 3: self.i_base + 6]
+            pp = p[self.point_idx]
+            parts.append(((pp @ R.T + tb - self.point_meas) / cfg.sigma_P_mm).reshape(-1))
+        parts += [r_prior, r_dp]
         r = np.concatenate(parts)
         if not jac:
             return r, None
@@ -447,12 +508,36 @@ class CalibrationProblem:
             J[pr, ip] = np.einsum("ij,ij->i", dn1[j], contact) / cfg.sigma_D_mm
             J[pr, ip + 1] = np.einsum("ij,ij->i", dn2[j], contact) / cfg.sigma_D_mm
             J[pr, ip + 2] = -1.0 / cfg.sigma_D_mm
+        if self.n_points:
+            sp = self.blocks["point"]
+            pp = p[self.point_idx]
+            Jpt = np.zeros((self.n_points, 3, P))
+            Jpt[:, :, :24] = np.einsum("ij,njk->nik", R, Jp[self.point_idx])
+            for k in range(3):
+                Jpt[:, :, self.i_base + k] = pp @ dR[k].T
+            Jpt[:, :, self.i_base + 3: self.i_base + 6] = np.eye(3)
+            J[sp] = Jpt.reshape(-1, P) / cfg.sigma_P_mm
         sl = self.blocks["prior"]
         idx = np.flatnonzero(free_dh)
         J[np.arange(sl.start, sl.stop), idx] = 1.0 / self.prior_sigma[idx]
         sl = self.blocks["drift_prior"]
         J[np.arange(sl.start, sl.stop), self.i_drift + np.arange(sl.stop - sl.start)] = 1.0 / cfg.sigma_drift_mm
         return r, J
+
+    def _base_rotation(self, x: FloatArray) -> tuple[FloatArray, list[FloatArray]]:
+        """R = R0·Rz(γ)·Ry(β)·Rx(α) (angles base.rx/ry/rz in deg) and dR/dα, dR/dβ, dR/dγ per degree."""
+        a, b, c = x[self.i_base: self.i_base + 3] * DEG
+        ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+        Rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
+        Ry = np.array([[cb, 0, sb], [0, 1, 0], [-sb, 0, cb]])
+        Rz = np.array([[cc, -sc, 0], [sc, cc, 0], [0, 0, 1]])
+        dRx = np.array([[0, 0, 0], [0, -sa, -ca], [0, ca, -sa]])
+        dRy = np.array([[-sb, 0, cb], [0, 0, 0], [-cb, 0, -sb]])
+        dRz = np.array([[-sc, -cc, 0], [cc, -sc, 0], [0, 0, 0]])
+        R0 = self.R0
+        R = R0 @ Rz @ Ry @ Rx
+        dR = [R0 @ Rz @ Ry @ dRx * DEG, R0 @ Rz @ dRy @ Rx * DEG, R0 @ dRz @ Ry @ Rx * DEG]
+        return np.asarray(R, dtype=float), [np.asarray(m, dtype=float) for m in dR]
 
     def predicted_L(self, x: FloatArray, data: Dataset) -> tuple[FloatArray, FloatArray]:
         """Predicted cable length and dial reading for ``data`` (drift included), mm."""
@@ -461,7 +546,7 @@ class CalibrationProblem:
         # Φ = n·(p − D z) − c = 0 solved for D: D_pred = D + Φ / (n·z)
         other = CalibrationProblem(data, self.robot, self.config,
                                    plane_refs={pl: self.n0[j] for j, pl in enumerate(self.plane_labels)},
-                                   order_span=self.order_span)
+                                   order_span=self.order_span, base_ref=self.R0)
         y = self.transfer(x, other)
         _, z, _, _ = fk_jacobian(other.robot_of(y), data.q_deg)
         nrm, _, _, _ = other._normals(y)
