@@ -691,3 +691,14 @@ def ensure_demo_session(root: str | Path | None = None, n_per_plane: int = 40) -
                                 timestamp=t0 + i, source="simulated rig (seed 0)", pose_id=pid)
     store.mark_captured(session)
     return session
+
+
+def glitch_table(glitches: list[dict[str, Any]]) -> pd.DataFrame:
+    """The poses to re-measure: row (and sheet), plane, cable residual, joint angles."""
+    rows = []
+    for g in glitches:
+        q = g.get("q_deg") or [None] * 6
+        rows.append({"row": g.get("row"), "sheet": g.get("sheet", ""), "plane": g.get("plane", ""),
+                     "cable residual (mm)": g.get("residual_mm"), "robust σ": g.get("sigma_units"),
+                     **{f"q{i + 1}": q[i] for i in range(6)}})
+    return pd.DataFrame(rows)

@@ -23,12 +23,15 @@ from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 from tqdm import tqdm
 
 from robocal.data import Dataset
+
+if TYPE_CHECKING:
+    from .screening import GlitchScreen
 
 from .base import CaptureAborted, CaptureError, DeviceFault, OutOfRangeError, check_q
 from .joints import CsvJointSource, ManualJointSource, Pose
@@ -222,6 +225,8 @@ class CaptureReport:
     attempt_failures: dict[str, int] = field(default_factory=dict)
     elapsed_s: float = 0.0
     aborted: bool = False
+    remeasured: tuple[str, ...] = ()  # poses re-measured at once because the first reading looked like a glitch
+    still_flagged: tuple[str, ...] = ()  # poses whose re-measured reading was flagged again (kept, reported)
 
     @property
     def remaining(self) -> int:
@@ -288,6 +293,7 @@ def capture_poses(
     progress: bool = True,
     log: Callable[[str], None] | None = None,
     sleep: Callable[[float], None] = time.sleep,
+    screen: GlitchScreen | None = None,
 ) -> CaptureReport:
     """Capture every pose not yet in ``sink``; retry faults with backoff; record failures; never raise per pose.
 
@@ -326,6 +332,8 @@ def capture_poses(
             failures.append_failure(f)
         say(f"pose {pose.pose_id}: FAILED ({kind}) after {attempts} attempt(s): {message}")
 
+    remeasured: list[str] = []
+    still_flagged: list[str] = []
     try:
         for pose in todo:
             last: Exception | None = None
@@ -367,6 +375,22 @@ def capture_poses(
                 fail(pose, "skipped", attempt, "skipped by the operator")
                 bar.update(1)
                 continue
+            if sample is not None and screen is not None:
+                why = screen.check(sample.plane, sample.q_deg, sample.L_mm)
+                if why is not None:
+                    say(f"pose {pose.pose_id}: {why}")
+                    remeasured.append(pose.pose_id)
+                    try:
+                        again = rig.capture(pose.plane, pose.pose_id, target_q=pose.q_deg if rig.joints.can_move else None)
+                        sample = again
+                        if screen.check(sample.plane, sample.q_deg, sample.L_mm) is not None:
+                            still_flagged.append(pose.pose_id)
+                            say(f"pose {pose.pose_id}: the re-measured reading is off too; kept and reported")
+                    except (DeviceFault, CaptureError, OSError, ValueError) as exc:
+                        say(f"pose {pose.pose_id}: re-measure failed ({exc}); the first reading is kept and reported")
+                        still_flagged.append(pose.pose_id)
+                if pose.pose_id not in still_flagged:
+                    screen.add(sample.plane, sample.q_deg, sample.L_mm)
             if sample is not None:
                 sink.append(sample)
                 captured += 1
@@ -392,6 +416,8 @@ def capture_poses(
         attempt_failures=dict(attempt_failures),
         elapsed_s=time.monotonic() - t_start,
         aborted=aborted,
+        remeasured=tuple(remeasured),
+        still_flagged=tuple(still_flagged),
     )
 
 

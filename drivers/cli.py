@@ -54,6 +54,8 @@ def add_subparsers(subparsers: Any) -> None:
     p.add_argument("--poses", required=True, metavar="POSES.csv", help="poses to visit (q1..q6, plane, pose_id)")
     p.add_argument("--session-dir", required=True, metavar="DIR", help="session folder (samples.csv, failures.csv)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-screen", action="store_true",
+                   help="do not screen each cable reading for glitches (no immediate re-measure prompt)")
     p.set_defaults(drivers_command="capture")
 
 
@@ -185,7 +187,14 @@ def _capture(args: argparse.Namespace) -> int:
     old = signal.signal(signal.SIGTERM, on_term) if threading.current_thread() is threading.main_thread() else None
     rig = build_rig(cfg)
     try:
-        report = capture_poses(rig, poses, sink, failures, progress=not args.no_progress)
+        screen = None
+        if not getattr(args, "no_screen", False):
+            from robocal.kinematics import get_robot
+
+            from .screening import GlitchScreen
+
+            screen = GlitchScreen(get_robot(cfg.robot))
+        report = capture_poses(rig, poses, sink, failures, progress=not args.no_progress, screen=screen)
     finally:
         rig.close()
         sink.close()
@@ -193,6 +202,10 @@ def _capture(args: argparse.Namespace) -> int:
         if old is not None:
             signal.signal(signal.SIGTERM, old)
     print(report.summary(), file=sys.stderr)
+    if report.remeasured:
+        print(f"re-measured at once (first reading looked like a glitch): {', '.join(report.remeasured)}"
+              + (f"; still off after re-measuring (kept): {', '.join(report.still_flagged)}" if report.still_flagged
+                 else ""), file=sys.stderr)
     if report.failed:
         print(f"failed poses are listed in {failures_path}; run the same command again to retry them", file=sys.stderr)
     if report.aborted:

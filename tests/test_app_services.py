@@ -278,3 +278,12 @@ def test_model_choice_is_computed_once_and_shared(root: Path, sim_csv: bytes) ->
     direct = choose_model(loaded.ds.subset(tr), robot, lm)
     got = fut.result(60)
     assert (got.kinematics, got.config) == (direct.kinematics, direct.config)
+
+
+def test_glitch_table_lists_poses_to_remeasure() -> None:
+    from app.services import glitch_table
+
+    g = [{"row": 12, "sheet": "HSR-P1", "plane": "HSR-P1", "residual_mm": -2.4, "sigma_units": 9.1,
+          "q_deg": [1, 2, 3, 4, 5, 6], "kind": "glitch"}]
+    df = glitch_table(g)
+    assert list(df["row"]) == [12] and df["cable residual (mm)"].iloc[0] == -2.4 and df["q6"].iloc[0] == 6

@@ -44,6 +44,13 @@ cols[3].metric("iterations · time", f"{res.get('iterations')} · {float(res.get
 st.dataframe(services.metrics_table(res), hide_index=True, width="stretch")
 st.plotly_chart(figures.residual_figure(res, s.threshold_mm), key="results.fig5", width="stretch")
 
+glitches = [i for i in res.get("data_issues", []) if i.get("kind") == "glitch"]
+if glitches:
+    st.warning(f"{len(glitches)} sample(s) look like gross reading errors (cable residual beyond 5 robust σ after the "
+               "fit): re-measure these poses now and calibrate again. They are listed, not dropped.",
+               icon=":material/replay:")
+    st.dataframe(services.glitch_table(glitches), hide_index=True, width="stretch", key="results.glitches")
+
 st.subheader("What the data determine")
 st.markdown(str(res.get("summary", "")))
 ident = res.get("identifiability") or {}
