@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robocal.kinematics import RobotModel, fk_jacobian
+from robocal.metrics import robust_sigma
 from robocal.problem import fit_anchor_linear
 
 
@@ -56,12 +57,12 @@ class GlitchScreen:
         B = basis(P)
         coef, *_ = np.linalg.lstsq(B, r, rcond=None)
         e = r - B @ coef
-        sigma = 1.4826 * float(np.median(np.abs(e - np.median(e))))
+        sigma = robust_sigma(e)
         keep = np.abs(e - np.median(e)) <= self.threshold * max(sigma, 1e-9)  # one robust pass
         if keep.sum() >= B.shape[1] + 2 and not keep.all():
             coef, *_ = np.linalg.lstsq(B[keep], r[keep], rcond=None)
             e = r - B @ coef
-            sigma = 1.4826 * float(np.median(np.abs(e[keep] - np.median(e[keep]))))
+            sigma = robust_sigma(e[keep])
         p = fk_jacobian(self.robot, np.asarray(q_deg, dtype=float)[None])[0][0]
         res = float(np.linalg.norm(p - a) - o - L_mm - basis(p[None])[0] @ coef)
         limit = max(self.threshold * sigma, self.floor_mm)

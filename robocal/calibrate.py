@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from .data import Dataset
 from .identifiability import IdentifiabilityReport, analyse, posterior_std
 from .kinematics import DH_NAMES, RobotModel
-from .metrics import cable_metrics
+from .metrics import cable_metrics, robust_sigma
 from .problem import CalibrationProblem, ProblemConfig
 from .solvers import get_solver
 from .solvers.base import Callback, SolverResult
@@ -205,10 +205,10 @@ def _chain(first: SolverResult, second: SolverResult) -> SolverResult:
 def _robust_sigmas(prob: CalibrationProblem, x: FloatArray, config: ProblemConfig) -> tuple[float, float]:
     """Robust residual scale (1.4826·MAD) of the cable and plane blocks, floored at the stated sensor noise."""
     rc, rp = prob.predict(x)
-    s_l = max(config.sigma_L_mm, 1.4826 * float(np.median(np.abs(rc - np.median(rc)))))
+    s_l = max(config.sigma_L_mm, robust_sigma(rc))
     s_d = config.sigma_D_mm
     if config.use_plane:
-        s_d = max(config.sigma_D_mm, 1.4826 * float(np.median(np.abs(rp - np.median(rp)))))
+        s_d = max(config.sigma_D_mm, robust_sigma(rp))
     return s_l, s_d
 
 
@@ -226,7 +226,7 @@ def cv_rmse(data: Dataset, robot: RobotModel, config: ProblemConfig, kinematics:
 def _trimmed_rms(r: FloatArray, k: float = 5.0) -> float:
     """RMS of the residuals within k robust σ: model choice is judged on clean samples, since a few gross
     glitches (flagged separately) would otherwise decide every comparison."""
-    s = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    s = robust_sigma(r)
     keep = np.abs(r - np.median(r)) <= k * max(s, 1e-9)
     return float(np.sqrt(np.mean(r[keep] ** 2)))
 
@@ -237,14 +237,17 @@ def _better(cand: FloatArray, ref: FloatArray, margin: float = 0.02) -> bool:
     return bool(cand.mean() < ref.mean() * (1 - margin) and np.sum(cand < ref) * 2 > cand.size)
 
 
-def _significant(gain: FloatArray) -> bool:
-    """Paired fold gains: the lower end of the 95 % band (t-based, small K) is above zero."""
-    if gain.size < 2:
-        return False
+def _band95(gain: FloatArray) -> tuple[float, float]:
+    """Paired fold gains: their mean and the 95 % band (t-based, small K) as (low, high)."""
     from scipy import stats
 
     half = float(stats.t.ppf(0.975, gain.size - 1)) * float(gain.std(ddof=1)) / np.sqrt(gain.size)
-    return bool(gain.mean() - half > 0)
+    return float(gain.mean()) - half, float(gain.mean()) + half
+
+
+def _significant(gain: FloatArray) -> bool:
+    """The lower end of the 95 % band of the paired fold gains is above zero."""
+    return gain.size >= 2 and _band95(gain)[0] > 0
 
 
 @dataclass(frozen=True)
@@ -329,12 +332,9 @@ def choose_model(train: Dataset, robot: RobotModel, opts: CalibrationOptions) ->
         evidence["kinematics"] = {"choice": kin, "cv_rmse_mm": {m: v.tolist() for m, v in scores_k.items()}}
         ref, best_s = scores_k["nominal"], scores_k[kin]
         diffs = ref - best_s
-        from scipy import stats
-
-        half = float(stats.t.ppf(0.975, diffs.size - 1)) * float(diffs.std(ddof=1)) / np.sqrt(diffs.size)
         evidence["expected_change_mm"] = {
             "mean": float(diffs.mean()),
-            "band95": [float(diffs.mean()) - half, float(diffs.mean()) + half],
+            "band95": list(_band95(diffs)),
             "meaning": "CV estimate of how much the held-out cable RMSE drops against nominal kinematics",
         }
     else:
@@ -473,7 +473,7 @@ def flag_glitches(prob: CalibrationProblem, x: FloatArray, train: Dataset, test:
     """Robust residual screening after the fit: every sample whose cable residual exceeds ``threshold`` robust σ
     (1.4826·MAD of the training residuals) is listed with its residual and a reason; nothing is dropped."""
     rc_tr, _ = prob.predict(x)
-    sigma = 1.4826 * float(np.median(np.abs(rc_tr - np.median(rc_tr))))
+    sigma = robust_sigma(rc_tr)
     sigma = max(sigma, 1e-6)
     out: list[dict[str, Any]] = []
     for part, ds in (("train", train), ("test", test)):

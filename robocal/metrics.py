@@ -9,6 +9,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 
+def robust_sigma(r: NDArray[np.float64]) -> float:
+    """Robust standard deviation 1.4826·MAD of a residual vector (N,) — the scale every outlier test uses."""
+    r = np.asarray(r, dtype=float)
+    return 1.4826 * float(np.median(np.abs(r - np.median(r))))
+
+
 def cable_metrics(residual_mm: NDArray[np.float64]) -> dict[str, float]:
     """{rmse_mm, mean_mm, max_mm} of a residual vector (N,); NaN for an empty set."""
     r = np.asarray(residual_mm, dtype=float)

@@ -538,18 +538,3 @@ class CalibrationProblem:
         R = R0 @ Rz @ Ry @ Rx
         dR = [R0 @ Rz @ Ry @ dRx * DEG, R0 @ Rz @ dRy @ Rx * DEG, R0 @ dRz @ Ry @ Rx * DEG]
         return np.asarray(R, dtype=float), [np.asarray(m, dtype=float) for m in dR]
-
-    def predicted_L(self, x: FloatArray, data: Dataset) -> tuple[FloatArray, FloatArray]:
-        """Predicted cable length and dial reading for ``data`` (drift included), mm."""
-        rc, rp = self.predict(x, data)
-        L_pred = data.L_mm + rc
-        # Φ = n·(p − D z) − c = 0 solved for D: D_pred = D + Φ / (n·z)
-        other = CalibrationProblem(data, self.robot, self.config,
-                                   plane_refs={pl: self.n0[j] for j, pl in enumerate(self.plane_labels)},
-                                   order_span=self.order_span, base_ref=self.R0)
-        y = self.transfer(x, other)
-        _, z, _, _ = fk_jacobian(other.robot_of(y), data.q_deg)
-        nrm, _, _, _ = other._normals(y)
-        nz = np.einsum("ij,ij->i", nrm[other.plane_index], z)
-        D_pred = data.D_mm + rp / nz
-        return L_pred, D_pred

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 from .data import Dataset
 from .identifiability import analyse
 from .kinematics import RobotModel
+from .metrics import robust_sigma
 from .observability import all_indices, scale_columns
 from .problem import CalibrationProblem, ProblemConfig
 from .selection import select_de, select_exchange
@@ -51,7 +52,7 @@ def select_configurations(train: Dataset, robot: RobotModel, cfg: ProblemConfig,
     # gross glitches are no candidates: the most informative poses are the extreme ones, and a glitch there
     # would weigh most (they stay flagged in data_issues either way)
     rc, _ = f.setup_problem.predict(f.setup_result.x)
-    sigma = 1.4826 * float(np.median(np.abs(rc - np.median(rc))))
+    sigma = robust_sigma(rc)
     clean = np.abs(rc - np.median(rc)) <= 5.0 * max(sigma, 1e-9)
     pool = np.flatnonzero(clean)
     J_all, names = configuration_jacobian(train, robot, cfg, kinematics, f.setup_result.x)
