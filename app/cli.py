@@ -62,6 +62,24 @@ def format_report(res: dict[str, Any]) -> str:
             lines.append(f"    {label:<28}   (no test set: --test-fraction 0)")
             continue
         lines.append(f"    {label:<28} {v['rmse_mm']:7.3f} {v['mean_mm']:7.3f} {v['max_mm']:7.3f}")
+    nz = res.get("noise")
+    if nz:
+        red = nz.get("redundancy", {})
+        sq = nz["sigma_q_deg"]
+        sq_txt = f"{sq[0]:.4f}°" if len(set(sq)) == 1 else "/".join(f"{v:.4f}" for v in sq) + "°"
+        lines.append(f"  noise (estimated on the fit; redundancy): cable σ {nz['sigma_L_mm']:.3f} mm "
+                     f"({red.get('cable', 0):.0f}), dial σ {nz['sigma_D_mm']:.4f} mm ({red.get('plane', 0):.0f}), "
+                     f"robot repeatability σ {sq_txt} per joint ({red.get('joint', 0):.0f})")
+    acc = res.get("accuracy") or {}
+    if acc.get("tcp_rms_mm") is not None:
+        lines.append(f"  predicted TCP accuracy over the measured poses (1σ, base-frame offset removed): "
+                     f"RMS {acc['tcp_rms_mm']:.3f} mm, 95th percentile {acc['tcp_p95_mm']:.3f} mm")
+    elif acc:
+        lines.append(f"  predicted TCP accuracy: not determined — {acc.get('reason', '')}")
+    ex = res.get("exclusion")
+    if ex:
+        lines.append(f"  excluded as gross glitches: {ex['excluded']} training samples (cap {ex['cap']})"
+                     + (f"; {ex['message']}" if ex.get("message") else ""))
     lines.append("  " + res["summary"])
     if res["fixed_parameters"]:
         lines.append(f"  fixed at nominal: {', '.join(d['name'] for d in res['fixed_parameters'])}")
@@ -81,7 +99,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         opts = CalibrationOptions(
             method=args.method, anchor=args.anchor, drift=args.drift, kinematics=args.kinematics,
             test_fraction=args.test_fraction, seed=args.seed, per_plane=args.per_plane, select_k=args.select,
-            index=args.index, selector=args.selector, loss=args.loss,
+            index=args.index, selector=args.selector, loss=args.loss, exclude_outliers=args.exclude_outliers,
+            max_excluded=args.max_excluded, prior=args.prior, vce=args.vce,
+            config=_noise_config(args),
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -107,6 +127,27 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(format_report(res))
     return 0
+
+
+def _noise_config(args: argparse.Namespace) -> Any:
+    """ProblemConfig with the stated sensor noise and repeatability of the command line (defaults otherwise)."""
+    from robocal.problem import ProblemConfig
+
+    kw: dict[str, Any] = {}
+    for flag, key, value in (("--sigma-L", "sigma_L_mm", args.sigma_L), ("--sigma-D", "sigma_D_mm", args.sigma_D)):
+        if value is not None:
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{flag} must be a positive number of mm, got {value:g}")
+            kw[key] = value
+    if args.sigma_q is not None:
+        try:
+            vals = [float(v) for v in args.sigma_q.split(",")]
+        except ValueError:
+            raise ValueError(f"--sigma-q must be one number or six comma-separated numbers (deg), got {args.sigma_q!r}") from None
+        if len(vals) not in (1, 6) or not all(np.isfinite(v) and v > 0 for v in vals):
+            raise ValueError(f"--sigma-q must be one or six positive numbers (deg per joint), got {args.sigma_q!r}")
+        kw["sigma_q_deg"] = vals[0] if len(vals) == 1 else tuple(vals)
+    return ProblemConfig(**kw)
 
 
 def _json_default(o: Any) -> Any:
@@ -194,7 +235,20 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--index", default="O6", help="observability index for --select (O1..O6)")
     c.add_argument("--selector", default="exchange", choices=["exchange", "de"])
     c.add_argument("--per-plane", type=int, default=None, help="draw N samples per plane first")
-    c.add_argument("--loss", default="linear", choices=["linear", "huber", "soft_l1"])
+    c.add_argument("--loss", default="tukey", choices=["linear", "huber", "soft_l1", "tukey"],
+                   help="robust loss on the standardised residuals (default tukey: soft-L1, then Tukey's biweight)")
+    c.add_argument("--sigma-L", type=float, default=None, metavar="MM",
+                   help="stated cable sensor noise, the floor of the estimated one (default 0.02)")
+    c.add_argument("--sigma-D", type=float, default=None, metavar="MM",
+                   help="stated dial indicator noise, the floor of the estimated one (default 0.005)")
+    c.add_argument("--sigma-q", default=None, metavar="DEG[,DEG×5]",
+                   help="robot repeatability per joint in degrees, one value or six (default 0.001)")
+    c.add_argument("--max-excluded", type=float, default=0.1, metavar="FRACTION",
+                   help="--exclude-outliers leaves out at most this share of the training samples (default 0.1)")
+    c.add_argument("--prior", default="auto", choices=["auto", "fixed"],
+                   help="DH prior spread: estimated from the data (auto) or the configured 2 mm / 0.5°")
+    c.add_argument("--vce", default="forstner", choices=["forstner", "ml"],
+                   help="variance component estimator of the noise model")
     c.add_argument("--session-dir", default=None)
     c.add_argument("--run-name", default=None)
     c.add_argument("--quiet", action="store_true")

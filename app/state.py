@@ -77,8 +77,8 @@ class WizardState:
     # 2 planes
     planes: tuple[PlaneSpec, ...] = field(default_factory=lambda: tuple(default_planes()))
     planes_confirmed: bool = False
-    sigma_L_mm: float = 0.1
-    sigma_D_mm: float = 0.02
+    sigma_L_mm: float = 0.02
+    sigma_D_mm: float = 0.005
     threshold_mm: float = 0.3
     anchor: str = "auto"  # decided by cross-validation unless the operator knows
     # 3 capture

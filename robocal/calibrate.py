@@ -1,39 +1,46 @@
-"""The calibration pipeline: split, model choice by cross-validation, identifiability, solve, report.
+"""The calibration pipeline: screen, split, model choice, (optional) pose selection, final fit, report.
 
-1. Split train/test per plane (seeded).
-2. Anchor grouping (``shared`` / ``per-plane`` / ``auto``): auto compares K-fold CV cable RMSE of the
-   nominal-kinematics fits of both groupings on the training data and says why.
-3. Drift (``none`` / ``poly:K`` / ``auto``): auto picks the Legendre order by the same CV.
-4. Identifiability at the set-up-only solution: exactly dependent DH parameters stay at nominal.
-5. Kinematic model choice by CV on the training data: nominal kinematics (set-up only), the strongly
-   identifiable DH subset, or all identifiable DH parameters. A kinematic fit that does not predict
-   held-out folds better than nominal is not taken: "keep the nominal kinematics; the set-up was calibrated".
-6. Optional MCS: select k configurations per plane on the chosen model's Jacobian, solve on those.
-7. Solve with the chosen method; metrics before (nominal kinematics, set-up fitted on train) / train / test.
+1. Screen the planes: a plane with fewer than ``MIN_PLANE_POSES`` distinct poses cannot determine its own
+   orientation and offset (let alone an anchor): it is left out and reported (none left: refused).
+2. Split train/test per plane (seeded).
+3. Model choice on the training data (:mod:`robocal.modelchoice`): anchor grouping, drift order, kinematic
+   subset by (linearised) K-fold CV; the noise model and the DH prior spread by variance components.
+4. Optional MCS: select k configurations per plane on the chosen model's Jacobian (:mod:`robocal.mcs`).
+5. Final fit (:func:`robocal.estimate.fit`): robust loss on the whitened residuals by default, the variance
+   components (cable, dial, joint repeatability) and the prior spread re-estimated on this fit to their fixed
+   point, then the chosen method. With ``exclude_outliers`` the samples flagged as gross glitches are left out
+   and the fit redone until no new one is flagged (at most ``max_excluded`` of the training samples).
+6. Report: metrics before (nominal kinematics, set-up fitted on train) / train / test, the estimated noise with
+   its redundancy, the parameter covariance and the predicted TCP accuracy, glitches.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .data import Dataset
-from .identifiability import IdentifiabilityReport, analyse, posterior_std
+from .accuracy import parameter_covariance, predicted_accuracy
+from .data import DataIssue, Dataset
+from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, free_mask, setup_only  # noqa: F401
 from .kinematics import DH_NAMES, RobotModel
 from .metrics import cable_metrics, robust_sigma
+from .modelchoice import ModelChoice, band95, better, kfold, significant  # noqa: F401 - re-exported
+from .modelchoice import choose_model as _choose_model
+from .noise import VCE_METHODS, levels_of
 from .problem import CalibrationProblem, ProblemConfig
 from .solvers import get_solver
-from .solvers.base import Callback, SolverResult
-from .solvers.lm import solve_lm
+from .solvers.base import Callback
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-KINEMATIC_MODES = ("nominal", "strong", "identifiable")
+MIN_PLANE_POSES = 10  # distinct poses a plane needs to take part (3 plane + 4 anchor parameters, and CV folds)
+MAX_EXCLUDED_CAP = 0.5  # --max-excluded may not exceed this share of the training samples
+POSE_DECIMALS = 6  # joint angles equal to this many decimals (deg) count as the same pose
 
 
 @dataclass(frozen=True)
@@ -50,11 +57,15 @@ class CalibrationOptions:
     select_k: int | None = None  # MCS: configurations per plane to keep
     index: str = "O6"
     selector: str = "exchange"  # exchange | de
-    loss: str = "linear"
-    f_scale: float = 3.0
+    loss: str = "tukey"  # robust on the whitened residuals (soft-L1, then Tukey's biweight): glitches get weight 0
+    f_scale: float = 3.0  # in σ units of the whitened residuals
     cv_folds: int = 5
-    glitch_sigma: float = 5.0  # flag samples whose cable residual exceeds this many robust σ
-    cv_max_per_plane: int | None = 250  # model choice on at most this many training samples per plane
+    glitch_sigma: float = 5.0  # flag samples whose standardised cable residual exceeds this many robust σ
+    exclude_outliers: bool = False  # leave flagged samples out and refit until none is new
+    max_excluded: float = 0.1  # at most this share of the training samples may be excluded as glitches
+    vce: str = "forstner"  # variance components: forstner | ml
+    prior: str = "auto"  # DH prior spread: auto (empirical Bayes) | fixed (config's)
+    cv_max_per_plane: int | None = None  # kept for callers of the earlier API; the linearised CV needs no subsample
     config: ProblemConfig = field(default_factory=ProblemConfig)
     solver_options: dict[str, Any] = field(default_factory=dict)
 
@@ -68,6 +79,21 @@ class CalibrationOptions:
         parse_drift(self.drift)
         if self.cv_folds < 2:
             raise ValueError(f"cv_folds must be at least 2, got {self.cv_folds}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"--loss must be one of {', '.join(LOSSES)}, got {self.loss!r}")
+        if not (np.isfinite(self.f_scale) and self.f_scale > 0):
+            raise ValueError(f"f_scale must be a positive number, got {self.f_scale!r}")
+        if not (np.isfinite(self.glitch_sigma) and self.glitch_sigma > 0):
+            raise ValueError(f"glitch_sigma must be a positive number, got {self.glitch_sigma!r}")
+        if not (0.0 < self.max_excluded <= MAX_EXCLUDED_CAP):
+            raise ValueError(f"--max-excluded must be in (0, {MAX_EXCLUDED_CAP}] (a share of the training samples), "
+                             f"got {self.max_excluded!r}")
+        if self.vce not in VCE_METHODS:
+            raise ValueError(f"vce must be one of {', '.join(VCE_METHODS)}, got {self.vce!r}")
+        if self.prior not in PRIOR_MODES:
+            raise ValueError(f"--prior must be one of {', '.join(PRIOR_MODES)}, got {self.prior!r}")
+        if self.select_k is not None and self.select_k < 1:
+            raise ValueError(f"--select must be at least 1 configuration per plane, got {self.select_k}")
 
 
 def parse_drift(spec: str) -> int | None:
@@ -86,7 +112,41 @@ def parse_drift(spec: str) -> int | None:
     raise ValueError(f"--drift must be none, auto or poly:K with K in 1..8, got {spec!r}")
 
 
-# --------------------------------------------------------------------------- splitting
+def resolve_method(name: str) -> tuple[str, bool]:
+    """(solver name, needs pose selection) for a method name or paper id; M9 = MCS + AMPC needs ``--select``."""
+    key = name.strip()
+    if key.upper() == "M9" or key.lower() == "mcs-ampc":
+        return "ampc", True
+    get_solver(key)  # raises for an unknown name
+    return key, False
+
+
+# --------------------------------------------------------------------------- screening and splitting
+def screen_planes(ds: Dataset, minimum: int = MIN_PLANE_POSES) -> tuple[Dataset, list[DataIssue]]:
+    """Leave out the planes with fewer than ``minimum`` distinct poses (issues say which and why); refuse data
+    in which no plane has enough."""
+    issues: list[DataIssue] = []
+    keep: list[str] = []
+    counts: dict[str, tuple[int, int]] = {}
+    for pl in ds.planes:
+        sel = ds.plane == pl
+        distinct = int(np.unique(np.round(ds.q_deg[sel], POSE_DECIMALS), axis=0).shape[0])
+        counts[pl] = (int(sel.sum()), distinct)
+        if distinct >= minimum:
+            keep.append(pl)
+            continue
+        what = f"{counts[pl][0]} samples" + (f", {distinct} distinct poses" if distinct != counts[pl][0] else "")
+        issues.append(DataIssue(row=0, column="plane", kind="plane_left_out", excluded=True,
+                                message=f"plane {pl}: {what}; a plane needs at least {minimum} distinct poses to be "
+                                        "calibrated, so it was left out of the fit"))
+    if not keep:
+        detail = "; ".join(f"plane {pl}: {n} samples, {d} distinct poses" for pl, (n, d) in counts.items())
+        raise ValueError(f"too few distinct poses to determine the set-up ({detail}); each plane needs at least "
+                         f"{minimum} distinct poses")
+    out = ds if len(keep) == len(ds.planes) else ds.plane_subset(keep)
+    return out, issues
+
+
 def split_indices(ds: Dataset, test_fraction: float, seed: int, per_plane: int | None = None) -> tuple[IntArray, IntArray]:
     """Per-plane random split: (train, test) row indices into ``ds``; ``per_plane`` first draws that many."""
     rng = np.random.default_rng(seed)
@@ -105,242 +165,11 @@ def split_indices(ds: Dataset, test_fraction: float, seed: int, per_plane: int |
     return np.concatenate(train).astype(np.int64), np.concatenate(test).astype(np.int64)
 
 
-def kfold(ds: Dataset, k: int, seed: int) -> list[tuple[IntArray, IntArray]]:
-    """Stratified (per plane) K folds: list of (train, validation) indices."""
-    rng = np.random.default_rng(seed + 7919)
-    fold_of = np.zeros(len(ds), dtype=int)
-    for pl in ds.planes:
-        idx = rng.permutation(np.flatnonzero(ds.plane == pl))
-        fold_of[idx] = np.arange(idx.size) % k
-    return [(np.flatnonzero(fold_of != f), np.flatnonzero(fold_of == f)) for f in range(k)]
-
-
-# --------------------------------------------------------------------------- fitting
-@dataclass(frozen=True)
-class Fit:
-    problem: CalibrationProblem  # the problem as solved (free mask = what was estimated)
-    result: SolverResult
-    setup_result: SolverResult  # nominal kinematics, set-up only
-    setup_problem: CalibrationProblem
-    report: IdentifiabilityReport | None  # None only for CV fits that skip it
-    kinematics: str
-
-
-def setup_only(problem: CalibrationProblem) -> CalibrationProblem:
-    free = problem.free.copy()
-    free[:24] = False
-    return problem.with_free(free)
-
-
-def fit(
-    data: Dataset,
-    robot: RobotModel,
-    config: ProblemConfig,
-    kinematics: str = "identifiable",
-    method: str = "lm",
-    *,
-    loss: str = "linear",
-    f_scale: float = 3.0,
-    callback: Callback | None = None,
-    solver_options: dict[str, Any] | None = None,
-    plane_refs: dict[str, FloatArray] | None = None,
-    report: bool = True,
-) -> Fit:
-    """Set-up fit with nominal kinematics, identifiability, then the kinematic fit with ``method``.
-
-    With ``config.auto_weights`` the block weights are variance components: σ_L and σ_D start at the robust
-    residual scale of the set-up fit (never below the stated sensor noise) and are re-estimated from the
-    kinematic fit's own residuals until they settle (at most three re-solves, warm-started; the history
-    and iteration count cover all of them).
-    """
-    wcfg = replace(config, auto_weights=False)
-    base = CalibrationProblem(data, robot, wcfg, plane_refs=plane_refs)
-    sp = setup_only(base)
-    sres = solve_lm(sp, loss=loss, f_scale=f_scale, max_iter=50)
-    if config.auto_weights:
-        # a block whose residual is far above the stated sensor noise (a dial that reads 0.4 mm off-plane, a
-        # cable with path errors) must not dominate the fit
-        s_l, s_d = _robust_sigmas(sp, sres.x, config)
-        if s_l > config.sigma_L_mm * 1.05 or s_d > config.sigma_D_mm * 1.05:
-            wcfg = replace(wcfg, sigma_L_mm=s_l, sigma_D_mm=s_d)
-            base = CalibrationProblem(data, robot, wcfg, plane_refs=plane_refs)
-            sp = setup_only(base)
-            sres = solve_lm(sp, sres.x, loss=loss, f_scale=f_scale, max_iter=50)
-    if kinematics == "nominal" and not report:
-        return Fit(sp, sres, sres, sp, None, kinematics)
-    rep = analyse(base, sres.x)
-    if kinematics == "nominal":
-        return Fit(sp, sres, sres, sp, rep, kinematics)
-    free = rep.free.copy()
-    if kinematics == "strong":
-        for v in rep.weak:
-            free[base.names.index(v.name)] = False
-    prob = base.with_free(free)
-    solver = get_solver(method)
-    opts = dict(solver_options or {})
-    opts.update(loss=loss, f_scale=f_scale)  # every solver takes them (the filters ignore them)
-    res = solver(prob, sres.x, callback=callback, **opts)
-    if config.auto_weights:
-        for _ in range(3):
-            s_l, s_d = _robust_sigmas(prob, res.x, config)
-            now = prob.config
-            if abs(s_l / now.sigma_L_mm - 1) < 0.25 and abs(s_d / now.sigma_D_mm - 1) < 0.25:
-                break
-            prob = CalibrationProblem(data, robot, replace(now, sigma_L_mm=s_l, sigma_D_mm=s_d),
-                                      plane_refs=plane_refs).with_free(free)
-            res = _chain(res, solver(prob, res.x, callback=callback, **opts))
-    return Fit(prob, res, sres, sp, rep, kinematics)
-
-
-def _chain(first: SolverResult, second: SolverResult) -> SolverResult:
-    """One result for two consecutive solves (history renumbered, the second's start point dropped)."""
-    off = first.history[-1].nit
-    t_off = first.time_s
-    tail = tuple(replace(h, nit=h.nit + off, time_s=h.time_s + t_off) for h in second.history[1:])
-    return SolverResult(x=second.x, status=second.status, message=second.message, nit=first.nit + second.nit,
-                        nfev=first.nfev + second.nfev, cost=second.cost, history=first.history + tail,
-                        time_s=first.time_s + second.time_s, method=second.method)
-
-
-def _robust_sigmas(prob: CalibrationProblem, x: FloatArray, config: ProblemConfig) -> tuple[float, float]:
-    """Robust residual scale (1.4826·MAD) of the cable and plane blocks, floored at the stated sensor noise."""
-    rc, rp = prob.predict(x)
-    s_l = max(config.sigma_L_mm, robust_sigma(rc))
-    s_d = config.sigma_D_mm
-    if config.use_plane:
-        s_d = max(config.sigma_D_mm, robust_sigma(rp))
-    return s_l, s_d
-
-
-def cv_rmse(data: Dataset, robot: RobotModel, config: ProblemConfig, kinematics: str, folds: list[tuple[IntArray, IntArray]],
-            loss: str = "linear", f_scale: float = 3.0) -> FloatArray:
-    """Held-out cable RMSE (mm, gross outliers trimmed) per fold for one model choice (LM)."""
-    out = []
-    for tr, va in folds:
-        f = fit(data.subset(tr), robot, config, kinematics, "lm", loss=loss, f_scale=f_scale, report=False)
-        rc, _ = f.problem.predict(f.result.x, data.subset(va))
-        out.append(_trimmed_rms(rc))
-    return np.asarray(out)
-
-
-def _trimmed_rms(r: FloatArray, k: float = 5.0) -> float:
-    """RMS of the residuals within k robust σ: model choice is judged on clean samples, since a few gross
-    glitches (flagged separately) would otherwise decide every comparison."""
-    s = robust_sigma(r)
-    keep = np.abs(r - np.median(r)) <= k * max(s, 1e-9)
-    return float(np.sqrt(np.mean(r[keep] ** 2)))
-
-
-def _better(cand: FloatArray, ref: FloatArray, margin: float = 0.02) -> bool:
-    """Take the more complex model only if it beats the simpler one on mean CV RMSE by a relative margin and
-    in a majority of folds."""
-    return bool(cand.mean() < ref.mean() * (1 - margin) and np.sum(cand < ref) * 2 > cand.size)
-
-
-def _band95(gain: FloatArray) -> tuple[float, float]:
-    """Paired fold gains: their mean and the 95 % band (t-based, small K) as (low, high)."""
-    from scipy import stats
-
-    half = float(stats.t.ppf(0.975, gain.size - 1)) * float(gain.std(ddof=1)) / np.sqrt(gain.size)
-    return float(gain.mean()) - half, float(gain.mean()) + half
-
-
-def _significant(gain: FloatArray) -> bool:
-    """The lower end of the 95 % band of the paired fold gains is above zero."""
-    return gain.size >= 2 and _band95(gain)[0] > 0
-
-
-@dataclass(frozen=True)
-class ModelChoice:
-    config: ProblemConfig
-    kinematics: str
-    evidence: dict[str, Any]
-
-
-def choose_model(train: Dataset, robot: RobotModel, opts: CalibrationOptions) -> ModelChoice:
-    """Anchor grouping, drift order and kinematic subset by K-fold CV on the training data."""
-    evidence: dict[str, Any] = {"folds": opts.cv_folds, "criterion": "held-out cable RMSE (mm) of the samples within "
-                                "5 robust σ, K-fold CV on the training data"}
-    cfg = opts.config
-    if opts.cv_max_per_plane is not None and any(np.sum(train.plane == p) > opts.cv_max_per_plane for p in train.planes):
-        # the choice is about model structure: a seeded subsample per plane decides it as well, in bounded time
-        rng = np.random.default_rng(opts.seed + 104729)
-        keep = np.concatenate([np.sort(rng.permutation(np.flatnonzero(train.plane == p))[: opts.cv_max_per_plane])
-                               for p in train.planes])
-        train = train.subset(keep)
-        evidence["subsample_per_plane"] = opts.cv_max_per_plane
-    n_planes = len(train.planes)
-    need_cv = opts.anchor == "auto" and n_planes > 1 or opts.drift == "auto" or opts.kinematics == "auto"
-    k = min(opts.cv_folds, max(2, min(int(np.sum(train.plane == p)) for p in train.planes) // 4))
-    folds = kfold(train, k, opts.seed) if need_cv else []
-    # anchors: judged with the kinematic model that may be fitted, or robot errors would pass for a moved sensor
-    kin_for_anchor = "identifiable" if opts.kinematics in ("auto", "identifiable", "strong") else "nominal"
-    if opts.kinematics == "strong":
-        kin_for_anchor = "strong"
-    cache: dict[tuple[str, int, str], FloatArray] = {}
-
-    def score(anchor: str, drift: int, kin: str) -> FloatArray:
-        key = (anchor, drift, kin)
-        if key not in cache:
-            cache[key] = cv_rmse(train, robot, replace(cfg, anchor=anchor, drift_order=drift), kin, folds,
-                                 opts.loss, opts.f_scale)
-        return cache[key]
-
-    drift0 = parse_drift(opts.drift) or 0
-    if n_planes == 1:
-        cfg = replace(cfg, anchor="shared")
-        evidence["anchor"] = {"choice": "shared", "reason": "one plane: one anchor"}
-    elif opts.anchor == "auto":
-        scores = {m: score(m, drift0, kin_for_anchor) for m in ("shared", "per-plane")}
-        choice = "per-plane" if _better(scores["per-plane"], scores["shared"]) else "shared"
-        s, p = scores["shared"].mean(), scores["per-plane"].mean()
-        reason = (f"per-plane anchors predict held-out cable lengths better ({p:.3f} mm vs {s:.3f} mm shared): "
-                  "the drawstring sensor was evidently moved between recordings" if choice == "per-plane" else
-                  f"one shared anchor explains the data as well as one per plane ({s:.3f} mm vs {p:.3f} mm)")
-        cfg = replace(cfg, anchor=choice)
-        evidence["anchor"] = {"choice": choice, "reason": reason, "judged_with_kinematics": kin_for_anchor,
-                              "cv_rmse_mm": {m: v.tolist() for m, v in scores.items()}}
-    else:
-        cfg = replace(cfg, anchor=opts.anchor)
-        evidence["anchor"] = {"choice": opts.anchor, "reason": "set by the user"}
-    # drift
-    order = parse_drift(opts.drift)
-    if order is None:
-        # judged with the kinematic model that may be fitted: robot errors would hide a drift otherwise
-        # forward selection: a higher order is tried only while the previous one helped
-        scores_d = {0: score(cfg.anchor, 0, kin_for_anchor)}
-        best = 0
-        for K in (1, 2, 3):
-            scores_d[K] = score(cfg.anchor, K, kin_for_anchor)
-            if not _better(scores_d[K], scores_d[best]):
-                break
-            best = K
-        cfg = replace(cfg, drift_order=best)
-        evidence["drift"] = {"choice": best, "cv_rmse_mm": {str(K): v.tolist() for K, v in scores_d.items()}}
-    else:
-        cfg = replace(cfg, drift_order=order)
-        evidence["drift"] = {"choice": order, "reason": "set by the user"}
-    # kinematics
-    if opts.kinematics == "auto":
-        scores_k = {m: score(cfg.anchor, cfg.drift_order, m) for m in KINEMATIC_MODES}
-        # a kinematic correction must win clearly: on average, in most folds, and with the paired 95 % band of
-        # its gain above zero — a calibration must not come out worse than nominal on held-out data
-        kin = "nominal"
-        for m in ("strong", "identifiable"):
-            if _better(scores_k[m], scores_k[kin]) and _significant(scores_k[kin] - scores_k[m]):
-                kin = m
-        evidence["kinematics"] = {"choice": kin, "cv_rmse_mm": {m: v.tolist() for m, v in scores_k.items()}}
-        ref, best_s = scores_k["nominal"], scores_k[kin]
-        diffs = ref - best_s
-        evidence["expected_change_mm"] = {
-            "mean": float(diffs.mean()),
-            "band95": list(_band95(diffs)),
-            "meaning": "CV estimate of how much the held-out cable RMSE drops against nominal kinematics",
-        }
-    else:
-        kin = opts.kinematics
-        evidence["kinematics"] = {"choice": kin, "reason": "set by the user"}
-    return ModelChoice(cfg, kin, evidence)
+def choose_model(train: Dataset, robot: RobotModel, opts: CalibrationOptions, progress: Any = None) -> ModelChoice:
+    """The model choice of :mod:`robocal.modelchoice` with the options of a calibration run."""
+    return _choose_model(train, robot, anchor=opts.anchor, drift=parse_drift(opts.drift), kinematics=opts.kinematics,
+                         config=opts.config, folds=opts.cv_folds, seed=opts.seed, loss=opts.loss, f_scale=opts.f_scale,
+                         prior=opts.prior, vce=opts.vce, progress=progress)
 
 
 # --------------------------------------------------------------------------- full run
@@ -361,21 +190,27 @@ def dh_table(model: RobotModel, nominal: RobotModel, std: FloatArray | None = No
 
 
 def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = None,
-              callback: Callback | None = None, choice: ModelChoice | None = None) -> dict[str, Any]:
+              callback: Callback | None = None, choice: ModelChoice | None = None,
+              progress: Any = None) -> dict[str, Any]:
     """Run the whole pipeline on a data set; returns the RESULT.json dictionary.
 
     ``choice`` reuses a model choice made earlier on the same training split (the benchmark shares one
-    across methods); ``callback`` receives every solver iteration (return True to stop).
+    across methods); ``callback`` receives every solver iteration (return True to stop); ``progress(done,
+    total, label)`` follows the model choice.
     """
     opts = opts or CalibrationOptions()
-    get_solver(opts.method)  # validate early
+    solver_name, needs_selection = resolve_method(opts.method)
+    if needs_selection and opts.select_k is None:
+        raise ValueError("method M9 is MCS + AMPC: give the number of configurations per plane to select (--select K)")
     t0 = time.perf_counter()
+    ds_all = ds
+    ds, plane_issues = screen_planes(ds)
     train_idx, test_idx = split_indices(ds, opts.test_fraction, opts.seed, opts.per_plane)
     train, test = ds.subset(train_idx), ds.subset(test_idx)
     if len(train) < 10:
         raise ValueError(f"only {len(train)} training samples; at least 10 are needed")
     if choice is None:
-        choice = choose_model(train, robot, opts)
+        choice = choose_model(train, robot, opts, progress)
     t_choice = time.perf_counter() - t0
     cfg = choice.config
     fit_data = train
@@ -390,19 +225,43 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         selected_rows = [int(r) for r in train.row[sel["indices"]]]
         observability = sel["observability"]
     t1 = time.perf_counter()
-    method = "ampc" if opts.method.upper() == "M9" else opts.method
-    f = fit(fit_data, robot, cfg, choice.kinematics, method, loss=opts.loss, f_scale=opts.f_scale,
-            callback=callback, solver_options=opts.solver_options)
+    prior_ref = (opts.config.prior_len_mm, opts.config.prior_ang_deg)
+
+    def final_fit(data: Dataset, cb: Callback | None, start: Fit | None) -> Fit:
+        return fit(data, robot, cfg, choice.kinematics, solver_name, loss=opts.loss, f_scale=opts.f_scale, callback=cb,
+                   prior_ref=prior_ref,
+                   solver_options=opts.solver_options, vce=opts.vce, prior=opts.prior,
+                   noise=levels_of(start.problem) if start else choice.noise,
+                   start_from=(start.problem, start.result.x) if start else choice.starts.get("kinematic"),
+                   setup_from=(start.setup_problem, start.setup_result.x) if start else choice.starts.get("setup"))
+
+    f = final_fit(fit_data, callback, None)
+    excluded = np.zeros(len(fit_data), dtype=bool)
+    exclusion: dict[str, Any] | None = None
+    if opts.exclude_outliers:
+        excluded, exclusion, f = _exclude_glitches(f, fit_data, opts, lambda d, start: final_fit(d, None, start))
     solve_time = time.perf_counter() - t1
     x = f.result.x
     prob = f.problem
     model = prob.robot_of(x)
-    # before: nominal kinematics with the set-up fitted on the same training data
-    evaluate = test if len(test) else train
+    # glitches of every sample (training rows left out included), on the final model
+    z_fit = _cable_z(prob, x, fit_data)
+    scale = max(robust_sigma(z_fit[~excluded]), 1e-9)
+    z_test = _cable_z(prob, x, test) if len(test) else np.zeros(0)
+    test_glitch = np.abs(z_test - np.median(z_fit)) > opts.glitch_sigma * scale
+    fit_glitch = np.abs(z_fit - np.median(z_fit)) > opts.glitch_sigma * scale
+    # metrics on the held-out samples that are not gross glitches (those are data issues, listed and counted)
+    scored = test.subset(~test_glitch) if len(test) else test
+    evaluate = scored if len(scored) else fit_data.subset(~excluded & ~fit_glitch)
     rc_before, _ = f.setup_problem.predict(f.setup_result.x, evaluate)
     rc_train, rp_train = prob.predict(x)
-    rc_test, _ = prob.predict(x, test) if len(test) else (np.zeros(0), None)
-    std = posterior_std(prob, x)
+    rc_train = rc_train[~fit_glitch[~excluded]]
+    rc_test, _ = prob.predict(x, scored) if len(scored) else (np.zeros(0), None)
+    rc_test_all, _ = prob.predict(x, test) if len(test) else (np.zeros(0), None)
+    cov = parameter_covariance(prob, x)
+    std = np.full(prob.n_params, np.inf)
+    std[np.flatnonzero(prob.free)] = cov.std()
+    accuracy = predicted_accuracy(prob, x, cov, ds.q_deg)
     assert f.report is not None
     fixed = [{"name": v.name, "reason": v.reason} for v in f.report.fixed]
     if choice.kinematics == "nominal":
@@ -412,7 +271,12 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     elif choice.kinematics == "strong":
         fixed += [{"name": v.name, "reason": v.reason + "; fixed: CV preferred the model without it"} for v in f.report.weak]
     setup = prob.setup_of(x)
-    glitches = flag_glitches(prob, x, train, test, opts.glitch_sigma)
+    glitches = _glitch_issues(fit_data, z_fit / scale, _cable_residual(prob, x, fit_data), fit_glitch, excluded, "train")
+    glitches += _glitch_issues(test, z_test / scale, _cable_residual(prob, x, test), test_glitch,
+                               test_glitch & opts.exclude_outliers, "test")
+    if exclusion is not None:
+        exclusion["test_rows_excluded"] = int(np.sum(test_glitch)) if opts.exclude_outliers else 0
+    ms_evidence = dict(choice.evidence)
     result: dict[str, Any] = {
         "robocal_version": _version(),
         "robot": robot.name,
@@ -434,13 +298,23 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
             "verdicts": [v.to_dict() for v in f.report.verdicts],
         },
         "model_selection": {"anchor": cfg.anchor, "drift_order": cfg.drift_order, "kinematics": choice.kinematics,
-                            "evidence": choice.evidence},
+                            "prior": {"choice": opts.prior, "prior_len_mm": prob.config.prior_len_mm,
+                                      "prior_ang_deg": prob.config.prior_ang_deg},
+                            "evidence": ms_evidence},
         "summary": summary_text(choice),
+        "noise": f.noise.to_dict() if f.noise is not None else None,
+        "accuracy": accuracy,
+        "covariance": cov.to_dict(),
         "metrics": {
             "before": cable_metrics(rc_before),
             "train": cable_metrics(rc_train),
-            "test": cable_metrics(rc_test) if len(test) else None,
+            "test": cable_metrics(rc_test) if len(scored) else None,
+            "test_all": cable_metrics(rc_test_all) if len(test) else None,
             "train_plane_rms_mm": float(np.sqrt(np.mean(rp_train**2))),
+            "glitches_left_out": {"train": int(np.sum(fit_glitch)), "test": int(np.sum(test_glitch))},
+            "meaning": "cable-length residual (mm); before = nominal kinematics with the set-up fitted on the "
+                       "training data; before/train/test leave out the samples flagged as gross glitches "
+                       "(data_issues), test_all keeps every held-out sample",
         },
         "iterations": int(f.result.nit),
         "status": int(f.result.status),
@@ -449,50 +323,96 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         "solve_time_s": float(solve_time),
         "model_selection_time_s": float(t_choice),
         "history": [h.to_dict() for h in f.result.history],
-        "n_train": len(fit_data),
-        "n_test": len(test),
-        "train_rows": _rows(train),
-        "test_rows": _rows(test),
+        "n_train": int(len(fit_data) - excluded.sum()),
+        "n_test": int(len(test)),
+        "train_rows": _rows(fit_data.subset(~excluded)),
+        "test_rows": _rows(scored),
         "residuals": {
-            "evaluated_on": "test" if len(test) else "train",
+            "evaluated_on": "test" if len(scored) else "train",
             "before_mm": rc_before.tolist(),
-            "after_mm": (rc_test if len(test) else rc_train).tolist(),
+            "after_mm": (rc_test if len(scored) else rc_train).tolist(),
         },
-        "config": {k: v for k, v in cfg.__dict__.items() if k != "dh_free"},
-        "data_issues": [i.to_dict() for i in ds.issues] + glitches,
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items() if k != "dh_free"},
+        "data_issues": [i.to_dict() for i in ds_all.issues] + [i.to_dict() for i in plane_issues] + glitches,
         "source": ds.source,
     }
+    if exclusion is not None:
+        result["exclusion"] = exclusion
     if selected_rows is not None:
         result["selected_rows"] = selected_rows
         result["observability"] = observability
     return result
 
 
-def flag_glitches(prob: CalibrationProblem, x: FloatArray, train: Dataset, test: Dataset,
-                  threshold: float = 5.0) -> list[dict[str, Any]]:
-    """Robust residual screening after the fit: every sample whose cable residual exceeds ``threshold`` robust σ
-    (1.4826·MAD of the training residuals) is listed with its residual and a reason; nothing is dropped."""
-    rc_tr, _ = prob.predict(x)
-    sigma = robust_sigma(rc_tr)
-    sigma = max(sigma, 1e-6)
+def _cable_z(prob: CalibrationProblem, x: FloatArray, data: Dataset) -> FloatArray:
+    """Standardised cable residuals of ``data`` under the fitted model (own samples or others)."""
+    other, y = prob.for_data(data, x)
+    return other.cable_z(y)
+
+
+def _cable_residual(prob: CalibrationProblem, x: FloatArray, data: Dataset) -> FloatArray:
+    return prob.predict(x, data)[0] if len(data) else np.zeros(0)
+
+
+def _exclude_glitches(f: Fit, data: Dataset, opts: CalibrationOptions,
+                      refit: Any) -> tuple[NDArray[np.bool_], dict[str, Any], Fit]:
+    """Leave out the training samples flagged as glitches and refit, until no new one is flagged or the cap
+    (``opts.max_excluded`` of the samples) is reached; the worst go first when the cap binds."""
+    cap = int(np.floor(opts.max_excluded * len(data)))
+    excluded = np.zeros(len(data), dtype=bool)
+    rounds = 0
+    capped = False
+    for rounds in range(1, 11):  # noqa: B007 - the count is reported
+        z = _cable_z(f.problem, f.result.x, data)
+        scale = max(robust_sigma(z[~excluded]), 1e-9)
+        dev = np.abs(z - np.median(z[~excluded])) / scale
+        new = (dev > opts.glitch_sigma) & ~excluded
+        if not new.any():
+            break
+        room = cap - int(excluded.sum())
+        if new.sum() > room:
+            capped = True
+            worst = np.flatnonzero(new)[np.argsort(-dev[new])][: max(room, 0)]
+            new = np.zeros_like(new)
+            new[worst] = True
+        if not new.any():
+            break
+        excluded |= new
+        f = refit(data.subset(~excluded), f)
+        if capped:
+            break
+    info: dict[str, Any] = {
+        "rounds": rounds, "excluded": int(excluded.sum()), "cap": cap, "cap_fraction": opts.max_excluded,
+        "cap_reached": capped,
+        "rule": f"training samples beyond {opts.glitch_sigma:g} robust σ of the standardised cable residual are left "
+                "out and the fit redone until no new one is flagged",
+    }
+    if capped:
+        info["message"] = (f"more samples look like gross glitches than the cap allows ({cap} = "
+                           f"{opts.max_excluded:.0%} of {len(data)}): only the {cap} worst were excluded. So many bad "
+                           "readings usually mean a set-up problem (anchor moved, wrong plane labels, wrong units), "
+                           "not glitches: check the set-up before trusting this calibration")
+    return excluded, info, f
+
+
+def _glitch_issues(ds: Dataset, z: FloatArray, rc: FloatArray, flagged: NDArray[np.bool_],
+                   excluded: NDArray[np.bool_], part: str) -> list[dict[str, Any]]:
+    """data_issues entries for the flagged samples of one part (train or test)."""
     out: list[dict[str, Any]] = []
-    for part, ds in (("train", train), ("test", test)):
-        if not len(ds):
-            continue
-        rc = rc_tr if part == "train" else prob.predict(x, ds)[0]
-        z = rc / sigma
-        for i in np.flatnonzero(np.abs(z) > threshold):
-            d: dict[str, Any] = {
-                "row": int(ds.row[i]), "column": "L",
-                "message": (f"cable residual {rc[i]:+.3f} mm = {abs(z[i]):.1f} robust σ (σ = {sigma:.3f} mm) after the "
-                            f"fit ({part} sample): a gross reading error — cable snag or slack, a mistyped value, or the "
-                            "tool not settled on the plane; re-measure this pose"),
-                "excluded": False, "kind": "glitch", "residual_mm": float(rc[i]), "sigma_units": float(abs(z[i])),
-                "plane": str(ds.plane[i]), "q_deg": [float(v) for v in ds.q_deg[i]],
-            }
-            if ds.sheet[i]:
-                d["sheet"] = str(ds.sheet[i])
-            out.append(d)
+    for i in np.flatnonzero(flagged):
+        ex = bool(excluded[i])
+        d: dict[str, Any] = {
+            "row": int(ds.row[i]), "column": "L",
+            "message": (f"cable residual {rc[i]:+.3f} mm = {abs(z[i]):.1f} robust σ off the fitted model ({part} sample): a gross reading "
+                        "error — cable snag or slack, a mistyped value, or the tool not settled on the plane; "
+                        + ("excluded from the fit" if ex else "down-weighted by the robust fit; exclude it "
+                           "(--exclude-outliers) or re-measure the pose")),
+            "excluded": ex, "kind": "glitch", "residual_mm": float(rc[i]), "sigma_units": float(abs(z[i])), "part": part,
+            "plane": str(ds.plane[i]), "q_deg": [float(v) for v in ds.q_deg[i]],
+        }
+        if ds.sheet[i]:
+            d["sheet"] = str(ds.sheet[i])
+        out.append(d)
     return out
 
 

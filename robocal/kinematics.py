@@ -37,9 +37,36 @@ def _arr6(values: Any, what: str) -> FloatArray:
     return arr
 
 
+def _finite_vector(value: Any, n: int, where: str) -> FloatArray:
+    """A list of ``n`` finite numbers from JSON, or a ValueError naming ``where``."""
+    if not isinstance(value, list) or len(value) != n:
+        raise ValueError(f"{where} must be a list of {n} numbers, got {value!r}")
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+            raise ValueError(f"{where} must be a list of {n} finite numbers, got {v!r}")
+    return np.asarray(value, dtype=float)
+
+
+def rpy_matrix(rpy_deg: FloatArray) -> FloatArray:
+    """Rotation (3, 3) of fixed-axis roll, pitch, yaw (deg): Rz(yaw)·Ry(pitch)·Rx(roll)."""
+    r, p, y = np.asarray(rpy_deg, dtype=float) * DEG
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
 @dataclass(frozen=True)
 class RobotModel:
-    """A 6-joint arm in standard DH form (degrees, mm)."""
+    """A 6-joint arm in standard DH form (degrees, mm).
+
+    ``tool_xyz_mm`` / ``tool_rpy_deg``: the tool (TCP) frame in the flange frame (translation, fixed-axis roll,
+    pitch, yaw); the TCP is its origin and the tool axis its z (zero: TCP = flange). ``work_zone``: optional
+    description of where this robot is calibrated (``seed_q_deg``, ``centre_mm``, ``anchor_mm``, ``patch_mm``,
+    ``spacing_mm``), used by the simulated rig; without it the zone is derived from the kinematics.
+    """
 
     name: str
     alpha_deg: FloatArray
@@ -47,19 +74,39 @@ class RobotModel:
     d_mm: FloatArray
     theta_offset_deg: FloatArray
     home_deg: FloatArray = field(default_factory=lambda: np.zeros(N_JOINTS))
+    tool_xyz_mm: FloatArray = field(default_factory=lambda: np.zeros(3))
+    tool_rpy_deg: FloatArray = field(default_factory=lambda: np.zeros(3))
+    work_zone: dict[str, Any] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         for attr in ("alpha_deg", "a_mm", "d_mm", "theta_offset_deg", "home_deg"):
             object.__setattr__(self, attr, _arr6(getattr(self, attr), attr))
             getattr(self, attr).setflags(write=False)
+        for attr in ("tool_xyz_mm", "tool_rpy_deg"):
+            arr = np.asarray(getattr(self, attr), dtype=float).reshape(-1)
+            if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+                raise ValueError(f"{attr}: expected 3 finite values, got {getattr(self, attr)!r}")
+            arr.setflags(write=False)
+            object.__setattr__(self, attr, arr)
 
     @property
     def params(self) -> FloatArray:
         """Packed (24,) vector in DH_NAMES order."""
         return np.concatenate([self.alpha_deg, self.a_mm, self.d_mm, self.theta_offset_deg])
 
+    @property
+    def has_tool(self) -> bool:
+        return bool(np.any(self.tool_xyz_mm != 0) or np.any(self.tool_rpy_deg != 0))
+
+    def tool_transform(self) -> FloatArray:
+        """The tool frame in the flange frame (4, 4)."""
+        T = np.eye(4)
+        T[:3, :3] = rpy_matrix(self.tool_rpy_deg)
+        T[:3, 3] = self.tool_xyz_mm
+        return T
+
     def with_params(self, x: FloatArray, name: str | None = None) -> RobotModel:
-        """Return a copy with the packed (24,) DH vector ``x``."""
+        """Return a copy with the packed (24,) DH vector ``x`` (tool and work zone kept)."""
         x = np.asarray(x, dtype=float)
         if x.shape != (4 * N_JOINTS,):
             raise ValueError(f"DH vector: expected 24 values, got {x.size}")
@@ -70,11 +117,15 @@ class RobotModel:
             d_mm=x[12:18],
             theta_offset_deg=x[18:24],
             home_deg=self.home_deg,
+            tool_xyz_mm=self.tool_xyz_mm,
+            tool_rpy_deg=self.tool_rpy_deg,
+            work_zone=self.work_zone,
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Robot JSON: ``{"name", "dh": [{alpha_deg, a_mm, d_mm, theta_offset_deg} × 6]}``."""
-        return {
+        """Robot JSON: ``{"name", "dh": [{alpha_deg, a_mm, d_mm, theta_offset_deg} × 6], "home_deg", "tool"?,
+        "work_zone"?}``."""
+        out: dict[str, Any] = {
             "name": self.name,
             "dh": [
                 {
@@ -87,6 +138,12 @@ class RobotModel:
             ],
             "home_deg": [float(v) for v in self.home_deg],
         }
+        if self.has_tool:
+            out["tool"] = {"xyz_mm": [float(v) for v in self.tool_xyz_mm],
+                           "rpy_deg": [float(v) for v in self.tool_rpy_deg]}
+        if self.work_zone is not None:
+            out["work_zone"] = dict(self.work_zone)
+        return out
 
     @staticmethod
     def from_dict(obj: Any, where: str = "robot JSON") -> RobotModel:
@@ -109,11 +166,40 @@ class RobotModel:
                 if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val):
                     raise ValueError(f"{where}: dh[{i}].{key} must be a finite number, got {val!r}")
                 cols[key].append(float(val))
-        home = obj.get("home_deg", [0.0] * N_JOINTS)
+        home = _finite_vector(obj["home_deg"], N_JOINTS, f"{where}: 'home_deg'") if "home_deg" in obj else np.zeros(6)
         name = obj.get("name", "robot")
         if not isinstance(name, str):
             raise ValueError(f"{where}: 'name' must be a string")
-        return RobotModel(name=name, home_deg=np.asarray(home, dtype=float), **{k: np.asarray(v) for k, v in cols.items()})
+        tool_xyz, tool_rpy = np.zeros(3), np.zeros(3)
+        if "tool" in obj:
+            tool = obj["tool"]
+            if not isinstance(tool, dict):
+                raise ValueError(f"{where}: 'tool' must be an object with 'xyz_mm' and 'rpy_deg'")
+            unknown = set(tool) - {"xyz_mm", "rpy_deg"}
+            if unknown:
+                raise ValueError(f"{where}: 'tool' has unknown keys {', '.join(sorted(unknown))} (valid: xyz_mm, rpy_deg)")
+            if "xyz_mm" in tool:
+                tool_xyz = _finite_vector(tool["xyz_mm"], 3, f"{where}: 'tool.xyz_mm'")
+            if "rpy_deg" in tool:
+                tool_rpy = _finite_vector(tool["rpy_deg"], 3, f"{where}: 'tool.rpy_deg'")
+        zone = obj.get("work_zone")
+        if zone is not None:
+            if not isinstance(zone, dict):
+                raise ValueError(f"{where}: 'work_zone' must be an object")
+            sizes = {"seed_q_deg": 6, "centre_mm": 3, "anchor_mm": 3}
+            for key, val in zone.items():
+                if key in sizes:
+                    _finite_vector(val, sizes[key], f"{where}: 'work_zone.{key}'")
+                elif key in ("patch_mm", "spacing_mm"):
+                    if isinstance(val, bool) or not isinstance(val, (int, float)) or not (np.isfinite(val) and val > 0):
+                        raise ValueError(f"{where}: 'work_zone.{key}' must be a positive number, got {val!r}")
+                else:
+                    raise ValueError(f"{where}: 'work_zone' has unknown key {key!r} (valid: seed_q_deg, centre_mm, "
+                                     "anchor_mm, patch_mm, spacing_mm)")
+            if "seed_q_deg" not in zone or "centre_mm" not in zone:
+                raise ValueError(f"{where}: 'work_zone' needs 'seed_q_deg' and 'centre_mm'")
+        return RobotModel(name=name, home_deg=home, tool_xyz_mm=tool_xyz, tool_rpy_deg=tool_rpy, work_zone=zone,
+                          **{k: np.asarray(v) for k, v in cols.items()})
 
 
 def load_robot(path: str | Path) -> RobotModel:
@@ -123,6 +209,8 @@ def load_robot(path: str | Path) -> RobotModel:
         obj = json.loads(p.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise ValueError(f"{p}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{p}: not a UTF-8 text file (a robot JSON is expected)") from None
     return RobotModel.from_dict(obj, where=str(p))
 
 
@@ -131,36 +219,20 @@ def save_robot(model: RobotModel, path: str | Path) -> None:
     Path(path).write_text(json.dumps(model.to_dict(), indent=2) + "\n", encoding="utf-8")
 
 
-PRESETS: dict[str, RobotModel] = {
-    # Table I of the paper. HSR-P joint readings are DH θ directly, so offsets are 0 and Table I's θ column
-    # is the home pose.
-    "HSR-JR680": RobotModel(
-        name="HSR-JR680",
-        alpha_deg=np.array([-90.0, 0.0, 90.0, -90.0, 90.0, 0.0]),
-        a_mm=np.array([250.0, 900.0, -205.0, 0.0, 0.0, 0.0]),
-        d_mm=np.array([653.5, 0.0, 0.0, 1030.2, 0.0, 200.6]),
-        theta_offset_deg=np.zeros(6),
-        home_deg=np.array([0.0, -90.0, 180.0, 0.0, 90.0, 0.0]),
-    ),
-    # Universal Robots UR5, the vendor's published standard DH table.
-    "UR5": RobotModel(
-        name="UR5",
-        alpha_deg=np.array([90.0, 0.0, 0.0, 90.0, -90.0, 0.0]),
-        a_mm=np.array([0.0, -425.0, -392.25, 0.0, 0.0, 0.0]),
-        d_mm=np.array([89.159, 0.0, 0.0, 109.15, 94.65, 82.3]),
-        theta_offset_deg=np.zeros(6),
-        home_deg=np.array([0.0, -90.0, 90.0, -90.0, -90.0, 0.0]),
-    ),
-    # Unimation PUMA 560, standard DH (Corke, Robotics Toolbox).
-    "PUMA560": RobotModel(
-        name="PUMA560",
-        alpha_deg=np.array([90.0, 0.0, -90.0, 90.0, -90.0, 0.0]),
-        a_mm=np.array([0.0, 431.8, 20.32, 0.0, 0.0, 0.0]),
-        d_mm=np.array([0.0, 0.0, 150.05, 431.8, 0.0, 0.0]),
-        theta_offset_deg=np.zeros(6),
-        home_deg=np.array([0.0, 45.0, 180.0, 0.0, 45.0, 0.0]),
-    ),
-}
+ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
+DEFAULT_ROBOT = "HSR-JR680"
+
+
+def _load_presets() -> dict[str, RobotModel]:
+    """The robot presets: one JSON file each in robocal/robots/ (the file name is the preset's name)."""
+    out = {}
+    for f in sorted(ROBOTS_DIR.glob("*.json")):
+        model = load_robot(f)
+        out[model.name] = model
+    return out
+
+
+PRESETS: dict[str, RobotModel] = _load_presets()
 
 
 def get_robot(spec: str | RobotModel) -> RobotModel:
@@ -216,8 +288,9 @@ def frames(model: RobotModel, q_deg: Any) -> FloatArray:
 
 
 def fk(model: RobotModel, q_deg: Any) -> FloatArray:
-    """Flange/TCP pose T (N, 4, 4) in the base frame, mm."""
-    return frames(model, q_deg)[:, -1]
+    """TCP pose T (N, 4, 4) in the base frame, mm: the flange frame times the tool frame."""
+    T = frames(model, q_deg)[:, -1]
+    return T @ model.tool_transform() if model.has_tool else T
 
 
 def fk_jacobian(model: RobotModel, q_deg: Any) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -227,8 +300,9 @@ def fk_jacobian(model: RobotModel, q_deg: Any) -> tuple[FloatArray, FloatArray, 
     lengths) and Jz (N, 3, 24) in 1/deg or 1/mm, columns in DH_NAMES order.
     """
     T = frames(model, q_deg)
-    p = T[:, -1, :3, 3]
-    z = T[:, -1, :3, 2]
+    end = T[:, -1] @ model.tool_transform() if model.has_tool else T[:, -1]  # the tool rides on the flange
+    p = end[:, :3, 3]
+    z = end[:, :3, 2]
     n = p.shape[0]
     Jp = np.zeros((n, 3, 4 * N_JOINTS))
     Jz = np.zeros((n, 3, 4 * N_JOINTS))
@@ -237,18 +311,25 @@ def fk_jacobian(model: RobotModel, q_deg: Any) -> tuple[FloatArray, FloatArray, 
     x_cur = T[:, 1:, :3, 0]  # (N,6,3) x_i: axis of a_i and α_i
     o_cur = T[:, 1:, :3, 3]
     pe = p[:, None, :]
-    ze = np.broadcast_to(z[:, None, :], z_prev.shape)
-    # α_i: rotation about x_i through o_i
-    Jp[:, :, 0:6] = np.cross(x_cur, pe - o_cur).transpose(0, 2, 1) * DEG
-    Jz[:, :, 0:6] = np.cross(x_cur, ze).transpose(0, 2, 1) * DEG
-    # a_i: translation along x_i
+    ze = z[:, None, :]
+    # α_i: rotation about x_i through o_i; a_i: translation along x_i
+    _cross_into(Jp[:, :, 0:6], x_cur, pe - o_cur, DEG)
+    _cross_into(Jz[:, :, 0:6], x_cur, ze, DEG)
     Jp[:, :, 6:12] = x_cur.transpose(0, 2, 1)
-    # d_i: translation along z_{i-1}
+    # d_i: translation along z_{i-1}; θ_i: rotation about z_{i-1} through o_{i-1}
     Jp[:, :, 12:18] = z_prev.transpose(0, 2, 1)
-    # θ_i: rotation about z_{i-1} through o_{i-1}
-    Jp[:, :, 18:24] = np.cross(z_prev, pe - o_prev).transpose(0, 2, 1) * DEG
-    Jz[:, :, 18:24] = np.cross(z_prev, ze).transpose(0, 2, 1) * DEG
+    _cross_into(Jp[:, :, 18:24], z_prev, pe - o_prev, DEG)
+    _cross_into(Jz[:, :, 18:24], z_prev, ze, DEG)
     return p, z, Jp, Jz
+
+
+def _cross_into(out: FloatArray, a: FloatArray, b: FloatArray, scale: float) -> None:
+    """out[:, k, :] = scale·(a × b)[..., k] for a (N, J, 3), b broadcastable to it; out (N, 3, J) (a view)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out[:, 0, :] = (a1 * b2 - a2 * b1) * scale
+    out[:, 1, :] = (a2 * b0 - a0 * b2) * scale
+    out[:, 2, :] = (a0 * b1 - a1 * b0) * scale
 
 
 def perturbed(model: RobotModel, delta: Any, name: str | None = None) -> RobotModel:
@@ -256,8 +337,9 @@ def perturbed(model: RobotModel, delta: Any, name: str | None = None) -> RobotMo
     return model.with_params(model.params + np.asarray(delta, dtype=float), name=name)
 
 
-def fk_batch(params: Any, q_deg: Any) -> tuple[FloatArray, FloatArray]:
-    """TCP position p (M, N, 3) mm and tool z axis z (M, N, 3) for M packed DH vectors (M, 24) at q (N, 6) deg.
+def fk_batch(params: Any, q_deg: Any, tool: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+    """TCP position p (M, N, 3) mm and tool z axis z (M, N, 3) for M packed DH vectors (M, 24) at q (N, 6) deg;
+    ``tool`` (4, 4) is the tool frame in the flange frame (default identity: TCP = flange).
 
     Vectorised over models and samples (population solvers): the tool point and axis are carried from the
     flange back to the base through A_6 … A_1, each applied as RotX(α), Trans(a, d), RotZ(θ) on (M, N) arrays.
@@ -270,9 +352,11 @@ def fk_batch(params: Any, q_deg: Any) -> tuple[FloatArray, FloatArray]:
     al, a, d, off = X[:, 0:6] * DEG, X[:, 6:12], X[:, 12:18], X[:, 18:24] * DEG
     ca, sa, co, so = np.cos(al), np.sin(al), np.cos(off), np.sin(off)  # (M, 6)
     m, n = X.shape[0], q.shape[0]
-    # point (px, py, pz, w=1) and direction (zx, zy, zz, w=0) in the flange frame
-    px, py, pz = np.zeros((m, n)), np.zeros((m, n)), np.zeros((m, n))
-    zx, zy, zz = np.zeros((m, n)), np.zeros((m, n)), np.ones((m, n))
+    # TCP point (px, py, pz, w=1) and tool axis (zx, zy, zz, w=0) in the flange frame
+    if tool is None:
+        tool = np.eye(4)
+    px, py, pz = (np.full((m, n), float(tool[k, 3])) for k in range(3))
+    zx, zy, zz = (np.full((m, n), float(tool[k, 2])) for k in range(3))
     for i in range(N_JOINTS - 1, -1, -1):  # loop over joints, not samples
         c_a, s_a = ca[:, i, None], sa[:, i, None]
         ct = cq[None, :, i] * co[:, i, None] - sq[None, :, i] * so[:, i, None]  # cos(q + offset), (M, N)

@@ -12,11 +12,20 @@ Parameters (full vector ``x``, natural units deg / mm), in this order:
 
 Residual blocks (rows):
 
-- ``cable`` (N): (‖TCP − anchor_g‖ − cable_offset_g − drift_j(s) − L) / σ_L;
-- ``plane`` (N): Φ = n_j·(TCP − D·z_tool) − c_j, divided by σ_D;
+- ``cable`` (N): (‖TCP − anchor_g‖ − cable_offset_g − drift_j(s) − L) / σ_c,i;
+- ``plane`` (N): Φ = n_j·(TCP − D·z_tool) − c_j, divided by σ_p,i;
 - ``prior`` (one per free DH parameter): (x − x_nominal) / σ_prior — keeps the kinematics physically
   plausible where the data say little;
 - ``drift_prior`` (one per drift coefficient): coefficient / σ_drift.
+
+Noise model (per-sample effective variance): the joint readings carry the robot's repeatability σ_q (deg per
+joint), which reaches both residuals through their joint Jacobians g = ∂r/∂q, so sample i's rows are divided by
+σ_c,i = √(σ_L² + Σ_j (g_c,ij σ_q,j)²) and σ_p,i = √(σ_D² + Σ_j (g_p,ij σ_q,j)²), with g evaluated at the
+problem's noise reference (the nominal robot unless :meth:`CalibrationProblem.with_noise` moved it). The
+same joint error moves both readings, so the two residuals of a sample are correlated (covariance
+c_i = Σ_j g_c,ij g_p,ij σ_q,j²); the cable row is whitened conditionally on the plane row: it becomes
+(r_c − β_i r_p) / σ_c|p,i with β_i = c_i / σ_p,i² and σ_c|p,i² = σ_c,i² − c_i²/σ_p,i², so the plane rows stay the
+pure constraint Φ/σ_p (what AMPC's multipliers act on) while the pair is exactly whitened.
 """
 
 from __future__ import annotations
@@ -41,13 +50,14 @@ SHARED = "shared"
 class ProblemConfig:
     """Modelling choices (documented defaults).
 
-    σ_L, σ_D: sensor noise (mm) weighting the blocks. Priors toward nominal: σ 2 mm on lengths, 0.5° on
+    σ_L, σ_D: stated sensor noise (mm), the floor of the estimated variance components; σ_q: repeatability per
+    joint (deg). Priors toward nominal: σ 2 mm on lengths, 0.5° on
     angles (a manufacturing tolerance: weak against good data, decisive where the data say nothing). Plausibility bounds |Δa|, |Δd| ≤ 5 mm, |Δα|, |Δθ| ≤ 2° are hard box bounds for every solver.
     """
 
     anchor: str = "per-plane"  # "shared" | "per-plane"
-    sigma_L_mm: float = 0.1
-    sigma_D_mm: float = 0.02
+    sigma_L_mm: float = 0.02
+    sigma_D_mm: float = 0.005
     prior_len_mm: float = 2.0
     prior_ang_deg: float = 0.5
     bound_len_mm: float = 5.0
@@ -56,8 +66,9 @@ class ProblemConfig:
     drift_order: int = 0
     sigma_drift_mm: float = 1.0
     sigma_P_mm: float = 0.05  # 3D point (laser tracker) noise per coordinate
+    sigma_q_deg: float | tuple[float, ...] = 0.001  # robot repeatability per joint (deg), one value or six
     dh_free: tuple[bool, ...] | None = None  # None: all 24 (identifiability decides later)
-    auto_weights: bool = True  # raise σ_L, σ_D to the robust residual scale of the set-up fit
+    auto_weights: bool = True  # variance components (σ_L, σ_D, σ_q scale) estimated on the final fit
 
     def __post_init__(self) -> None:
         if self.anchor not in ("shared", "per-plane"):
@@ -66,6 +77,11 @@ class ProblemConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
+        sq = self.sigma_q_deg
+        vals = (float(sq),) * 6 if isinstance(sq, (int, float)) else tuple(float(v) for v in sq)
+        if len(vals) != 6 or not all(np.isfinite(v) and v >= 0 for v in vals):
+            raise ValueError(f"sigma_q_deg must be one value or six values >= 0 (deg), got {sq!r}")
+        object.__setattr__(self, "sigma_q_deg", vals)
         if self.drift_order < 0 or self.drift_order > 8:
             raise ValueError(f"drift_order must be between 0 and 8, got {self.drift_order}")
 
@@ -119,6 +135,7 @@ class CalibrationProblem:
                  base_ref: FloatArray | None = None) -> None:
         self.data = data
         self.robot = robot
+        self.tool_T: FloatArray | None = robot.tool_transform() if robot.has_tool else None
         self.config = config or ProblemConfig()
         cfg = self.config
         if len(data) == 0:
@@ -263,6 +280,120 @@ class CalibrationProblem:
         self.n_rows = off
         self.data_rows = off - n_prior - n_dp
 
+        # noise model: per-row σ from the stated sensor noise and repeatability, gains at the nominal robot
+        self.gain_c, self.gain_p = self.joint_gains(x0)
+        self.noise: tuple[float, float, FloatArray] = (cfg.sigma_L_mm, cfg.sigma_D_mm, np.asarray(cfg.sigma_q_deg))
+        self.row_sigma: FloatArray = np.zeros(0)
+        self._set_noise(*self.noise)
+        self.row_weight: FloatArray = np.ones(self.data_rows)  # robust (IRLS) weights of the data rows
+
+    # ----------------------------------------------------------------- noise model
+    def joint_gains(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Joint Jacobians of the cable and plane residuals at ``x``: g_c, g_p (N, 6) in mm per degree.
+
+        A joint reading error δq moves the TCP like a θ-offset error, so the θ columns of the DH Jacobian are the
+        joint Jacobian.
+        """
+        p, z, Jp, Jz = fk_jacobian(self.robot_of(x), self.data.q_deg)
+        ia = self.i_anchor + 4 * self.group_index
+        diff = p - x[ia[:, None] + np.arange(3)]
+        u = diff / np.linalg.norm(diff, axis=1, keepdims=True)
+        Jq, Jzq = Jp[:, :, 18:24], Jz[:, :, 18:24]
+        gc = np.einsum("ni,nik->nk", u, Jq)
+        nrm = self._normals(x)[0][self.plane_index]
+        gp = np.einsum("ni,nik->nk", nrm, Jq - self.data.D_mm[:, None, None] * Jzq)
+        return np.asarray(gc, dtype=float), np.asarray(gp, dtype=float)
+
+    def joint_variance(self, sigma_q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """What the repeatability σ_q (6,) deg adds to the cable variance, the plane variance and their covariance
+        (mm², (N,) each)."""
+        s2 = np.asarray(sigma_q, dtype=float) ** 2
+        return self.gain_c**2 @ s2, self.gain_p**2 @ s2, (self.gain_c * self.gain_p) @ s2
+
+    def sample_covariance(self, sigma_L: float, sigma_D: float, sigma_q: FloatArray) -> FloatArray:
+        """Covariance (N, 2, 2) of each sample's (cable, plane) residual pair, mm²."""
+        vc, vp, cp = self.joint_variance(sigma_q)
+        C = np.empty((self.n_samples, 2, 2))
+        C[:, 0, 0] = sigma_L**2 + vc
+        C[:, 1, 1] = sigma_D**2 + vp
+        C[:, 0, 1] = C[:, 1, 0] = cp
+        return C
+
+    def _set_noise(self, sigma_L: float, sigma_D: float, sigma_q: FloatArray) -> None:
+        """Per-row σ (data_rows,) and the cable-on-plane regression β (N,) of the conditional whitening."""
+        C = self.sample_covariance(sigma_L, sigma_D, sigma_q)
+        if self.config.use_plane:
+            self.cross: FloatArray = C[:, 0, 1] / C[:, 1, 1]
+            parts = [np.sqrt(np.maximum(C[:, 0, 0] - C[:, 0, 1] * self.cross, 1e-30)), np.sqrt(C[:, 1, 1])]
+        else:
+            self.cross = np.zeros(self.n_samples)
+            parts = [np.sqrt(C[:, 0, 0])]
+        if self.n_points:
+            parts.append(np.full(3 * self.n_points, self.config.sigma_P_mm))
+        self.noise = (float(sigma_L), float(sigma_D), np.asarray(sigma_q, dtype=float))
+        self.row_sigma = np.asarray(np.concatenate(parts), dtype=float)
+
+    def whitening(self) -> FloatArray:
+        """Per-sample whitening W_i (N, 2, 2) mapping the raw (cable, plane) residual pair to the weighted rows."""
+        n = self.n_samples
+        W = np.zeros((n, 2, 2))
+        sc, sp = self.row_sigma[:n], self.row_sigma[n:2 * n] if self.config.use_plane else np.ones(n)
+        W[:, 0, 0] = 1.0 / sc
+        W[:, 0, 1] = -self.cross / sc
+        W[:, 1, 1] = 1.0 / sp
+        return W
+
+    def with_noise(self, sigma_L: float, sigma_D: float, sigma_q: Any, x: FloatArray | None = None) -> CalibrationProblem:
+        """Same problem with other noise levels (mm, mm, deg per joint); ``x`` moves the point where the joint
+        gains are evaluated (default: keep it)."""
+        other = CalibrationProblem.__new__(CalibrationProblem)
+        other.__dict__.update(self.__dict__)
+        sq = np.broadcast_to(np.asarray(sigma_q, dtype=float), (6,)).copy()
+        if x is not None:
+            other.gain_c, other.gain_p = self.joint_gains(x)
+        other._set_noise(float(sigma_L), float(sigma_D), sq)
+        return other
+
+    def with_prior(self, prior_len_mm: float, prior_ang_deg: float) -> CalibrationProblem:
+        """Same problem with another DH prior spread (σ of the lengths in mm, of the angles in deg)."""
+        other = CalibrationProblem.__new__(CalibrationProblem)
+        other.__dict__.update(self.__dict__)
+        other.config = replace(self.config, prior_len_mm=float(prior_len_mm), prior_ang_deg=float(prior_ang_deg))
+        other.prior_sigma = np.where(np.array([u == "deg" for u in DH_UNITS]), float(prior_ang_deg), float(prior_len_mm))
+        return other
+
+    def decorrelated(self) -> CalibrationProblem:
+        """Same problem with each cable and plane row weighted by its own marginal σ (the L–D correlation of the
+        joint noise dropped): for solvers that treat the cable and plane blocks apart (AMPC)."""
+        if not self.config.use_plane or not np.any(self.cross):
+            return self
+        other = CalibrationProblem.__new__(CalibrationProblem)
+        other.__dict__.update(self.__dict__)
+        C = self.sample_covariance(*self.noise)
+        other.cross = np.zeros(self.n_samples)
+        sig = self.row_sigma.copy()
+        sig[: self.n_samples] = np.sqrt(C[:, 0, 0])
+        other.row_sigma = sig
+        return other
+
+    def with_row_weights(self, w: FloatArray) -> CalibrationProblem:
+        """Same problem with robust weights (data_rows,) in [0, 1] on the weighted data rows (IRLS)."""
+        w = np.asarray(w, dtype=float)
+        if w.shape != (self.data_rows,):
+            raise ValueError(f"row weights: expected shape ({self.data_rows},), got {w.shape}")
+        other = CalibrationProblem.__new__(CalibrationProblem)
+        other.__dict__.update(self.__dict__)
+        other.row_weight = np.clip(w, 0.0, 1.0)
+        return other
+
+    def row_sample(self) -> NDArray[np.int64]:
+        """Sample index (N) of every data row (cable, plane and point rows)."""
+        n = self.n_samples
+        parts = [np.arange(n)] + ([np.arange(n)] if self.config.use_plane else [])
+        if self.n_points:
+            parts.append(np.repeat(self.point_idx, 3))
+        return np.concatenate(parts).astype(np.int64)
+
     # ----------------------------------------------------------------- helpers
     def with_free(self, free: BoolArray) -> CalibrationProblem:
         """Same problem with another free mask (the prior block follows the free DH parameters)."""
@@ -286,11 +417,13 @@ class CalibrationProblem:
         idx = np.flatnonzero(np.asarray(idx)) if np.asarray(idx).dtype == bool else np.asarray(idx, dtype=int)
         if idx.size == 0:
             raise ValueError("no samples to calibrate")
+        n0 = self.n_samples
+        keep = np.zeros(0, dtype=bool)
         other = CalibrationProblem.__new__(CalibrationProblem)
         other.__dict__.update(self.__dict__)
         other.data = self.data.subset(idx)
         other.n_samples = int(idx.size)
-        for name in ("plane_index", "group_index", "s", "drift_basis"):
+        for name in ("plane_index", "group_index", "s", "drift_basis", "gain_c", "gain_p", "cross"):
             setattr(other, name, getattr(self, name)[idx])
         n, n_prior, n_dp = other.n_samples, int(self.free[:24].sum()), len(self.plane_labels) * self.config.drift_order
         other.blocks = {"cable": slice(0, n)}
@@ -311,6 +444,11 @@ class CalibrationProblem:
         other.blocks["drift_prior"] = slice(off + n_prior, off + n_prior + n_dp)
         other.n_rows = off + n_prior + n_dp
         other.data_rows = off
+        other._set_noise(*self.noise)
+        w = [self.row_weight[:n0][idx]] + ([self.row_weight[n0:2 * n0][idx]] if self.config.use_plane else [])
+        if other.n_points:
+            w.append(self.row_weight[self.blocks["point"]].reshape(-1, 3)[keep].reshape(-1))
+        other.row_weight = np.concatenate(w)
         return other
 
     def robot_of(self, x: FloatArray) -> RobotModel:
@@ -358,18 +496,45 @@ class CalibrationProblem:
     def predict(self, x: FloatArray, data: Dataset | None = None) -> tuple[FloatArray, FloatArray]:
         """Model cable residual and plane residual (mm) per sample: (L_hat − L, Φ); ``data`` defaults to own."""
         if data is None:
-            r = self._eval(x, jac=False)[0]
+            r = self._eval(x, jac=False, scaled=False)[0]
             n = self.n_samples
-            rc = r[:n] * self.config.sigma_L_mm
-            rp = r[n: 2 * n] * self.config.sigma_D_mm if self.config.use_plane else np.zeros(n)
+            rc = r[:n]
+            rp = r[n: 2 * n] if self.config.use_plane else np.zeros(n)
             return rc, rp
+        other, y = self.for_data(data, x)
+        return other.predict(y)
+
+    def for_data(self, data: Dataset, x: FloatArray) -> tuple[CalibrationProblem, FloatArray]:
+        """The same model on other samples (held-out rows): a problem with this one's configuration, plane
+        references, drift spans and noise levels, and ``x`` mapped onto it."""
+        missing = set(data.planes) - set(self.plane_labels)
+        if missing:
+            raise ValueError(f"planes not in the calibration data: {', '.join(sorted(missing))}")
         other = CalibrationProblem(data, self.robot, self.config,
                                    plane_refs={pl: self.n0[j] for j, pl in enumerate(self.plane_labels)},
                                    order_span=self.order_span, base_ref=self.R0)
-        missing = set(other.plane_labels) - set(self.plane_labels)
-        if missing:
-            raise ValueError(f"planes not in the calibration data: {', '.join(sorted(missing))}")
-        return other.predict(self.transfer(x, other))
+        y = self.transfer(x, other)
+        return other.with_noise(*self.noise, x=y), y
+
+    def cable_z(self, x: FloatArray) -> FloatArray:
+        """Standardised cable residual (N,): (L_hat − L) / √(σ_L² + joint variance), the marginal σ of each sample."""
+        rc, _ = self.predict(x)
+        vc, _, _ = self.joint_variance(self.noise[2])
+        return np.asarray(rc / np.sqrt(self.noise[0] ** 2 + vc), dtype=float)
+
+    def transfer_by_name(self, x: FloatArray, other: CalibrationProblem) -> FloatArray:
+        """A start point for ``other`` (another anchor grouping or drift order of the same data) from a solution of
+        this problem: every parameter ``other`` shares by name is copied; a per-plane anchor takes the shared one;
+        the rest keep ``other``'s initial values."""
+        y = other.x0.copy()
+        pos = {nm: i for i, nm in enumerate(self.names)}
+        for i, nm in enumerate(other.names):
+            src = pos.get(nm)
+            if src is None and nm.startswith(("anchor[", "cable_offset[")):
+                src = pos.get(nm[: nm.index("[") + 1] + SHARED + nm[nm.index("]"):])
+            if src is not None:
+                y[i] = x[src]
+        return y
 
     def transfer(self, x: FloatArray, other: CalibrationProblem) -> FloatArray:
         """Map a solution onto ``other`` (same config, possibly a subset of planes/groups)."""
@@ -402,20 +567,23 @@ class CalibrationProblem:
             return np.stack([self.residual(xi) for xi in X])
         cfg, d = self.config, self.data
         m, npl, K = X.shape[0], len(self.plane_labels), cfg.drift_order
-        p, z = fk_batch(X[:, :24], d.q_deg)  # (M, N, 3)
+        p, z = fk_batch(X[:, :24], d.q_deg, self.tool_T)  # (M, N, 3)
         ia = self.i_anchor + 4 * self.group_index
         a = X[:, ia[:, None] + np.arange(3)]  # (M, N, 3)
         dist = np.linalg.norm(p - a, axis=2)
         drift = np.einsum("nk,mnk->mn", self.drift_basis,
                           X[:, self.i_drift:self.i_drift + K * npl].reshape(m, npl, K)[:, self.plane_index]) if K else 0.0
-        parts = [(dist - X[:, ia + 3] - drift - d.L_mm) / cfg.sigma_L_mm]
+        sig = self.row_sigma
+        parts = [dist - X[:, ia + 3] - drift - d.L_mm]
         if cfg.use_plane:
             t = X[:, self.i_plane: self.i_plane + 3 * npl].reshape(m, npl, 3)
             v = self.n0 + (t[..., 0:1] * DEG) * self.e1 + (t[..., 1:2] * DEG) * self.e2  # (M, P, 3)
             nrm = v / np.linalg.norm(v, axis=2, keepdims=True)
             j = self.plane_index
             contact = p - d.D_mm[:, None] * z
-            parts.append((np.einsum("mnj,mnj->mn", nrm[:, j], contact) - t[:, j, 2]) / cfg.sigma_D_mm)
+            parts.append(np.einsum("mnj,mnj->mn", nrm[:, j], contact) - t[:, j, 2])
+            parts[0] = parts[0] - self.cross * parts[1]
+        parts = [np.concatenate(parts, axis=1) * (np.sqrt(self.row_weight) / sig)]
         free_dh = self.free[:24]
         parts.append((X[:, :24] - self.x_nominal_dh)[:, free_dh] / self.prior_sigma[free_dh])
         parts.append(X[:, self.i_drift:self.i_drift + K * npl] / cfg.sigma_drift_mm)
@@ -424,6 +592,12 @@ class CalibrationProblem:
     def residual_and_jacobian(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Weighted residual (n_rows,) and Jacobian (n_rows, n_params) w.r.t. the full vector."""
         r, J = self._eval(x, jac=True)
+        assert J is not None
+        return r, J
+
+    def raw_residual_and_jacobian(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Unweighted rows and Jacobian (see :meth:`_eval`); :meth:`whiten` turns them into the weighted ones."""
+        r, J = self._eval(x, jac=True, scaled=False)
         assert J is not None
         return r, J
 
@@ -446,11 +620,13 @@ class CalibrationProblem:
         if self.config.use_plane:
             out["plane"] = float(np.sqrt(np.mean(rp**2)))
         if self.n_points:
-            e = self.residual(x)[self.blocks["point"]].reshape(-1, 3) * self.config.sigma_P_mm
+            e = self._eval(x, jac=False, scaled=False)[0][self.blocks["point"]].reshape(-1, 3)
             out["point"] = float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
         return out
 
-    def _eval(self, x: FloatArray, jac: bool) -> tuple[FloatArray, FloatArray | None]:
+    def _eval(self, x: FloatArray, jac: bool, scaled: bool = True) -> tuple[FloatArray, FloatArray | None]:
+        """Residual rows and their Jacobian: weighted (:meth:`whiten`), or with ``scaled=False`` raw (data rows in mm,
+        prior rows as deviations from nominal in deg/mm, drift prior rows as the coefficients)."""
         cfg = self.config
         d = self.data
         n, P = self.n_samples, self.n_params
@@ -458,7 +634,7 @@ class CalibrationProblem:
         if jac:
             p, z, Jp, Jz = fk_jacobian(robot, d.q_deg)
         else:  # residual only: the vectorised FK without the DH Jacobian (same numbers, several times faster)
-            pb, zb = fk_batch(x[None, :24], d.q_deg)
+            pb, zb = fk_batch(x[None, :24], d.q_deg, self.tool_T)
             p, z = pb[0], zb[0]
         gi = self.group_index
         ia = self.i_anchor + 4 * gi
@@ -473,41 +649,40 @@ class CalibrationProblem:
             drift = np.einsum("nk,nk->n", self.drift_basis, coef)
         else:
             drift = np.zeros(n)
-        r_cable = (dist - off - drift - d.L_mm) / cfg.sigma_L_mm
+        r_cable = dist - off - drift - d.L_mm
         nrm, c, dn1, dn2 = self._normals(x)
         j = self.plane_index
         nj = nrm[j]
         contact = p - d.D_mm[:, None] * z
-        r_plane = (np.einsum("ij,ij->i", nj, contact) - c[j]) / cfg.sigma_D_mm
+        r_plane = np.einsum("ij,ij->i", nj, contact) - c[j]
         free_dh = self.free[:24]
-        r_prior = (x[:24] - self.x_nominal_dh)[free_dh] / self.prior_sigma[free_dh]
-        r_dp = x[self.i_drift:self.i_drift + K * len(self.plane_labels)] / cfg.sigma_drift_mm
+        r_prior = (x[:24] - self.x_nominal_dh)[free_dh]
+        r_dp = x[self.i_drift:self.i_drift + K * len(self.plane_labels)]
         parts = [r_cable] + ([r_plane] if cfg.use_plane else [])
         if self.n_points:
             R, dR = self._base_rotation(x)
             tb = x[self.i_base + 3: self.i_base + 6]
             pp = p[self.point_idx]
-            parts.append(((pp @ R.T + tb - self.point_meas) / cfg.sigma_P_mm).reshape(-1))
-        parts += [r_prior, r_dp]
-        r = np.concatenate(parts)
+            parts.append((pp @ R.T + tb - self.point_meas).reshape(-1))
+        r = np.concatenate(parts + [r_prior, r_dp])
         if not jac:
-            return r, None
+            return (self.whiten(r, None)[0], None) if scaled else (r, None)
         J = np.zeros((self.n_rows, P))
         rows = np.arange(n)
         # cable block
-        J[rows, :24] = np.einsum("ni,nik->nk", u, Jp) / cfg.sigma_L_mm
-        J[rows[:, None], ia[:, None] + np.arange(3)] = -u / cfg.sigma_L_mm
-        J[rows, ia + 3] = -1.0 / cfg.sigma_L_mm
+        J[rows, :24] = np.einsum("ni,nik->nk", u, Jp)
+        J[rows[:, None], ia[:, None] + np.arange(3)] = -u
+        J[rows, ia + 3] = -1.0
         if K:
             cols = self.i_drift + K * self.plane_index[:, None] + np.arange(K)
-            J[rows[:, None], cols] = -self.drift_basis / cfg.sigma_L_mm
+            J[rows[:, None], cols] = -self.drift_basis
         if cfg.use_plane:
             pr = n + rows
-            J[pr, :24] = (np.einsum("ni,nik->nk", nj, Jp) - d.D_mm[:, None] * np.einsum("ni,nik->nk", nj, Jz)) / cfg.sigma_D_mm
+            J[pr, :24] = np.einsum("ni,nik->nk", nj, Jp) - d.D_mm[:, None] * np.einsum("ni,nik->nk", nj, Jz)
             ip = self.i_plane + 3 * j
-            J[pr, ip] = np.einsum("ij,ij->i", dn1[j], contact) / cfg.sigma_D_mm
-            J[pr, ip + 1] = np.einsum("ij,ij->i", dn2[j], contact) / cfg.sigma_D_mm
-            J[pr, ip + 2] = -1.0 / cfg.sigma_D_mm
+            J[pr, ip] = np.einsum("ij,ij->i", dn1[j], contact)
+            J[pr, ip + 1] = np.einsum("ij,ij->i", dn2[j], contact)
+            J[pr, ip + 2] = -1.0
         if self.n_points:
             sp = self.blocks["point"]
             pp = p[self.point_idx]
@@ -516,12 +691,33 @@ class CalibrationProblem:
             for k in range(3):
                 Jpt[:, :, self.i_base + k] = pp @ dR[k].T
             Jpt[:, :, self.i_base + 3: self.i_base + 6] = np.eye(3)
-            J[sp] = Jpt.reshape(-1, P) / cfg.sigma_P_mm
+            J[sp] = Jpt.reshape(-1, P)
         sl = self.blocks["prior"]
-        idx = np.flatnonzero(free_dh)
-        J[np.arange(sl.start, sl.stop), idx] = 1.0 / self.prior_sigma[idx]
+        J[np.arange(sl.start, sl.stop), np.flatnonzero(free_dh)] = 1.0
         sl = self.blocks["drift_prior"]
-        J[np.arange(sl.start, sl.stop), self.i_drift + np.arange(sl.stop - sl.start)] = 1.0 / cfg.sigma_drift_mm
+        J[np.arange(sl.start, sl.stop), self.i_drift + np.arange(sl.stop - sl.start)] = 1.0
+        if not scaled:
+            return r, J
+        rw, Jw = self.whiten(r, J)
+        return rw, Jw
+
+    def whiten(self, r: FloatArray, J: FloatArray | None) -> tuple[FloatArray, FloatArray | None]:
+        """Raw rows (mm, deviations) → weighted rows: the noise model on the data rows (conditional whitening of
+        each cable/plane pair, times √ of the robust row weight), σ_prior on the prior rows, σ_drift on the drift
+        prior. Copies; (n_rows,), (n_rows, P)."""
+        n, m = self.n_samples, self.data_rows
+        scale = np.concatenate([np.sqrt(self.row_weight) / self.row_sigma, 1.0 / self.prior_sigma[self.free[:24]],
+                                np.full(self.n_rows - m - int(self.free[:24].sum()), 1.0 / self.config.sigma_drift_mm)])
+        r = r.copy()
+        if self.config.use_plane:
+            r[:n] -= self.cross * r[n:2 * n]
+        r *= scale
+        if J is None:
+            return r, None
+        J = J.copy()
+        if self.config.use_plane:
+            J[:n] -= self.cross[:, None] * J[n:2 * n]
+        J *= scale[:, None]
         return r, J
 
     def _base_rotation(self, x: FloatArray) -> tuple[FloatArray, list[FloatArray]]:

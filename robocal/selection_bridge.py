@@ -25,7 +25,7 @@ def configuration_jacobian(data: Dataset, robot: RobotModel, cfg: ProblemConfig,
     ``kinematics='nominal'`` selects for the set-up parameters only; otherwise the identifiable (or strongly
     identifiable) set at the nominal model.
     """
-    from .calibrate import setup_only  # local: calibrate imports this module lazily
+    from .estimate import setup_only
 
     pb = CalibrationProblem(data, robot, cfg)
     x = pb.x0 if x is None else x
@@ -46,7 +46,7 @@ def select_configurations(train: Dataset, robot: RobotModel, cfg: ProblemConfig,
                           index: str = "O6", selector: str = "exchange", seed: int = 0,
                           per_plane: bool = True) -> dict[str, Any]:
     """Pick k configurations per plane (or k in total) maximising ``index``; indices into ``train``."""
-    from .calibrate import fit
+    from .estimate import fit
 
     f = fit(train, robot, cfg, "nominal")  # set-up solution: where the Jacobian is evaluated
     # gross glitches are no candidates: the most informative poses are the extreme ones, and a glitch there

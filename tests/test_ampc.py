@@ -46,10 +46,10 @@ class SimCase:
 
 
 def _case(seed: int, per_plane: bool, **rig_kw: Any) -> SimCase:
-    rig = make_rig(seed, per_plane_anchors=per_plane, **rig_kw)
+    rig = make_rig(seed, per_plane_anchors=per_plane, clean=True, **rig_kw)
     data, _ = rig.dataset(160, seed=seed + 10)  # 480 samples on three planes
     cfg = ProblemConfig(anchor="per-plane" if per_plane else "shared", sigma_L_mm=rig.sigma_L_mm,
-                        sigma_D_mm=rig.sigma_D_mm, auto_weights=False)
+                        sigma_D_mm=rig.sigma_D_mm, auto_weights=False, sigma_q_deg=0.0)
     q_hold, _ = rig.plan_poses(40, np.random.default_rng(100 + seed))
     return SimCase(rig, data, cfg, q_hold)
 
@@ -202,7 +202,7 @@ def _gradient(prob: CalibrationProblem, x: np.ndarray) -> np.ndarray:
 def test_box_bounds_respected(sim: SimCase) -> None:
     """A plausibility box much tighter than the injected errors: many DH parameters end on it."""
     cfg = ProblemConfig(anchor="shared", sigma_L_mm=sim.rig.sigma_L_mm, sigma_D_mm=sim.rig.sigma_D_mm,
-                        auto_weights=False, bound_len_mm=0.3, bound_ang_deg=0.03)
+                        auto_weights=False, sigma_q_deg=0.0, bound_len_mm=0.3, bound_ang_deg=0.03)
     fl, fa = sim.fit("lm", cfg), sim.fit("ampc", cfg)
     prob, res = fa.problem, fa.result
     assert res.success
@@ -244,7 +244,7 @@ def test_rho_weights_the_plane_block(sim_problem: tuple[CalibrationProblem, np.n
 
 def test_without_plane_block_is_gauss_newton(sim: SimCase) -> None:
     cfg = ProblemConfig(anchor="shared", sigma_L_mm=sim.rig.sigma_L_mm, sigma_D_mm=sim.rig.sigma_D_mm,
-                        auto_weights=False, use_plane=False)
+                        auto_weights=False, sigma_q_deg=0.0, use_plane=False)
     fl, fa = sim.fit("lm", cfg), sim.fit("ampc", cfg)
     assert fa.result.success
     assert fa.result.cost == pytest.approx(fl.result.cost, rel=1e-7)
@@ -298,7 +298,7 @@ def hsrp(hsrp_path: Path) -> Dataset:
 def _hsrp_fits(ds: Dataset, seed: int, loss: str, lm_options: dict[str, Any]) -> tuple[Fit, Fit, Dataset]:
     train, test = split_indices(ds, 0.2, seed, per_plane=200)  # the paper's protocol: 200 per plane, 4:1
     robot = PRESETS["HSR-JR680"]
-    cfg = ProblemConfig()
+    cfg = ProblemConfig(sigma_q_deg=0.0)  # AMPC weights each row by its own σ: without joint noise, the same problem
     fl = fit(ds.subset(train), robot, cfg, "identifiable", "lm", loss=loss, solver_options=lm_options)
     fa = fit(ds.subset(train), robot, cfg, "identifiable", "ampc", loss=loss, solver_options={"loss": loss})
     return fl, fa, ds.subset(test)

@@ -23,7 +23,7 @@ def model_of(res: dict) -> RobotModel:
 
 @pytest.fixture(scope="module")
 def rig_and_data():
-    rig = make_rig(seed=11, dh_error_mm=1.0, dh_error_deg=0.1)
+    rig = make_rig(seed=11, dh_error_mm=1.0, dh_error_deg=0.1, clean=True)
     ds, _ = rig.dataset(80, seed=3, tilt_deg=12.0)
     return rig, ds
 

@@ -19,18 +19,18 @@ def rms(v) -> float:
 
 
 def test_drift_recovered_within_20_percent() -> None:
-    rig = make_rig(seed=13, drift_mm=0.5)
+    rig = make_rig(seed=13, drift_mm=0.5, clean=True)
     ds, _ = rig.dataset(80, seed=6)
     res = calibrate(ds, rig.nominal, CalibrationOptions(seed=0, drift="auto", config=CFG))
     assert res["model_selection"]["drift_order"] >= 1
     for pl, true_mm in rig.drift_mm.items():
-        # the simulated drift is linear from 0 to drift_mm over each recording; the sign is absorbed in the span
+        # the simulated drift is linear over each recording, spanning drift_mm; the sign is absorbed in the span
         assert abs(res["drift"]["span_mm"][pl] - abs(true_mm)) <= 0.2 * abs(true_mm), (pl, res["drift"]["span_mm"])
     q_hold, _ = rig.plan_poses(30, np.random.default_rng(7))
     model = RobotModel.from_dict({"dh": res["dh"]})
     with_drift = rms(tcp_distance_error(model, rig.true, q_hold))
     # kinematics recovered as well as on the same rig without drift
-    rig0 = make_rig(seed=13, drift_mm=0.0)
+    rig0 = make_rig(seed=13, drift_mm=0.0, clean=True)
     ds0, _ = rig0.dataset(80, seed=6)
     res0 = calibrate(ds0, rig0.nominal, CalibrationOptions(seed=0, config=CFG))
     without = rms(tcp_distance_error(RobotModel.from_dict({"dh": res0["dh"]}), rig0.true, q_hold))
@@ -39,14 +39,14 @@ def test_drift_recovered_within_20_percent() -> None:
 
 
 def test_drift_none_chosen_without_drift() -> None:
-    rig = make_rig(seed=14)
+    rig = make_rig(seed=14, clean=True)
     ds, _ = rig.dataset(60, seed=1)
     res = calibrate(ds, rig.nominal, CalibrationOptions(seed=0, drift="auto", config=CFG))
     assert res["model_selection"]["drift_order"] == 0
 
 
 def test_exported_kinematics_carry_no_drift_but_predict_does() -> None:
-    rig = make_rig(seed=15, drift_mm=0.8)
+    rig = make_rig(seed=15, drift_mm=0.8, clean=True)
     ds, _ = rig.dataset(60, seed=2)
     res = calibrate(ds, rig.nominal, CalibrationOptions(seed=0, drift="poly:1", test_fraction=0.0, config=CFG))
     assert set(res["dh"][0]) == {"alpha_deg", "a_mm", "d_mm", "theta_offset_deg"}
@@ -59,7 +59,7 @@ def test_exported_kinematics_carry_no_drift_but_predict_does() -> None:
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_glitches_flagged(seed: int) -> None:
-    rig = make_rig(seed=16 + seed, glitch_rate=0.02)
+    rig = make_rig(seed=16 + seed, glitch_rate=0.02, clean=True)
     ds, glitch = rig.dataset(100, seed=seed)
     res = calibrate(ds, rig.nominal, CalibrationOptions(seed=0, loss="soft_l1", config=CFG))
     flagged = {(i["row"]) for i in res["data_issues"] if i["kind"] == "glitch"}

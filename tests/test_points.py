@@ -40,14 +40,16 @@ def test_point_block_jacobian_matches_finite_differences(rig_data) -> None:
     pb = CalibrationProblem(ds, rig.nominal, ProblemConfig(anchor="shared", drift_order=1))
     assert pb.n_points == 60 and "base.rz" in pb.names and pb.blocks["point"].stop - pb.blocks["point"].start == 180
     x = pb.x0 + np.random.default_rng(1).normal(0, 0.02, pb.n_params)
-    _, J = pb.residual_and_jacobian(x)
+    # the analytic derivatives on the raw rows (mm); the noise weighting is a fixed linear map on them
+    _, J = pb.raw_residual_and_jacobian(x)
     h = 1e-6
     Jn = np.zeros_like(J)
     for k in range(pb.n_params):
         e = np.zeros(pb.n_params)
         e[k] = h
-        Jn[:, k] = (pb.residual(x + e) - pb.residual(x - e)) / (2 * h)
+        Jn[:, k] = (pb._eval(x + e, jac=False, scaled=False)[0] - pb._eval(x - e, jac=False, scaled=False)[0]) / (2 * h)
     assert np.max(np.abs(J - Jn) / (np.abs(J).max(axis=0) + 1e-9)) < 1e-5
+    np.testing.assert_allclose(pb.residual_and_jacobian(x)[1], pb.whiten(*pb.raw_residual_and_jacobian(x))[1])
     # batched residuals (population solvers) and mini-batches agree with the plain residual
     np.testing.assert_allclose(pb.residual_batch(np.stack([x, x]))[1], pb.residual(x))
     sub = pb.sample_subset(np.arange(0, 120, 3))

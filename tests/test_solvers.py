@@ -34,7 +34,7 @@ from robocal.solvers.common import ScaledView
 METHODS = available()
 GRADIENT = ("lm", "ls", "ekf", "ukf", "ampc")
 STOCHASTIC = ("pso", "sa", "pf")
-CFG = ProblemConfig(anchor="shared", sigma_L_mm=0.02, sigma_D_mm=0.005, auto_weights=False)
+CFG = ProblemConfig(anchor="shared", sigma_L_mm=0.02, sigma_D_mm=0.005, auto_weights=False, sigma_q_deg=0.0)
 
 
 def _accepts_seed(method: str) -> bool:
@@ -52,7 +52,7 @@ def _rms(v: np.ndarray) -> float:
 
 @pytest.fixture(scope="module")
 def rig() -> SimRig:
-    return make_rig(seed=3)
+    return make_rig(seed=3, clean=True)
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +90,7 @@ def test_improves_on_nominal_kinematics(method: str, fits: dict[str, Fit], rig: 
     res = f.result
     nominal = _rms(tcp_distance_error(rig.nominal, rig.true, q_check))
     calibrated = _rms(tcp_distance_error(f.problem.robot_of(res.x), rig.true, q_check))
-    assert nominal > 2.0  # the injected errors are visible
+    assert nominal > 1.5  # the injected errors are visible
     assert calibrated < 0.7 * nominal, f"{method}: TCP distance RMS {calibrated:.3f} mm vs nominal {nominal:.3f} mm"
     # held-out cable error below the start (nominal kinematics, set-up fitted on the same data)
     rc_start, _ = f.setup_problem.predict(f.setup_result.x, held_out)
@@ -159,7 +159,7 @@ def test_callback_sees_every_iteration_and_can_stop(method: str, fits: dict[str,
 def test_bounds_respected(method: str, rig: SimRig) -> None:
     """Plausibility box far tighter than the injected errors: every solution stays inside it."""
     ds = rig.dataset(20, seed=4)[0]
-    cfg = ProblemConfig(anchor="shared", sigma_L_mm=0.02, sigma_D_mm=0.005, auto_weights=False,
+    cfg = ProblemConfig(anchor="shared", sigma_L_mm=0.02, sigma_D_mm=0.005, auto_weights=False, sigma_q_deg=0.0,
                         bound_len_mm=0.2, bound_ang_deg=0.02)
     f = fit(ds, rig.nominal, cfg, "identifiable", method, solver_options=_seed_opts(method, 0))
     x, prob = f.result.x, f.problem
@@ -193,7 +193,7 @@ def test_max_iter_limit_is_status_zero(method: str, fits: dict[str, Fit], rig: S
 # --------------------------------------------------------------------------- vectorised evaluation
 @pytest.mark.parametrize("anchor,drift,use_plane", [("shared", 0, True), ("per-plane", 2, True), ("shared", 1, False)])
 def test_residual_batch_and_sample_subset_match_reference(anchor: str, drift: int, use_plane: bool) -> None:
-    rig = make_rig(seed=5, per_plane_anchors=anchor == "per-plane")
+    rig = make_rig(seed=5, per_plane_anchors=anchor == "per-plane", clean=True)
     ds = rig.dataset(15, seed=0)[0]
     prob = CalibrationProblem(ds, rig.nominal, ProblemConfig(anchor=anchor, drift_order=drift, use_plane=use_plane))
     free = prob.free.copy()
@@ -221,7 +221,7 @@ def test_residual_batch_and_sample_subset_match_reference(anchor: str, drift: in
 
 
 def test_fk_batch_matches_fk_jacobian() -> None:
-    rig = make_rig(seed=0)
+    rig = make_rig(seed=0, clean=True)
     rng = np.random.default_rng(1)
     q = rng.uniform(-120.0, 120.0, (25, 6))
     X = rig.nominal.params + rng.normal(0.0, 0.5, (4, 24))

@@ -163,19 +163,27 @@ def solve_ampc(
     if sweep not in SWEEPS:
         raise ValueError(f"sweep must be one of {', '.join(SWEEPS)}, got {sweep!r}")
     watch = StopWatch()
+    # the blocks are updated apart, so each row is weighted by its own σ (the L–D correlation is dropped)
+    problem = problem.decorrelated()
     x_start = np.asarray(problem.x0 if x0 is None else x0, dtype=float).copy()
     if x_start.shape != (problem.n_params,):
         raise ValueError(f"x0 must have shape ({problem.n_params},), got {x_start.shape}")
     free_idx = np.flatnonzero(problem.free)
     x_start[free_idx] = np.clip(x_start[free_idx], problem.lower[free_idx], problem.upper[free_idx])
     view = ScaledView(problem, x_start, loss=loss, f_scale=f_scale)
-    sig_d = problem.config.sigma_D_mm
     n = problem.n_samples
     npl = len(problem.plane_labels)
     plane_rows = problem.blocks.get("plane")
     cable_rows = slice(0, n)
     prior_rows = slice(problem.data_rows, problem.n_rows)
     pj = problem.plane_index  # (N,) plane of each sample
+    # per-row weighting of the plane rows (noise model and robust row weight): φ_row = eff·Φ(mm)
+    eff = (np.sqrt(problem.row_weight[plane_rows]) / problem.row_sigma[plane_rows] if plane_rows is not None
+           else np.ones(n))
+    # the multiplier of plane j acts on Σ ω κ φ, κ = eff / (its mean over the plane): at the least-squares optimum
+    # (free offset) that sum is zero, so ADMM and LM share the optimum; κ = 1 with uniform weighting (the paper)
+    ebar = np.bincount(pj, weights=eff, minlength=npl) / np.maximum(np.bincount(pj, minlength=npl), 1)
+    kap = eff / np.maximum(ebar[pj], 1e-300)
 
     # u block: free parameters other than plane parameters, in the view's scaled units
     idx = view.idx
@@ -229,8 +237,8 @@ def solve_ampc(
             return np.zeros(n), np.zeros(n), np.zeros(npl)
         phi = e.r[plane_rows]
         om = e.w[plane_rows] ** 2
-        sw = np.bincount(pj, weights=om, minlength=npl)
-        mean = np.bincount(pj, weights=om * phi, minlength=npl) / np.maximum(sw, 1e-300)
+        sw = np.bincount(pj, weights=om * kap, minlength=npl)
+        mean = np.bincount(pj, weights=om * kap * phi, minlength=npl) / np.maximum(sw, 1e-300)
         return phi, om, mean
 
     def tilt_jacobian(e: _Point) -> FloatArray:
@@ -240,23 +248,26 @@ def solve_ampc(
         Jt = np.stack([e.J[rows, ip[pj]], e.J[rows, ip[pj] + 1]], axis=1)  # c held fixed
         _, _, dn1, dn2 = problem._normals(e.x)
         piv = np.stack([np.einsum("ij,ij->i", dn1, W), np.einsum("ij,ij->i", dn2, W)], axis=1) * off_free[:, None]
-        return np.asarray((Jt - piv[pj] / sig_d) * tilt_free[pj], dtype=float)
+        return np.asarray((Jt - piv[pj] * eff[:, None]) * tilt_free[pj], dtype=float)
 
     def lagrangian(e: _Point) -> float:
         """(9) at e without the proximal terms; for a robust loss ½ω r² is the loss itself (IRLS model of it)."""
         val = float(np.sum(e.rows[cable_rows]) + np.sum(e.rows[prior_rows]))
         if plane_rows is not None:
             phi, om, _ = plane_terms(e)
-            val += float(np.sum(om * Gam[pj] * phi) + rho * np.sum(e.rows[plane_rows]))
+            val += float(np.sum(om * kap * Gam[pj] * phi) + rho * np.sum(e.rows[plane_rows]))
         return val
 
     def record(nit: int, e: _Point, step: float, held: int, lam_used: float) -> IterationRecord:
-        phi, _, mean = plane_terms(e)
+        phi, om, _ = plane_terms(e)
+        phi_mm = np.where(eff > 0, phi / np.maximum(eff, 1e-300), 0.0)
+        sw = np.bincount(pj, weights=om, minlength=npl)
+        mean_mm = np.bincount(pj, weights=om * phi_mm, minlength=npl) / np.maximum(sw, 1e-300)
         return IterationRecord(
             nit=nit, cost=e.cost, block_rms=problem.block_rms(e.x), step=step, time_s=watch(),
             extra={
-                "constraint_rms": float(np.sqrt(np.mean(phi**2)) * sig_d),
-                "constraint_mean": float(np.max(np.abs(mean), initial=0.0) * sig_d),
+                "constraint_rms": float(np.sqrt(np.mean(phi_mm**2))),
+                "constraint_mean": float(np.max(np.abs(mean_mm), initial=0.0)),
                 "multiplier_norm": float(np.linalg.norm(Gam)),
                 "lagrangian": lagrangian(e),
                 "at_bound": float(held),
@@ -279,7 +290,7 @@ def solve_ampc(
             phi, om, _ = plane_terms(e)
             Jf = e.J[plane_rows][:, uidx] * uscale
             H += rho * (Jf.T * om) @ Jf
-            g += Jf.T @ (om * (rho * phi + Gam[pj]))
+            g += Jf.T @ (om * (rho * phi + kap * Gam[pj]))
         return H, g, Jf
 
     def joint_system(e: _Point) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -292,11 +303,11 @@ def solve_ampc(
         A = np.zeros((n, len(pvars)))  # ∂φ/∂(plane unknowns)
         for col, (j, k) in enumerate(pvars):  # loop over plane unknowns (≤ 3 per plane), not samples
             sel = pj == j
-            A[sel, col] = -1.0 / sig_d if k == 0 else Gt[sel, k - 1]
+            A[sel, col] = -eff[sel] if k == 0 else Gt[sel, k - 1]
         H_pp = rho * (A.T * om) @ A
         H_up = rho * (Jf.T * om) @ A
         H = np.block([[H_uu, H_up], [H_up.T, H_pp]])
-        g = np.concatenate([g_u, A.T @ (om * (rho * phi + Gam[pj]))])
+        g = np.concatenate([g_u, A.T @ (om * (rho * phi + kap * Gam[pj]))])
         dpp = np.diag(H_pp)
         return H, g, np.concatenate([np.ones(nu), np.where(dpp > 0, dpp, 1.0)])
 
@@ -312,10 +323,13 @@ def solve_ampc(
     def plane_sweep(e: _Point, lam_: float) -> tuple[FloatArray, FloatArray]:
         """(10) then (11), each with the other blocks held: offset steps s (P,) mm and tilt steps δ (P, 2) deg."""
         phi, om, mean = plane_terms(e)
-        s = np.where(off_free, sig_d * (rho * mean + Gam) / (rho * (1.0 + lam_)), 0.0)
-        phi = phi - s[pj] / sig_d  # exact: φ is linear in W
+        # minimiser of the damped (10) along γ_j with per-row weights: Σω·eff·(ρφ + Γ) / (ρ(1 + λ)·Σω·eff²)
+        num = np.bincount(pj, weights=om * eff * (rho * phi + kap * Gam[pj]), minlength=npl)
+        den = rho * (1.0 + lam_) * np.bincount(pj, weights=om * eff**2, minlength=npl)
+        s = np.where(off_free & (den > 0), num / np.maximum(den, 1e-300), 0.0)
+        phi = phi - s[pj] * eff  # exact: φ is linear in W
         Gt = tilt_jacobian(e)
-        a = om * (rho * phi + Gam[pj])
+        a = om * (rho * phi + kap * Gam[pj])
         d = np.zeros((npl, 2))
         for j in np.flatnonzero(tilt_free.any(axis=1)):  # loop over planes, not samples
             sel = pj == j
@@ -328,7 +342,7 @@ def solve_ampc(
             d[j, mask] = -np.linalg.solve(Hj, G.T @ a[sel])
         return s, d
 
-    cur = evaluate(compose(u, t, W))
+    cur = evaluate(x_start)  # compose(0, t0, W0) up to rounding: the start point itself
     history: list[IterationRecord] = [record(0, cur, 0.0, 0, lam)]
     if not cur.finite:
         return finish(cur, STATUS_FAILED, "non-finite residual at the start point", history)

@@ -34,7 +34,8 @@ class IterationRecord:
 
     ``cost`` = 0.5·Σ r² of the weighted residual (incl. prior); ``block_rms`` maps a residual block name
     (``cable``, ``plane``, ``point``) to its unweighted RMS in mm; ``step`` is the norm of the scaled step;
-    ``extra`` holds solver-specific values (damping μ, ADMM multipliers, swarm best, ...).
+    ``extra`` holds solver-specific values (damping μ, ADMM multipliers, swarm best, ...); ``phase`` says which
+step of the pipeline the solve belongs to.
     """
 
     nit: int
@@ -43,9 +44,11 @@ class IterationRecord:
     step: float
     time_s: float
     extra: dict[str, float] = field(default_factory=dict)
+    phase: str = ""  # pipeline phase ("setup", "weights", "solve"); set by robocal.estimate.Tracker
 
     def to_dict(self) -> dict[str, Any]:
         return {
+            "phase": self.phase,
             "nit": self.nit,
             "cost": self.cost,
             "block_rms": dict(self.block_rms),

@@ -1,0 +1,247 @@
+"""Accuracy engine on a realistic simulated rig, against a plain least-squares fit measured in the same run.
+
+The rig (robocal.sim.make_rig): true DH errors 1 mm / 0.15°, one drawstring anchor shared by three planes at
+0°/45°/90°, tool orientation varied ±20°, 300 samples per plane, cable noise 0.02 mm, dial noise 0.005 mm, robot
+repeatability 0.002° per joint, a 0.1 mm cable drift along each recording; glitches (5–20 mm cable errors) at 0 %,
+2 % and 5 %. For each of 10 seeds and each condition:
+
+* ``robocal calibrate DATA.csv --out R.json`` with default flags, run as a command (start-up included), and the
+  same with ``--exclude-outliers``;
+* a plain fit written here the way a user would with SciPy: ``scipy.optimize.least_squares`` over all 24 DH
+  parameters, the anchor, the cable offset and the planes (unit normal + offset), unit weights, default options.
+
+Score: the error of held-out TCP-to-TCP distances (60 poses planned in the same region, all pairs) of the
+calibrated model against the true robot, as a ratio to the nominal model's error (lower is better). Predicted vs
+realized: RESULT.json ``accuracy.tcp_rms_mm`` against the realized TCP position error at the held-out poses after
+the best rigid fit (the base frame the rig cannot observe).
+
+    .venv/bin/python benchmarks/bench_accuracy.py [--seeds 10] [--api]   # --api: in-process, no CLI timing
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
+
+from robocal.data import Dataset  # noqa: E402
+from robocal.kinematics import RobotModel, fk  # noqa: E402
+from robocal.sim import SimRig, make_rig, tcp_distance_error  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+OUT = REPO / "docs" / "benchmarks-accuracy.md"
+N_PER_PLANE = 300
+TILT_DEG = 20.0
+CONDITIONS = (("clean", 0.0), ("2% glitches", 0.02), ("5% glitches", 0.05))
+
+
+def rig_for(seed: int, glitch: float) -> SimRig:
+    return make_rig(seed, dh_error_mm=1.0, dh_error_deg=0.15, glitch_rate=glitch, sigma_q_deg=0.002, drift_mm=0.1)
+
+
+def data_for(rig: SimRig, seed: int) -> tuple[Dataset, np.ndarray, np.ndarray]:
+    """Recorded samples, their glitch mask and the held-out poses (same region, other draws)."""
+    rng = np.random.default_rng(1000 + seed)
+    q, lab = rig.plan_poses(N_PER_PLANE, rng, tilt_deg=TILT_DEG)
+    order = np.concatenate([np.arange(N_PER_PLANE, dtype=float) for _ in rig.planes])
+    L, D, glitch = rig.measure(q, lab, rng, order=order)
+    ds = Dataset.from_arrays(q, L, D, lab, order=order, source="simulated rig")
+    q_hold, _ = rig.plan_poses(20, np.random.default_rng(2000 + seed), tilt_deg=TILT_DEG)
+    return ds, glitch, q_hold
+
+
+def write_csv(ds: Dataset, path: Path) -> None:
+    cols = [ds.q_deg[:, i] for i in range(6)] + [ds.L_mm, ds.D_mm]
+    with path.open("w", encoding="utf-8") as f:
+        f.write("q1,q2,q3,q4,q5,q6,L,D,plane,seq\n")
+        for i in range(len(ds)):
+            f.write(",".join(f"{c[i]:.9g}" for c in cols) + f",{ds.plane[i]},{int(ds.order[i])}\n")
+
+
+# ------------------------------------------------------------------ the plain fit a user would write
+def plain_least_squares(ds: Dataset, robot: RobotModel) -> tuple[RobotModel, float]:
+    """All 24 DH + anchor + cable offset + planes (normal, offset), unit weights, scipy defaults."""
+    planes = list(ds.planes)
+    j = np.array([planes.index(p) for p in ds.plane])
+    T0 = fk(robot, ds.q_deg)
+    p0, z0 = T0[:, :3, 3], T0[:, :3, 2]
+    # start: anchor and offset from a linear fit of the nominal TCPs, planes through the contact points
+    A = np.column_stack([2 * p0, 2 * ds.L_mm, np.ones(len(ds))])
+    sol = np.linalg.lstsq(A, np.sum(p0**2, axis=1) - ds.L_mm**2, rcond=None)[0]
+    x0 = [*robot.params, *sol[:3], sol[3]]
+    for k in range(len(planes)):
+        c = p0[j == k] - ds.D_mm[j == k, None] * z0[j == k]
+        n = np.linalg.svd(c - c.mean(axis=0))[2][-1]
+        x0 += [*n, float(n @ c.mean(axis=0))]
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        T = fk(robot.with_params(x[:24]), ds.q_deg)
+        p, z = T[:, :3, 3], T[:, :3, 2]
+        r_cable = np.linalg.norm(p - x[24:27], axis=1) - x[27] - ds.L_mm
+        pl = x[28:].reshape(-1, 4)
+        n = pl[j, :3] / np.linalg.norm(pl[j, :3], axis=1, keepdims=True)
+        r_plane = np.einsum("ij,ij->i", n, p - ds.D_mm[:, None] * z) - pl[j, 3]
+        return np.concatenate([r_cable, r_plane])
+
+    t = time.perf_counter()
+    res = least_squares(residual, np.asarray(x0, dtype=float))
+    return robot.with_params(res.x[:24]), time.perf_counter() - t
+
+
+# ------------------------------------------------------------------ scoring
+def distance_ratio(model: RobotModel, rig: SimRig, q_hold: np.ndarray) -> float:
+    e = tcp_distance_error(model, rig.true, q_hold)
+    e0 = tcp_distance_error(rig.nominal, rig.true, q_hold)
+    return float(np.sqrt(np.mean(e**2)) / np.sqrt(np.mean(e0**2)))
+
+
+def rigid_tcp_error(model: RobotModel, truth: RobotModel, q: np.ndarray) -> float:
+    """RMS TCP position error (mm) after the best rigid fit (Kabsch) of the model's TCPs onto the truth's."""
+    a = fk(model, q)[:, :3, 3]
+    b = fk(truth, q)[:, :3, 3]
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    e = (a - ca) @ R.T + cb - b
+    return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+
+
+def model_of(res: dict, nominal: RobotModel) -> RobotModel:
+    return RobotModel.from_dict({"name": nominal.name, "dh": res["dh"]})
+
+
+def run_calibrate(csv: Path, out: Path, extra: list[str], api: bool, ds: Dataset, robot: RobotModel) -> tuple[dict, float]:
+    t = time.perf_counter()
+    if api:
+        from robocal.calibrate import CalibrationOptions, calibrate
+
+        res = calibrate(ds, robot, CalibrationOptions(exclude_outliers="--exclude-outliers" in extra))
+        return json.loads(json.dumps(res, default=float)), time.perf_counter() - t
+    p = subprocess.run([sys.executable, "-m", "app.cli", "calibrate", str(csv), "--robot", robot.name, "--out", str(out),
+                        "--quiet", *extra], capture_output=True, text=True, cwd=REPO, timeout=600)
+    wall = time.perf_counter() - t
+    if p.returncode != 0:
+        raise RuntimeError(f"robocal calibrate failed: {p.stderr.strip()}")
+    return json.loads(out.read_text(encoding="utf-8")), wall
+
+
+def exclusion_stats(res: dict, ds: Dataset, glitch: np.ndarray) -> tuple[float, float]:
+    """(share of the glitch rows excluded, share of the clean rows excluded) over the training rows."""
+    train_rows = {r["row"] for r in res["train_rows"]} | {i["row"] for i in res["data_issues"]
+                                                          if i.get("kind") == "glitch" and i.get("part") == "train"}
+    excluded = {i["row"] for i in res["data_issues"] if i.get("kind") == "glitch" and i.get("excluded")
+                and i.get("part") == "train"}
+    rows = ds.row
+    g_rows = {int(r) for r in rows[glitch] if int(r) in train_rows}
+    c_rows = {int(r) for r in rows[~glitch] if int(r) in train_rows}
+    got_g = len(excluded & g_rows) / max(len(g_rows), 1)
+    got_c = len(excluded & c_rows) / max(len(c_rows), 1)
+    return got_g, got_c
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--api", action="store_true", help="call robocal.calibrate in-process (no CLI start-up timing)")
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args()
+    rows: dict[str, list[dict]] = {name: [] for name, _ in CONDITIONS}
+    tmp = Path(tempfile.mkdtemp(prefix="robocal-bench-acc-"))
+    for seed in range(args.seeds):
+        for name, rate in CONDITIONS:
+            rig = rig_for(seed, rate)
+            ds, glitch, q_hold = data_for(rig, seed)
+            csv = tmp / f"s{seed}-{rate}.csv"
+            write_csv(ds, csv)
+            m_plain, t_plain = plain_least_squares(ds, rig.nominal)
+            res, t_cli = run_calibrate(csv, tmp / "R.json", [], args.api, ds, rig.nominal)
+            res_x, t_x = run_calibrate(csv, tmp / "RX.json", ["--exclude-outliers"], args.api, ds, rig.nominal)
+            m, mx = model_of(res, rig.nominal), model_of(res_x, rig.nominal)
+            g_ex, c_ex = exclusion_stats(res_x, ds, glitch)
+            acc = res.get("accuracy") or {}
+            row = {
+                "seed": seed, "plain": distance_ratio(m_plain, rig, q_hold), "default": distance_ratio(m, rig, q_hold),
+                "exclude": distance_ratio(mx, rig, q_hold), "t_plain": t_plain, "t_cli": t_cli, "t_x": t_x,
+                "t_choice": res["model_selection_time_s"], "t_calibrate": res["time_s"],
+                "pred": acc.get("tcp_rms_mm"), "real": rigid_tcp_error(m, rig.true, q_hold),
+                "glitch_excluded": g_ex, "clean_excluded": c_ex, "n_glitch": int(glitch.sum()),
+                "kinematics": res["model_selection"]["kinematics"],
+                "noise": (res["noise"] or {}).get("sigma_q_deg", [None])[0],
+            }
+            rows[name].append(row)
+            print(f"seed {seed} {name:12s} plain {row['plain']:.3f} default {row['default']:.3f} exclude "
+                  f"{row['exclude']:.3f} | pred {row['pred'] or float('nan'):.4f} real {row['real']:.4f} | excluded "
+                  f"{g_ex:.0%} glitch {c_ex:.2%} clean | t plain {t_plain:.2f} cli {t_cli:.2f} (calibrate "
+                  f"{row['t_calibrate']:.2f}, choice {row['t_choice']:.2f}) {row['kinematics']}", flush=True)
+    md = report(rows, args)
+    print(md)
+    if not args.no_write:
+        OUT.write_text(md, encoding="utf-8")
+    return 0
+
+
+def report(rows: dict[str, list[dict]], args: argparse.Namespace) -> str:
+    med = statistics.median
+    clean = {r["seed"]: r for r in rows["clean"]}
+    lines = [
+        "## Accuracy engine (benchmarks/bench_accuracy.py)",
+        "",
+        f"Simulated rig, {args.seeds} seeds, {N_PER_PLANE} samples per plane, repeatability 0.002°/joint, 0.1 mm drift; "
+        "score = held-out TCP-distance error vs truth, as a ratio to the nominal model (lower is better). "
+        f"{'In-process (--api).' if args.api else 'robocal calibrate run as a command, default flags.'} "
+        "`.venv/bin/python benchmarks/bench_accuracy.py`",
+        "",
+        "| condition | plain least_squares (mean) | robocal default (mean) | default / plain: mean, worst seed | "
+        "seeds worse than plain | --exclude-outliers (mean) | default / clean, worst | exclude / clean, worst | "
+        "glitch rows excluded (min) | clean rows excluded (max) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, _ in CONDITIONS:
+        rs = rows[name]
+        ratio = [r["default"] / r["plain"] for r in rs]
+        dc = [r["default"] / clean[r["seed"]]["default"] for r in rs]
+        xc = [r["exclude"] / clean[r["seed"]]["default"] for r in rs]
+        ge = [r["glitch_excluded"] for r in rs if r["n_glitch"]]
+        ce = [r["clean_excluded"] for r in rs]
+        lines.append(
+            f"| {name} | {np.mean([r['plain'] for r in rs]):.3f} | {np.mean([r['default'] for r in rs]):.3f} | "
+            f"{np.mean([r['default'] for r in rs]) / np.mean([r['plain'] for r in rs]):.2f}, {max(ratio):.2f} | "
+            f"{sum(x > 1 for x in ratio)} of {len(rs)} | {np.mean([r['exclude'] for r in rs]):.3f} | "
+            f"{np.mean(dc):.2f}, {max(dc):.2f} | {np.mean(xc):.2f}, {max(xc):.2f} | "
+            f"{min(ge) if ge else float('nan'):.0%} | {max(ce):.2%} |")
+    allr = [r for rs in rows.values() for r in rs]
+    pr = [r["real"] / r["pred"] for r in allr if r["pred"]]
+    lines += [
+        "",
+        f"Predicted vs realized TCP error (realized / predicted, after the best rigid fit): median {med(pr):.2f}, "
+        f"range {min(pr):.2f}–{max(pr):.2f} over {len(pr)} runs (target 0.6–1.6 on every seed).",
+        "",
+        "| wall time, median (s) | plain least_squares | robocal calibrate (command) | of which calibrate() | "
+        "of which model choice | --exclude-outliers (command) |",
+        "|---|---|---|---|---|---|",
+        f"| {len(allr)} runs | {med([r['t_plain'] for r in allr]):.2f} | {med([r['t_cli'] for r in allr]):.2f} | "
+        f"{med([r['t_calibrate'] for r in allr]):.2f} | {med([r['t_choice'] for r in allr]):.2f} | "
+        f"{med([r['t_x'] for r in allr]):.2f} |",
+        "",
+        "Per seed (clean): " + ", ".join(f"{r['seed']}: {r['default']:.3f} vs {r['plain']:.3f}" for r in rows["clean"]),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
