@@ -218,7 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out")
     p.set_defaults(func=cmd_predict)
 
-    for modname in ("app.benchmark_cli", "drivers.cli", "sessions.cli"):
+    for modname in ("app.benchmark_cli", "drivers.cli", "sessions.cli", "app.cli_export"):
         try:
             mod = __import__(modname, fromlist=["add_subparsers"])
         except ImportError:

@@ -1,0 +1,172 @@
+"""``robocal export`` and ``robocal compensate``: what a controller can use from a RESULT.json.
+
+    robocal export RESULT.json --format urdf|joint-offsets|dh-csv [--out FILE] [--robot ROBOT] [--gate K]
+    robocal compensate RESULT.json TARGETS.csv [--out CORRECTED.csv] [--robot ROBOT] [--gate K]
+
+Output goes to stdout without ``--out``; with it, the file is written atomically (never partially, and not at
+all on an error). Bad input (a RESULT.json without calibrated kinematics, a malformed TARGETS.csv, an unwritable
+``--out``, targets that cannot be compensated): message on stderr naming file, row and column, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+EXIT_BAD_INPUT = 2
+MAX_RESULT_BYTES = 200_000_000
+MAX_FAILURES_SHOWN = 20
+
+
+class ExportError(Exception):
+    """A user-facing error: printed as ``robocal <command>: error: <message>``, exit 2."""
+
+
+def add_subparsers(subparsers: Any) -> None:
+    """Register ``export`` and ``compensate`` on the robocal CLI (``run(args)`` executes them)."""
+    from robocal.export import FORMATS
+
+    e = subparsers.add_parser(
+        "export", help="calibrated robot as URDF, joint zero-offset corrections or DH table (CSV)",
+        description="Export the calibrated kinematics of a RESULT.json. Changes that are not significant "
+                    "(|delta| <= K sigma, from the covariance or the dh_table std) are exported at nominal; the file "
+                    "says which.")
+    e.add_argument("result", metavar="RESULT.json")
+    e.add_argument("--format", required=True, choices=FORMATS)
+    e.add_argument("--out", metavar="FILE", help="output file (default: stdout)")
+    e.add_argument("--robot", metavar="ROBOT", help="robot JSON file (tool, limits_deg) or preset the calibration "
+                   "used; its nominal DH must match RESULT.json")
+    e.add_argument("--gate", type=float, default=2.0, metavar="K",
+                   help="significance gate: export a change only if |delta| > K sigma (default 2; 0 = export all)")
+    e.set_defaults(export_command="export")
+
+    c = subparsers.add_parser(
+        "compensate", help="corrected joint targets for a program taught on the nominal model",
+        description="TARGETS.csv: q1..q6 (deg, taught on the nominal model) and/or x_mm, y_mm, z_mm, rx_deg, ry_deg, "
+                    "rz_deg (base frame, R = Rz(rz) Ry(ry) Rx(rx)). Output per row: corrected q1..q6, dq1..dq6, "
+                    "residual_mm, residual_deg, uncorrected_mm, uncorrected_deg.")
+    c.add_argument("result", metavar="RESULT.json")
+    c.add_argument("targets", metavar="TARGETS.csv")
+    c.add_argument("--out", metavar="CORRECTED.csv", help="output file (default: stdout)")
+    c.add_argument("--robot", metavar="ROBOT", help="robot JSON file (tool, limits_deg) or preset the calibration "
+                   "used; its nominal DH must match RESULT.json")
+    c.add_argument("--gate", type=float, default=0.0, metavar="K",
+                   help="compensate with the significance-gated model of `export --gate K` (default 0: the "
+                        "calibrated model as it is)")
+    c.add_argument("--max-correction", type=float, default=5.0, metavar="DEG",
+                   help="a target needing a larger joint change is reported as near a singularity (default 5)")
+    c.set_defaults(export_command="compensate")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``export`` or ``compensate``; errors are printed as one message and return 2."""
+    command = getattr(args, "export_command", None)
+    try:
+        if command == "export":
+            return cmd_export(args)
+        if command == "compensate":
+            return cmd_compensate(args)
+        raise ExportError(f"not an export command: {command!r}")
+    except (ExportError, ValueError, OSError) as exc:
+        print(f"robocal {command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+def load_kinematics(result_path: str, robot: str | None) -> Any:
+    """RESULT.json (and optionally the robot file) → CalibratedKinematics, or ExportError with one line."""
+    from robocal.export import NoCalibratedKinematics, ResultError, check_robot, parse_result, with_robot
+    from robocal.kinematics import PRESETS
+
+    p = Path(result_path)
+    try:
+        if p.stat().st_size > MAX_RESULT_BYTES:
+            raise ExportError(f"{p}: file larger than {MAX_RESULT_BYTES // 1_000_000} MB; not a RESULT.json?")
+        obj = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ExportError(f"{p}: file not found") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+        raise ExportError(f"{p}: cannot read ({type(exc).__name__})") from None
+    except json.JSONDecodeError as exc:
+        raise ExportError(f"{p}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    try:
+        kin = parse_result(obj, where=str(p))
+        if robot:
+            preset = next((m for k, m in PRESETS.items() if k.lower() == robot.lower()), None)
+            if preset is not None:
+                check_robot(kin, preset, f"robot {robot}")
+            else:
+                rp = Path(robot)
+                try:
+                    robj = json.loads(rp.read_text(encoding="utf-8"))
+                except FileNotFoundError:
+                    raise ExportError(f"{rp}: robot file not found (and not a preset: {', '.join(PRESETS)})") from None
+                except json.JSONDecodeError as exc:
+                    raise ExportError(f"{rp}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") \
+                        from None
+                if not isinstance(robj, dict):
+                    raise ExportError(f"{rp}: expected a robot JSON object with 'dh'")
+                kin = with_robot(kin, robj, str(rp))
+    except NoCalibratedKinematics as exc:
+        raise ExportError(str(exc)) from None
+    except ResultError as exc:
+        raise ExportError(str(exc)) from None
+    return kin
+
+
+def _emit(text: str, out: str | None) -> None:
+    if out:
+        from robocal.targets_io import write_atomic
+
+        write_atomic(out, text)
+    else:
+        sys.stdout.write(text)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from robocal.export import export_text, gate
+    from robocal.targets_io import check_writable
+
+    if args.out:
+        check_writable(args.out)
+    if not args.gate >= 0:
+        raise ExportError(f"--gate must be 0 or a positive number of sigmas, got {args.gate}")
+    kin = load_kinematics(args.result, args.robot)
+    _emit(export_text(kin, args.format, args.gate), args.out)
+    g = gate(kin, args.gate)
+    if g.at_nominal and not g.adjusted:
+        print(f"robocal export: warning: {args.result} has no covariance: {', '.join(g.at_nominal)} reset to nominal "
+              "without re-adjusting the correlated parameters, which can cost much of the accuracy "
+              "(docs/benchmarks-compensate.md); --gate 0 exports the calibrated model", file=sys.stderr)
+    return 0
+
+
+def cmd_compensate(args: argparse.Namespace) -> int:
+    from robocal.compensate import IKOptions, compensate, corrected_csv
+    from robocal.export import gate
+    from robocal.targets_io import check_writable, read_targets
+
+    if args.out:
+        check_writable(args.out)
+    if not args.gate >= 0:
+        raise ExportError(f"--gate must be 0 or a positive number of sigmas, got {args.gate}")
+    if not args.max_correction > 0:
+        raise ExportError(f"--max-correction must be a positive angle in degrees, got {args.max_correction}")
+    kin = load_kinematics(args.result, args.robot)
+    targets = read_targets(args.targets)
+    model = gate(kin, args.gate).model(kin) if args.gate > 0 else kin.calibrated
+    comp = compensate(kin, targets, model, IKOptions(max_correction_deg=args.max_correction))
+    fails = comp.failures()
+    if fails:
+        shown = fails[:MAX_FAILURES_SHOWN]
+        more = [f"  ... and {len(fails) - len(shown)} more"] if len(fails) > len(shown) else []
+        raise ExportError("\n".join([f"{args.targets}: {len(fails)} of {len(comp.ok)} targets cannot be compensated "
+                                     "(no output written):", *(f"  {f}" for f in shown), *more]))
+    _emit(corrected_csv(comp, targets), args.out)
+    note = "" if comp.limits_checked else "; joint limits not checked (no limits_deg in the robot file)"
+    msg = (f"compensated {len(comp.ok)} targets: largest joint change {abs(comp.dq).max():.4f} deg, "
+           f"largest residual {comp.residual_mm.max():.2g} mm / {comp.residual_deg.max():.2g} deg{note}")
+    print(msg, file=sys.stderr if not args.out else sys.stdout)
+    return 0
