@@ -477,7 +477,8 @@ def test_hsrp_exclude_outliers(hsrp_path: Path) -> None:
 
 
 def test_fast_and_exact_csv_readers_agree() -> None:
-    from robocal.io import _exact_csv, _fast_csv, _fast_floats
+    from robocal.io.parsing import _fast_floats
+    from robocal.io.readers import _exact_csv, _fast_csv
 
     text = 'a,b,c\n1,,3\n"x,y", 2 ,NA\n,,\nnan,null,\n"multi\nline",5,6\n'
     fast = _fast_csv(text, ",")

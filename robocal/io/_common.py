@@ -1,0 +1,100 @@
+"""Shared pieces of the I/O package: error type, physical ranges, column names, internal tables."""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from ..data import DataIssue, FloatArray
+
+BoolArray = NDArray[np.bool_]
+
+
+
+NUMERIC = ("q1", "q2", "q3", "q4", "q5", "q6", "L", "D")  # display names, in Dataset order
+_KEYS = ("q1", "q2", "q3", "q4", "q5", "q6", "l", "d")  # normalised header keys
+_PLANE, _TIMESTAMP, _SEQ = "plane", "timestamp", "seq"
+_TEXT_EXT = {".csv", ".tsv", ".txt"}
+_XLSX_EXT = {".xlsx", ".xlsm"}
+_NAN_WORDS = ["nan", "na", "n/a", "#n/a", "null", "none"]
+_DECIMAL_COMMA = r"^([+-]?\d*),(\d+)$"
+_RAD_LIMIT = 2.0 * math.pi * 1.05
+_BLANK_LINE = re.compile(r"\n[ \t\r]*\n")
+
+
+class DataFormatError(ValueError):
+    """A file that cannot be imported; the message names file and, where applicable, sheet, row and column."""
+
+
+
+
+@dataclass(frozen=True)
+class Ranges:
+    """Physical ranges; a value outside makes its row invalid (always excluded).
+
+    Joint angles |q| <= ``q_abs_max_deg``; ``L_min_mm`` < L <= ``L_max_mm`` (lower bound exclusive);
+    |D| <= ``D_abs_max_mm``.
+    """
+
+    q_abs_max_deg: float = 720.0
+    L_min_mm: float = 0.0
+    L_max_mm: float = 10000.0
+    D_abs_max_mm: float = 100.0
+
+
+
+
+@dataclass
+class _Table:
+    """One sheet (or the CSV) as text cells: ``frame`` columns by position, names in ``header``."""
+
+    sheet: str  # "" for CSV
+    header: list[str]
+    frame: pd.DataFrame  # str cells, "" = empty
+    rows: NDArray[np.int64]  # 1-based data row numbers
+
+
+@dataclass
+class _Ctx:
+    filename: str
+    decimal_comma: bool
+    ranges: Ranges
+    default_plane: str
+    issues: list[tuple[tuple[int, int, int], DataIssue]] = field(default_factory=list)
+    table_index: int = 0
+
+    def add(self, issue: DataIssue, col_index: int = -1) -> None:
+        """Record an issue; file-level issues (row 0) sort first, then by table, row and column."""
+        t = -1 if issue.row == 0 else self.table_index
+        self.issues.append(((t, issue.row, col_index), issue))
+
+
+@dataclass
+class _Parsed:
+    values: FloatArray  # (n, 8) q1..q6, L, D; NaN where invalid
+    text: list[pd.Series]  # 8 columns of stripped number text (for the digits-as-written check)
+    usable: BoolArray  # (n, 8) cell valid (finite and in range)
+    invalid: BoolArray  # (n,) row excluded
+    plane: NDArray[np.str_]
+    order: FloatArray  # (n,) timestamp/seq, NaN without an order column
+    rows: NDArray[np.int64]
+    sheet: str
+    extras: dict[str, pd.Series]  # name → str cells
+    has_order: bool  # timestamp/seq column present
+
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
+
+def _loc(sheet: str, row: int, col: str | None = None) -> str:
+    s = f"sheet {sheet!r} row {row}" if sheet else f"row {row}"
+    return f"{s}, column {col}" if col else s
+
