@@ -9,21 +9,38 @@ import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+_LINE_FROM_ROW: NDArray[np.int64] = np.zeros(0, dtype=np.int64)  # sentinel default of Dataset.line: row + 1
 
 
 @dataclass(frozen=True)
 class DataIssue:
-    """One problem found in an input file. ``row`` is the 1-based data row of the file (header not counted)."""
+    """One problem found in an input file.
+
+    ``row`` is the 1-based data row of the file (of its sheet for XLSX; header not counted), 0 for a file-level
+    issue. ``line`` is that row as the user's editor or spreadsheet shows it (header and any leading blank lines
+    counted; the Excel row number for XLSX); by default ``row + 1`` (one header line), 0 for file-level issues.
+    """
 
     row: int
     column: str
     message: str
     excluded: bool
     sheet: str | None = None
-    kind: str = "invalid"  # invalid | duplicate | outlier | glitch | out_of_range
+    kind: str = "invalid"  # invalid | duplicate | outlier | glitch | out_of_range | unit | format
+    line: int = -1  # -1: derived from row (see above)
+
+    def __post_init__(self) -> None:
+        if self.line < 0:
+            object.__setattr__(self, "line", self.row + 1 if self.row > 0 else 0)
 
     def to_dict(self) -> dict[str, Any]:
-        d: dict[str, Any] = {"row": self.row, "column": self.column, "message": self.message, "excluded": self.excluded}
+        d: dict[str, Any] = {
+            "row": self.row,
+            "line": self.line,
+            "column": self.column,
+            "message": self.message,
+            "excluded": self.excluded,
+        }
         if self.sheet is not None:
             d["sheet"] = self.sheet
         d["kind"] = self.kind
@@ -37,7 +54,9 @@ class Dataset:
     q_deg (N,6) joint readings in degrees; L_mm (N,) cable length; D_mm (N,) dial reading; plane (N,) labels;
     order (N,) sample order within its recording (timestamp s, seq, or row order); row (N,) 1-based data row in
     the source file; sheet (N,) sheet name or "" for CSV. ``extra`` keeps additional columns (name → (N,) array).
-    ``issues`` lists what import found, including rows not present here.
+    ``issues`` lists what import found, including rows not present here. ``line`` (N,) is the row as the user's
+    editor or spreadsheet shows it (header counted; the Excel row for XLSX); it defaults to ``row + 1`` (a file
+    with one header line), which is what positional construction without it gives.
     """
 
     q_deg: FloatArray
@@ -50,12 +69,15 @@ class Dataset:
     extra: dict[str, NDArray[Any]] = field(default_factory=dict)
     issues: tuple[DataIssue, ...] = ()
     source: str = ""
+    line: NDArray[np.int64] = field(default_factory=lambda: _LINE_FROM_ROW)
 
     def __post_init__(self) -> None:
         n = self.q_deg.shape[0]
         if self.q_deg.shape != (n, 6):
             raise ValueError(f"q_deg: expected shape (N, 6), got {self.q_deg.shape}")
-        for name in ("L_mm", "D_mm", "plane", "order", "row", "sheet"):
+        if self.line is _LINE_FROM_ROW:
+            object.__setattr__(self, "line", np.asarray(self.row, dtype=np.int64) + 1)
+        for name in ("L_mm", "D_mm", "plane", "order", "row", "sheet", "line"):
             if getattr(self, name).shape != (n,):
                 raise ValueError(f"{name}: expected shape ({n},), got {getattr(self, name).shape}")
 
@@ -84,6 +106,7 @@ class Dataset:
             extra={k: v[idx] for k, v in self.extra.items()},
             issues=self.issues,
             source=self.source,
+            line=self.line[idx],
         )
 
     def plane_subset(self, labels: Any) -> Dataset:
@@ -99,7 +122,7 @@ class Dataset:
         order: Any = None,
         source: str = "",
     ) -> Dataset:
-        """Build from plain arrays (rows numbered 1..N, order = row order if not given)."""
+        """Build from plain arrays (rows numbered 1..N, lines 2..N+1, order = row order if not given)."""
         q = np.asarray(q_deg, dtype=float)
         n = q.shape[0]
         return Dataset(
@@ -128,4 +151,5 @@ def concat(parts: list[Dataset]) -> Dataset:
         extra={k: np.concatenate([p.extra[k] for p in parts]) for k in sorted(keys)},
         issues=tuple(i for p in parts for i in p.issues),
         source=parts[0].source if parts else "",
+        line=np.concatenate([p.line for p in parts]) if parts else np.zeros(0, dtype=np.int64),
     )

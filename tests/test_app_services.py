@@ -113,7 +113,7 @@ def test_exclusions_flags_and_table(root: Path) -> None:
     assert len(act) == len(loaded.ds) - 1 and 9 not in act.row.tolist()
     table = services.sample_table(loaded, replace(state, planes=(PlaneSpec("P1"), PlaneSpec("P2"))))
     row9 = table[table["row"] == 9].iloc[0]
-    assert bool(row9["exclude"]) and "duplicate: row 9: exact duplicate of row 4" in row9["flags"]
+    assert bool(row9["exclude"]) and "duplicate: line 10 (data row 9): exact duplicate of line 5 (data row 4)" in row9["flags"]
     assert table[table["plane"] == "P3"]["flags"].str.contains("'P3' is not one of the configured planes").all()
     assert "sheet" not in table.columns
 

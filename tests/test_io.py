@@ -159,15 +159,15 @@ def test_invalid_cells_are_excluded_with_row_and_column(tmp_path: Path) -> None:
         (15, "q2"),
     }
     assert all(i.excluded and i.sheet is None for i in ds.issues)
-    assert got[(3, "q3")].message == "row 3, column q3: not a number ('1.2.3')"
-    assert got[(5, "L")].message == "row 5, column L: empty cell"
-    assert got[(7, "D")].message == "row 7, column D: missing value ('NaN')"
-    assert got[(9, "q1")].message == "row 9, column q1: not a finite number ('inf')"
+    assert got[(3, "q3")].message == "line 4 (data row 3), column q3: not a number ('1.2.3')"
+    assert got[(5, "L")].message == "line 6 (data row 5), column L: empty cell"
+    assert got[(7, "D")].message == "line 8 (data row 7), column D: missing value ('NaN')"
+    assert got[(9, "q1")].message == "line 10 (data row 9), column q1: not a finite number ('inf')"
     assert got[(11, "q4")].kind == "out_of_range" and "-3599.899" in got[(11, "q4")].message
     assert "720" in got[(11, "q4")].message
     assert got[(12, "L")].kind == "out_of_range" and "0 < L <= 10000 mm" in got[(12, "L")].message
     assert "|D| <= 100 mm" in got[(13, "D")].message
-    assert got[(14, "plane")].message == "row 14, column plane: empty plane label"
+    assert got[(14, "plane")].message == "line 15 (data row 14), column plane: empty plane label"
     assert "decimal comma" in got[(15, "q2")].message
     assert len(ds) == 20 - 9
     assert not set(ds.row.tolist()) & {3, 5, 7, 9, 11, 12, 13, 14, 15}
@@ -195,7 +195,7 @@ def test_empty_rows_inner_reported_trailing_ignored(tmp_path: Path) -> None:
     p = tmp_path / "gap.csv"
     p.write_text(text + "\n\n\n")
     ds = load_dataset(p)
-    assert [(i.row, i.column, i.message) for i in ds.issues] == [(6, "", "row 6: empty row")]
+    assert [(i.row, i.column, i.message) for i in ds.issues] == [(6, "", "line 7 (data row 6): empty row")]
     assert ds.row.tolist() == [1, 2, 3, 4, 5, *range(7, 14)]
 
 
@@ -204,7 +204,7 @@ def test_seq_must_be_integer(tmp_path: Path) -> None:
     rows[4][9] = "4.5"
     ds = load_dataset(write_text(tmp_path / "s.csv", [*HEADER, "seq"], rows))
     assert [(i.row, i.column, i.message) for i in ds.issues] == [
-        (5, "seq", "row 5, column seq: not an integer ('4.5')")
+        (5, "seq", "line 6 (data row 5), column seq: not an integer ('4.5')")
     ]
     assert len(ds) == 9
 
@@ -222,7 +222,7 @@ def test_duplicates_flagged_and_excluded_only_on_request(tmp_path: Path) -> None
     ds = load_dataset(p)
     dups = by_kind(ds, "duplicate")
     assert [(i.row, i.excluded) for i in dups] == [(21, False)]
-    assert "duplicate of row 4" in dups[0].message
+    assert "duplicate of line 5 (data row 4)" in dups[0].message
     assert len(ds) == 22 and 21 in ds.row
     ds2 = load_dataset(p, exclude_outliers=True)
     assert [(i.row, i.excluded) for i in by_kind(ds2, "duplicate")] == [(21, True)]
@@ -304,13 +304,13 @@ def test_unit_heuristics(tmp_path: Path) -> None:
         (
             "comma.csv",
             b"q1,q2,q3,q4,q5,q6,L,D,plane\n1,5,2,3,4,5,6,7,8,P1\n",
-            ["comma.csv: row 1: expected 9 fields, found 10", "decimal commas"],
+            ["comma.csv: line 2 (data row 1): expected 9 fields, found 10", "decimal commas"],
         ),
         ("dupcol.csv", b"q1,Q1,q2,q3,q4,q5,q6,L,D\n", ["dupcol.csv: duplicate column 'Q1' (columns 1 and 2)"]),
         (
             "allbad.csv",
             b"q1,q2,q3,q4,q5,q6,L,D,plane\nx,2,3,4,5,6,7,8,P1\n1,2,3,4,5,6,7,,P1\n",
-            ["allbad.csv: no valid rows (2 rows, 2 problems; first: row 1, column q1: not a number ('x'))"],
+            ["allbad.csv: no valid rows (2 data rows; first problem: line 2 (data row 1), column q1: not a number ('x'))"],
         ),
     ],
 )
@@ -328,7 +328,7 @@ def test_too_many_fields_names_row(tmp_path: Path) -> None:
     rows[6] += ",extra"
     p = tmp_path / "wide.csv"
     p.write_text("\n".join([",".join(HEADER), *rows]) + "\n")
-    with pytest.raises(DataFormatError, match=r"^wide\.csv: row 7: expected 9 fields, found 10"):
+    with pytest.raises(DataFormatError, match=r"^wide\.csv: line 8 \(data row 7\): expected 9 fields, found 10"):
         load_dataset(p)
 
 
@@ -395,7 +395,7 @@ def test_xlsx_sheet_per_plane_with_bad_cell(tmp_path: Path) -> None:
     assert len(ds) == 15 + 19
     bad = [i for i in ds.issues if i.kind == "invalid"]
     assert [(i.sheet, i.row, i.column) for i in bad] == [("HSR-P2", 17, "q3")]
-    assert bad[0].message == "sheet 'HSR-P2' row 17, column q3: not a number ('1.2.3')"
+    assert bad[0].message == "sheet 'HSR-P2' line 18 (data row 17), column q3: not a number ('1.2.3')"
     ignored = by_kind(ds, "format")
     assert len(ignored) == 1 and "sheet 'notes'" in ignored[0].message and "ignored" in ignored[0].message
     assert ds.q_deg[ds.sheet == "HSR-P2"][3, 0] == 5.5
@@ -487,7 +487,9 @@ def test_fast_and_exact_csv_readers_agree() -> None:
     exact = _exact_csv(text, ",", "t.csv")
     assert fast.astype(object).equals(exact.astype(object))
     assert _fast_csv("a,b\n1,2\n\n3,4\n", ",") is None  # blank line: exact reader keeps its row number
-    assert _fast_csv("a,b\n1,2,3\n", ",") is None  # ragged: exact reader names the row
+    with pytest.raises(DataFormatError, match=r"^r\.csv: line 2 \(data row 1\): expected 2 fields, found 3"):
+        _fast_csv("a,b\n1,2,3\n", ",", "r.csv")  # ragged, no quotes: refused at once, named as the exact reader would
+    assert _fast_csv('a,b\n"1",2,3\n', ",") is None  # ragged with quotes: the exact reader names the row
     import pandas as pd
 
     good = pd.Series(["1", "-2.5", "+.5", "5.", "1e5", "1E-5", "inf", "nan", "00012", "-0"], dtype=str)

@@ -6,40 +6,52 @@ Formats
   (label), optional ``timestamp`` (s) or ``seq`` (integer) giving the sample order within its recording, and any
   extra columns (kept in ``Dataset.extra``). Names are case-insensitive and whitespace-stripped. Delimiter ``,``,
   ``;`` or tab (sniffed from the header); decimal commas are accepted in ``;``/tab files (reported as an issue).
+  UTF-8 (with or without BOM), UTF-16 (with or without BOM) or, failing UTF-8, Latin-1 (reported).
   Without a ``plane`` column every row gets ``default_plane``.
 * XLSX (``.xlsx``, ``.xlsm``): every sheet with a ``q1..q6, L, D`` header is read; without a ``plane`` column the
   sheet name is the plane label (the HSR-P layout), otherwise the CSV layout applies per sheet.
+* Candidate poses (:func:`load_candidates`): the same formats with ``q1..q6`` and an optional ``plane``; L and D
+  are not needed.
 
-Validation never fits or drops silently: every problem is a :class:`robocal.data.DataIssue` with the 1-based data
-row of the file (of its sheet for XLSX, header not counted). Invalid cells (empty, not a number, not finite, out of
-:class:`Ranges`) always exclude their row. Exact duplicates and gross outliers are reported and excluded only with
-``exclude_outliers=True``. Outlier screening (per sheet and plane, per column, in recording order, see
-:class:`Screening`) has two detectors:
+Rows are numbered twice: ``row``, the 1-based data row of the file (of its sheet for XLSX, header not counted), and
+``line``, the row as the user's editor or spreadsheet shows it (header and leading blank lines counted; the Excel
+row for XLSX). Every message names a row as ``line L (data row R)``.
 
-* ``glitch``: a value that jumps away from a centred 5-sample running median and back, by more than
-  ``spike_threshold`` times the typical step of that column (90th percentile of |Δ| between consecutive samples).
-  The recording moves smoothly enough that a genuine motion never does this to one column alone, while typing
-  errors (a missing decimal point, an extra or wrong digit) do.
-* ``outlier``: a value more than ``value_threshold`` robust standard deviations (1.4826·MAD) from the column median
-  of its plane; this also works for unordered pose sets.
-
-Large CSV files are read with pandas' pyarrow engine and pyarrow number casting when the file is regular (falling
-back to the exact C reader / ``pd.to_numeric`` otherwise, with identical results).
+Validation never fits or drops silently: every problem is a :class:`robocal.data.DataIssue`. Invalid cells
+(empty, not a number, not finite, out of :class:`Ranges`) always exclude their row. Exact duplicates and gross
+outliers (see :mod:`robocal.io.screening`) are reported and excluded only with ``exclude_outliers=True``.
+:func:`data_warnings` condenses the issues of weight (unit look-alikes, encodings, excluded and suspect rows) into
+one-line :class:`DataWarning` records to show before calibrating.
 
 Files that cannot be read as a table raise :class:`DataFormatError` (a ``ValueError``) whose message names the file
-and, where applicable, sheet, row and column. Parsing is data-only (no eval, no pickle, no formulas evaluated;
-XLSX formula cells give their cached value).
+and, where applicable, sheet, line and column. Shapes are bounded before cells are parsed: at most ``MAX_BYTES``
+bytes and ``MAX_COLUMNS`` columns. Parsing is data-only (no eval, no pickle, no formulas evaluated; XLSX formula
+cells give their cached value). Large CSV files are read with pandas' pyarrow engine when the file is regular
+(falling back to the exact C reader otherwise, with identical results).
+
+Modules: ``readers`` (bytes → text tables), ``parsing`` (tables → numbers and validity), ``screening``
+(duplicates, outliers, units), ``load`` (the public loaders), ``writers`` (CSV, atomic writes), ``summary``
+(warnings). pandas and openpyxl are used only inside this package.
 """
 
-from ._common import DataFormatError, Ranges
-from .load import load_dataset, load_dataset_bytes, write_csv
+from ._common import MAX_BYTES, MAX_COLUMNS, DataFormatError, Ranges
+from .load import load_candidates, load_candidates_bytes, load_dataset, load_dataset_bytes
 from .screening import Screening
+from .summary import DataWarning, data_warnings
+from .writers import write_csv, write_text_atomic
 
 __all__ = [
+    "MAX_BYTES",
+    "MAX_COLUMNS",
     "DataFormatError",
+    "DataWarning",
     "Ranges",
     "Screening",
+    "data_warnings",
+    "load_candidates",
+    "load_candidates_bytes",
     "load_dataset",
     "load_dataset_bytes",
     "write_csv",
+    "write_text_atomic",
 ]

@@ -1,9 +1,10 @@
-"""Shared pieces of the I/O package: error type, physical ranges, column names, internal tables."""
+"""Shared pieces of the I/O package: error type, physical ranges, limits, column names, internal tables."""
 
 from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,11 +14,11 @@ from numpy.typing import NDArray
 from ..data import DataIssue, FloatArray
 
 BoolArray = NDArray[np.bool_]
-
-
+IntpArray = NDArray[np.intp]
 
 NUMERIC = ("q1", "q2", "q3", "q4", "q5", "q6", "L", "D")  # display names, in Dataset order
 _KEYS = ("q1", "q2", "q3", "q4", "q5", "q6", "l", "d")  # normalised header keys
+_Q_KEYS = _KEYS[:6]  # what a candidate-pose file needs
 _PLANE, _TIMESTAMP, _SEQ = "plane", "timestamp", "seq"
 _TEXT_EXT = {".csv", ".tsv", ".txt"}
 _XLSX_EXT = {".xlsx", ".xlsm"}
@@ -26,11 +27,14 @@ _DECIMAL_COMMA = r"^([+-]?\d*),(\d+)$"
 _RAD_LIMIT = 2.0 * math.pi * 1.05
 _BLANK_LINE = re.compile(r"\n[ \t\r]*\n")
 
+MAX_BYTES = 50_000_000
+# A measurement file has q1..q6, L, D, plane, an order column and a few extra columns. A header wider than this is
+# refused before any cell is parsed (a 1 MB line of 100k fields otherwise costs minutes and gigabytes).
+MAX_COLUMNS = 500
+
 
 class DataFormatError(ValueError):
-    """A file that cannot be imported; the message names file and, where applicable, sheet, row and column."""
-
-
+    """A file that cannot be imported; the message names file and, where applicable, sheet, line and column."""
 
 
 @dataclass(frozen=True)
@@ -47,8 +51,6 @@ class Ranges:
     D_abs_max_mm: float = 100.0
 
 
-
-
 @dataclass
 class _Table:
     """One sheet (or the CSV) as text cells: ``frame`` columns by position, names in ``header``."""
@@ -57,6 +59,7 @@ class _Table:
     header: list[str]
     frame: pd.DataFrame  # str cells, "" = empty
     rows: NDArray[np.int64]  # 1-based data row numbers
+    lines: NDArray[np.int64]  # the same rows as the user's editor / spreadsheet numbers them
 
 
 @dataclass
@@ -65,13 +68,28 @@ class _Ctx:
     decimal_comma: bool
     ranges: Ranges
     default_plane: str
+    required: tuple[str, ...] = _KEYS  # normalised keys that must be present (candidates: q1..q6 only)
     issues: list[tuple[tuple[int, int, int], DataIssue]] = field(default_factory=list)
     table_index: int = 0
+
+    @property
+    def candidates(self) -> bool:
+        """Reading candidate poses (q1..q6 and an optional plane; L and D not read)."""
+        return self.required == _Q_KEYS
 
     def add(self, issue: DataIssue, col_index: int = -1) -> None:
         """Record an issue; file-level issues (row 0) sort first, then by table, row and column."""
         t = -1 if issue.row == 0 else self.table_index
         self.issues.append(((t, issue.row, col_index), issue))
+
+
+@dataclass
+class _Problems:
+    """Bad cells of one column of one table; the messages are built only when the file is not refused."""
+
+    col_index: int  # sort key within a row: -1 empty row, 0..7 numeric, 8 plane, 9 order
+    pos: IntpArray  # ascending positions in the table
+    issues: Callable[[IntpArray], list[DataIssue]]  # positions (a subset of ``pos``) → their issues
 
 
 @dataclass
@@ -83,18 +101,23 @@ class _Parsed:
     plane: NDArray[np.str_]
     order: FloatArray  # (n,) timestamp/seq, NaN without an order column
     rows: NDArray[np.int64]
+    lines: NDArray[np.int64]
     sheet: str
     extras: dict[str, pd.Series]  # name → str cells
     has_order: bool  # timestamp/seq column present
-
+    problems: list[_Problems] = field(default_factory=list)
+    complete: bool = True  # False: parsing stopped once every row was invalid (the file is refused)
 
 
 def _plural(n: int, word: str) -> str:
     return f"{n} {word}" if n == 1 else f"{n} {word}s"
 
 
+def _where(row: int, line: int) -> str:
+    """The one form every I/O message uses for a row: the line the user sees, then the data row."""
+    return f"line {line} (data row {row})"
 
-def _loc(sheet: str, row: int, col: str | None = None) -> str:
-    s = f"sheet {sheet!r} row {row}" if sheet else f"row {row}"
+
+def _loc(sheet: str, row: int, line: int, col: str | None = None) -> str:
+    s = f"sheet {sheet!r} {_where(row, line)}" if sheet else _where(row, line)
     return f"{s}, column {col}" if col else s
-

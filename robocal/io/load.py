@@ -1,9 +1,7 @@
-"""Loading: file → tables → parsed rows → screened :class:`robocal.data.Dataset`; and the CSV writer."""
+"""Loading: file → tables (readers) → parsed rows (parsing) → screened :class:`robocal.data.Dataset` (screening)."""
 
 from __future__ import annotations
 
-import csv
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -14,24 +12,25 @@ from numpy.typing import NDArray
 
 from ..data import DataIssue, Dataset
 from ._common import (
-    _PLANE,
-    _RAD_LIMIT,
-    _SEQ,
+    _KEYS,
+    _Q_KEYS,
     _TEXT_EXT,
-    _TIMESTAMP,
     _XLSX_EXT,
+    MAX_BYTES,
     NUMERIC,
     BoolArray,
     DataFormatError,
+    IntpArray,
     Ranges,
     _Ctx,
     _loc,
     _Parsed,
     _plural,
+    _where,
 )
 from .parsing import _decimal_digits, _parse_table
 from .readers import _check_size, _read_text, _read_xlsx
-from .screening import Screening, _screen_column
+from .screening import Screening, duplicate_pairs, screen_groups, unit_look_alikes
 
 
 def load_dataset(
@@ -40,25 +39,11 @@ def load_dataset(
     exclude_outliers: bool = False,
     default_plane: str = "P1",
     ranges: Ranges | None = None,
-    max_bytes: int = 50_000_000,
+    max_bytes: int = MAX_BYTES,
     screening: Screening | None = None,
 ) -> Dataset:
     """Read and validate a CSV/XLSX measurement file (format from the extension). Raises DataFormatError."""
-    p = Path(path)
-    name = p.name
-    try:
-        size = p.stat().st_size
-    except FileNotFoundError:
-        raise DataFormatError(f"{name}: file not found ({p})") from None
-    except OSError as e:
-        raise DataFormatError(f"{name}: cannot read file ({e.strerror or e})") from None
-    if p.is_dir():
-        raise DataFormatError(f"{name}: is a directory, not a data file")
-    _check_size(name, size, max_bytes)
-    try:
-        data = p.read_bytes()
-    except OSError as e:
-        raise DataFormatError(f"{name}: cannot read file ({e.strerror or e})") from None
+    name, data = _read_file(path, max_bytes)
     return load_dataset_bytes(
         data,
         name,
@@ -77,14 +62,77 @@ def load_dataset_bytes(
     exclude_outliers: bool = False,
     default_plane: str = "P1",
     ranges: Ranges | None = None,
-    max_bytes: int = 50_000_000,
+    max_bytes: int = MAX_BYTES,
     screening: Screening | None = None,
 ) -> Dataset:
     """Like :func:`load_dataset` for an in-memory upload; ``filename`` decides the format and names the file."""
-    name = Path(filename).name or "upload"
+    ctx, parsed = _parse(data, filename, default_plane, ranges, max_bytes, _KEYS)
+    return _assemble(parsed, ctx, exclude_outliers, screening or Screening())
+
+
+def load_candidates(
+    path: str | Path,
+    *,
+    default_plane: str = "P1",
+    ranges: Ranges | None = None,
+    max_bytes: int = MAX_BYTES,
+) -> Dataset:
+    """Read candidate poses to plan a measurement: a CSV/XLSX file with q1..q6 (deg) and an optional plane column.
+
+    The same reader and cell validation as :func:`load_dataset` (encodings, delimiters, XLSX sheets, duplicate and
+    missing columns, empty / non-numeric / infinite / out-of-range cells and empty plane labels exclude their row
+    with an issue; a file without any valid row is refused). L and D are neither needed nor read: the returned
+    Dataset has ``L_mm`` and ``D_mm`` zero. No outlier screening (a pose set is not a recording), but the radians
+    look-alike warning applies. ``row`` / ``line`` number the rows as in the file. Raises DataFormatError.
+    """
+    name, data = _read_file(path, max_bytes)
+    return load_candidates_bytes(data, name, default_plane=default_plane, ranges=ranges, max_bytes=max_bytes)
+
+
+def load_candidates_bytes(
+    data: bytes,
+    filename: str,
+    *,
+    default_plane: str = "P1",
+    ranges: Ranges | None = None,
+    max_bytes: int = MAX_BYTES,
+) -> Dataset:
+    """Like :func:`load_candidates` for an in-memory upload."""
+    ctx, parsed = _parse(data, filename, default_plane, ranges, max_bytes, _Q_KEYS)
+    return _assemble(parsed, ctx, False, Screening())
+
+
+def _read_file(path: str | Path, max_bytes: int) -> tuple[str, bytes]:
+    p = Path(path)
+    name = p.name
+    try:
+        size = p.stat().st_size
+    except FileNotFoundError:
+        raise DataFormatError(f"{name}: file not found ({p})") from None
+    except OSError as e:
+        raise DataFormatError(f"{name}: cannot read file ({e.strerror or e})") from None
+    if p.is_dir():
+        raise DataFormatError(f"{name}: is a directory, not a data file")
+    _check_size(name, size, max_bytes)
+    try:
+        return name, p.read_bytes()
+    except OSError as e:
+        raise DataFormatError(f"{name}: cannot read file ({e.strerror or e})") from None
+
+
+def _parse(
+    data: bytes,
+    filename: str,
+    default_plane: str,
+    ranges: Ranges | None,
+    max_bytes: int,
+    required: tuple[str, ...],
+) -> tuple[_Ctx, list[_Parsed]]:
+    name = Path(filename.replace("\\", "/")).name or "upload"
     _check_size(name, len(data), max_bytes)
     ext = Path(name).suffix.lower()
-    ctx = _Ctx(filename=name, decimal_comma=False, ranges=ranges or Ranges(), default_plane=default_plane)
+    ctx = _Ctx(filename=name, decimal_comma=False, ranges=ranges or Ranges(), default_plane=default_plane,
+               required=required)
     if not data:
         raise DataFormatError(f"{name}: file is empty")
     if ext in _TEXT_EXT:
@@ -99,47 +147,22 @@ def load_dataset_bytes(
     parsed: list[_Parsed] = []
     for i, t in enumerate(tables):
         ctx.table_index = i
-        parsed.append(_parse_table(t, ctx))
-    return _assemble(parsed, ctx, exclude_outliers, screening or Screening())
+        parsed.append(_parse_table(t, ctx, stop_when_all_invalid=len(tables) == 1))
+    return ctx, parsed
 
 
-def write_csv(ds: Dataset, path: str | Path) -> None:
-    """Write ``ds`` in the import format: q1..q6, L, D, plane, then seq/timestamp, then extra columns.
-
-    The order column is ``timestamp`` / ``seq`` from ``extra`` when present, else ``seq`` (integer ``order``) or
-    ``timestamp``. Floats are written with ``repr`` so :func:`load_dataset` reads back identical values.
-    """
-    extra = dict(ds.extra)
-    order_cols: dict[str, NDArray[Any]] = {}
-    for key in (_SEQ, _TIMESTAMP):
-        for name in list(extra):
-            if name.strip().lower() == key:
-                order_cols[name] = extra.pop(name)
-    if not order_cols:
-        o = np.asarray(ds.order, dtype=float)
-        is_int = bool(np.all(np.isfinite(o) & (np.mod(o, 1.0) == 0.0)))
-        order_cols[_SEQ if is_int else _TIMESTAMP] = o.astype(np.int64) if is_int else o
-    header = [*NUMERIC, _PLANE, *order_cols, *extra]
-    columns: list[list[str]] = [[_fmt(v) for v in ds.q_deg[:, j]] for j in range(6)]
-    columns.append([_fmt(v) for v in ds.L_mm])
-    columns.append([_fmt(v) for v in ds.D_mm])
-    columns.append([str(v) for v in ds.plane.tolist()])
-    for arr in (*order_cols.values(), *extra.values()):
-        columns.append([_fmt(v) for v in np.asarray(arr).tolist()])
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(header)
-        w.writerows(zip(*columns, strict=True))
-
-
-
-def _fmt(v: Any) -> str:
-    if isinstance(v, float | np.floating):
-        return "" if math.isnan(v) else repr(float(v))
-    if isinstance(v, int | np.integer):
-        return str(int(v))
-    return str(v)
-
+def _first_problem(parts: list[_Parsed]) -> DataIssue | None:
+    """The first bad cell of the file (by table, row, column)."""
+    best: tuple[tuple[int, int, int], int, Any] | None = None
+    for t, p in enumerate(parts):
+        for prob in p.problems:
+            if len(prob.pos):
+                key = (t, int(p.rows[prob.pos[0]]), prob.col_index)
+                if best is None or key < best[0]:
+                    best = (key, int(prob.pos[0]), prob)
+    if best is None:
+        return None
+    return best[2].issues(np.asarray([best[1]], dtype=np.intp))[0]  # type: ignore[no-any-return]
 
 
 def _assemble(parts: list[_Parsed], ctx: _Ctx, exclude_outliers: bool, scr: Screening) -> Dataset:
@@ -150,6 +173,7 @@ def _assemble(parts: list[_Parsed], ctx: _Ctx, exclude_outliers: bool, scr: Scre
     plane = np.concatenate([p.plane for p in parts])
     order_raw = np.concatenate([p.order for p in parts])
     rows = np.concatenate([p.rows for p in parts])
+    lines = np.concatenate([p.lines for p in parts])
     sizes = np.asarray([len(p.rows) for p in parts], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(sizes)])
     tidx = np.repeat(np.arange(len(parts)), sizes)
@@ -159,10 +183,13 @@ def _assemble(parts: list[_Parsed], ctx: _Ctx, exclude_outliers: bool, scr: Scre
         raise DataFormatError(f"{name}: no data rows (header only)")
     valid = ~invalid
     if not valid.any():
-        problems = sorted((x for x in ctx.issues if x[1].excluded), key=lambda x: x[0])
-        detail = f"; first: {problems[0][1].message}" if problems else ""
-        nbad = len(problems)
-        raise DataFormatError(f"{name}: no valid rows ({_plural(n, 'row')}, {_plural(nbad, 'problem')}{detail})")
+        first = _first_problem(parts)
+        detail = f"; first problem: {first.message}" if first is not None else ""
+        raise DataFormatError(f"{name}: no valid rows ({_plural(n, 'data row')}{detail})")
+    for t, p in enumerate(parts):
+        for prob in p.problems:
+            for issue in prob.issues(prob.pos):
+                ctx.issues.append(((t, issue.row, prob.col_index), issue))
 
     # groups = (sheet, plane); order = timestamp/seq where given, else position within the group (0, 1, 2, ...)
     pcode, _ = pd.factorize(plane)
@@ -177,59 +204,46 @@ def _assemble(parts: list[_Parsed], ctx: _Ctx, exclude_outliers: bool, scr: Scre
 
     flagged: set[int] = set()
 
+    def loc(i: int, col: str | None = None) -> str:
+        return _loc(sheets[tidx[i]], int(rows[i]), int(lines[i]), col)
+
     def flag(i: int, col: str, msg: str, kind: str, col_index: int) -> None:
-        tail = " (excluded)" if exclude_outliers else " (kept; pass exclude_outliers=True to exclude)"
+        tail = " (excluded)" if exclude_outliers else " (kept)"
         if invalid[i]:
             tail = " (row already excluded)"
         sh = sheets[tidx[i]]
-        issue = DataIssue(
-            int(rows[i]), col, msg + tail, excluded=exclude_outliers or bool(invalid[i]), sheet=sh or None, kind=kind
-        )
+        issue = DataIssue(int(rows[i]), col, msg + tail, excluded=exclude_outliers or bool(invalid[i]), sheet=sh or None,
+                          kind=kind, line=int(lines[i]))
         ctx.issues.append(((int(tidx[i]), int(rows[i]), col_index), issue))
         flagged.add(i)
 
-    # exact duplicates among valid rows (same q, L, D, plane); later copies flagged
-    vidx = np.flatnonzero(valid)
-    key = pd.DataFrame(values[vidx] + 0.0)
-    key[8] = pcode[vidx]
-    hid, _ = pd.factorize(pd.util.hash_pandas_object(key, index=False).to_numpy())
-    first_pos = np.full(int(hid.max()) + 1, len(hid))
-    np.minimum.at(first_pos, hid, np.arange(len(hid)))
-    first_of = vidx[first_pos[hid]]
-    for d in np.flatnonzero(first_of != vidx):
-        i, j = int(vidx[d]), int(first_of[d])
-        if not (np.array_equal(values[i], values[j]) and pcode[i] == pcode[j]):
-            continue  # 64-bit hash collision, not a duplicate
-        where = f"row {rows[j]}" if tidx[j] == tidx[i] else f"sheet {sheets[tidx[j]]!r} row {rows[j]}"
-        flag(i, "", f"{_loc(sheets[tidx[i]], int(rows[i]))}: exact duplicate of {where}", "duplicate", -1)
+    if not ctx.candidates:
+        # exact duplicates among valid rows (same q, L, D, plane); later copies flagged
+        for i, j in duplicate_pairs(values, pcode, valid):
+            where = _where(int(rows[j]), int(lines[j]))
+            if tidx[j] != tidx[i]:
+                where = f"sheet {sheets[tidx[j]]!r} {where}"
+            flag(i, "", f"{loc(i)}: exact duplicate of {where}", "duplicate", -1)
 
-    # gross outliers per (sheet, plane) group in recording order
-    for g in np.split(by_group, starts[1:]):
-        g = g[np.isfinite(order[g])]
-        g = g[np.lexsort((rows[g], order[g]))]
-        for c in range(8):
-            sel = g[usable[g, c]]
+        # gross outliers per (sheet, plane) group in recording order
+        groups = []
+        for g in np.split(by_group, starts[1:]):
+            g = g[np.isfinite(order[g])]
+            groups.append(g[np.lexsort((rows[g], order[g]))])
 
-            def digits(pos: NDArray[np.intp], sel: NDArray[np.intp] = sel, c: int = c) -> NDArray[np.int64]:
-                out = np.zeros(len(pos), dtype=np.int64)
-                gi = sel[pos]
-                for t in np.unique(tidx[gi]):
-                    m = tidx[gi] == t
-                    out[m] = _decimal_digits(parts[t].text[c].iloc[gi[m] - offsets[t]])
-                return out
+        def digits_of(c: int, idx: IntpArray) -> NDArray[np.int64]:
+            out = np.zeros(len(idx), dtype=np.int64)
+            for t in np.unique(tidx[idx]):
+                m = tidx[idx] == t
+                out[m] = _decimal_digits(parts[t].text[c].iloc[idx[m] - offsets[t]])
+            return out
 
-            for pos, msg, kind in _screen_column(values[sel, c], digits, c, scr):
-                i = int(sel[pos])
-                flag(i, NUMERIC[c], f"{_loc(sheets[tidx[i]], int(rows[i]), NUMERIC[c])}: {msg}", kind, c)
+        for i, c, msg, kind in screen_groups(values, usable, groups, digits_of, scr):
+            flag(i, NUMERIC[c], f"{loc(i, NUMERIC[c])}: {msg}", kind, c)
 
     # unit heuristics over the valid rows
-    qv, lv = values[valid, :6], values[valid, 6]
-    if len(qv) >= 10 and float(np.max(np.abs(qv))) < _RAD_LIMIT and float(np.max(np.ptp(qv, axis=0))) > 0.05:
-        msg = f"all joint values are within ±{_RAD_LIMIT:.2f}: they look like radians, but degrees are expected"
-        ctx.add(DataIssue(0, "q1..q6", msg, excluded=False, kind="unit"))
-    if len(lv) >= 10 and float(np.max(lv)) < 5.0:
-        msg = "all L values are below 5: they look like metres, but millimetres are expected"
-        ctx.add(DataIssue(0, "L", msg, excluded=False, kind="unit"))
+    for column, msg in unit_look_alikes(values[valid, :6], None if ctx.candidates else values[valid, 6]):
+        ctx.add(DataIssue(0, column, msg, excluded=False, kind="unit"))
 
     keep = valid.copy()
     if exclude_outliers:
@@ -247,6 +261,7 @@ def _assemble(parts: list[_Parsed], ctx: _Ctx, exclude_outliers: bool, scr: Scre
         extra=_extras(parts, keep),
         issues=issues,
         source=name,
+        line=lines[k].astype(np.int64),
     )
 
 
@@ -269,4 +284,3 @@ def _extras(parts: Sequence[_Parsed], keep: BoolArray) -> dict[str, NDArray[Any]
         else:
             out[h] = cells.to_numpy(dtype=str)
     return out
-

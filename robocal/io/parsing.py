@@ -1,6 +1,12 @@
-"""Parsing: a text table → numbers, validity, plane labels and order per row, with row/column messages."""
+"""Parsing: a text table → numbers, validity, plane labels and order per row, with line/column messages.
+
+Cells are parsed column by column with vectorised casts; the per-cell messages are built later (``_Problems``),
+only for a file that is not refused, so a file whose every row is invalid is refused after parsing alone.
+"""
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 import pandas as pd
@@ -17,15 +23,21 @@ from ._common import (
     NUMERIC,
     BoolArray,
     DataFormatError,
+    IntpArray,
     _Ctx,
     _loc,
     _Parsed,
+    _Problems,
     _Table,
 )
+from .readers import _looks_numeric
 
 
 def _columns(t: _Table, ctx: _Ctx) -> tuple[dict[str, int], list[tuple[str, int]]]:
-    """Map normalised required/known keys → column index; list extra (name, index) pairs."""
+    """Map normalised required/known keys → column index; list extra (name, index) pairs.
+
+    Reading candidates, L and D columns are neither read nor kept as extra columns.
+    """
     where = f"sheet {t.sheet!r}: " if t.sheet else ""
     known: dict[str, int] = {}
     extras: list[tuple[str, int]] = []
@@ -41,26 +53,15 @@ def _columns(t: _Table, ctx: _Ctx) -> tuple[dict[str, int], list[tuple[str, int]
                 f"{ctx.filename}: {where}duplicate column {h!r} (columns {seen[key] + 1} and {j + 1})"
             )
         seen[key] = j
-        if key in _KEYS or key in (_PLANE, _TIMESTAMP, _SEQ):
+        if key in ctx.required or key in (_PLANE, _TIMESTAMP, _SEQ):
             known[key] = j
         if key not in _KEYS and key != _PLANE:
             extras.append((h, j))
-    missing = [NUMERIC[i] for i, k in enumerate(_KEYS) if k not in known]
-    if missing:
+    missing = [NUMERIC[i] for i, k in enumerate(_KEYS) if k in ctx.required and k not in known]
+    if missing:  # check_header has refused this already; kept for tables built without it
         found = ", ".join(h for h in t.header if h)
-        hint = ""
-        if t.header and _looks_numeric(t.header[0]):
-            hint = "; the first line looks like data: a header row q1, ..., q6, L, D is required"
-        raise DataFormatError(f"{ctx.filename}: {where}missing columns: {', '.join(missing)} (found: {found}){hint}")
+        raise DataFormatError(f"{ctx.filename}: {where}missing columns: {', '.join(missing)} (found: {found})")
     return known, extras
-
-
-def _looks_numeric(s: str) -> bool:
-    try:
-        float(s.replace(",", "."))
-    except ValueError:
-        return False
-    return True
 
 
 def _strip(s: pd.Series) -> pd.Series:
@@ -128,37 +129,70 @@ def _bad_number_message(raw: str) -> str:
     return f"not a number ({raw!r}{hint})"
 
 
-def _parse_table(t: _Table, ctx: _Ctx) -> _Parsed:
+def _issue_builder(
+    t: _Table, column: str, describe: Callable[[int], tuple[str, str]]
+) -> Callable[[IntpArray], list[DataIssue]]:
+    """Positions → DataIssues, each message ``<where>[, column C]: <what>``; ``describe(i)`` gives (what, kind)."""
+    sheet = t.sheet
+
+    def build(pos: IntpArray) -> list[DataIssue]:
+        out = []
+        for i in pos.tolist():
+            row, line = int(t.rows[i]), int(t.lines[i])
+            what, kind = describe(i)
+            msg = f"{_loc(sheet, row, line, column or None)}: {what}"
+            out.append(DataIssue(row, column, msg, excluded=True, sheet=sheet or None, kind=kind, line=line))
+        return out
+
+    return build
+
+
+def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _Parsed:
+    """Numbers, validity, plane and order of one table; bad cells as lazily described ``_Problems``.
+
+    With ``stop_when_all_invalid`` (a single-table file), parsing stops as soon as every row is invalid: the file
+    will be refused and only its first problem is reported (``complete`` is then False).
+    """
     known, extra_cols = _columns(t, ctx)
     frame = t.frame
     n = frame.shape[0]
-    txt_cols = {j: _strip(frame[j]) for j in range(frame.shape[1])}
+    cache: dict[int, pd.Series] = {}
+
+    def col(j: int) -> pd.Series:
+        if j not in cache:
+            cache[j] = _strip(frame[j]).iloc[:n]
+        return cache[j]
+
     # empty rows: trailing ones are dropped, inner ones reported once
+    nonempty = np.zeros(n, dtype=bool)
     if n:
-        nonempty = np.zeros(n, dtype=bool)
-        for s in txt_cols.values():
-            nonempty |= (s != "").to_numpy(dtype=bool)
+        for j in range(frame.shape[1]):
+            nonempty |= (col(j) != "").to_numpy(dtype=bool)
         last = int(np.flatnonzero(nonempty)[-1]) + 1 if nonempty.any() else 0
         if last < n:
             n = last
-            frame = frame.iloc[:n]
-            txt_cols = {j: s.iloc[:n] for j, s in txt_cols.items()}
+            cache = {j: s.iloc[:n] for j, s in cache.items()}
             nonempty = nonempty[:n]
-    else:
-        nonempty = np.zeros(0, dtype=bool)
-    rows = t.rows[:n]
-    sheet = t.sheet
+    t = _Table(t.sheet, t.header, frame, t.rows[:n], t.lines[:n])
     r = ctx.ranges
     invalid = ~nonempty
-    for i in np.flatnonzero(~nonempty):
-        ctx.add(
-            DataIssue(int(rows[i]), "", f"{_loc(sheet, int(rows[i]))}: empty row", excluded=True, sheet=sheet or None)
-        )
+    problems: list[_Problems] = []
+    if (~nonempty).any():
+        problems.append(_Problems(-1, np.flatnonzero(~nonempty), _issue_builder(t, "", lambda i: ("empty row", "invalid"))))
     values = np.full((n, 8), np.nan)
     texts: list[pd.Series] = []
     usable = np.zeros((n, 8), dtype=bool)
+    complete = True
     for c, (key, disp) in enumerate(zip(_KEYS, NUMERIC, strict=True)):
-        txt = txt_cols[known[key]]
+        if key not in ctx.required:  # candidates: L and D are not read
+            values[:, c] = 0.0
+            usable[:, c] = True
+            texts.append(pd.Series([""] * n, dtype=object))
+            continue
+        if stop_when_all_invalid and n and invalid.all():
+            complete = False
+            break
+        txt = col(known[key])
         vals, empty = _numbers(txt, ctx)
         finite = np.isfinite(vals)
         if c < 6:
@@ -176,59 +210,64 @@ def _parse_table(t: _Table, ctx: _Ctx) -> _Parsed:
         texts.append(txt)
         bad = ~ok & nonempty
         invalid |= bad
-        bad_i = np.flatnonzero(bad)
-        raw = txt.iloc[bad_i].tolist()
-        for b, i in enumerate(bad_i):
-            loc = _loc(sheet, int(rows[i]), disp)
-            if empty[i]:
-                msg, kind = f"{loc}: empty cell", "invalid"
-            elif np.isnan(vals[i]):
-                msg, kind = f"{loc}: {_bad_number_message(str(raw[b]))}", "invalid"
-            elif not finite[i]:
-                msg, kind = f"{loc}: not a finite number ({str(raw[b])!r})", "invalid"
-            else:
-                msg, kind = f"{loc}: {raw[b]} is out of range ({rng})", "out_of_range"
-            ctx.add(DataIssue(int(rows[i]), disp, msg, excluded=True, sheet=sheet or None, kind=kind), c)
-    # plane
-    if _PLANE in known:
-        ptxt = txt_cols[known[_PLANE]]
-        ptxt = ptxt.str.replace(r"^(-?\d+)\.0$", r"\1", regex=True) if sheet else ptxt  # 1.0 from XLSX → "1"
-        plane = ptxt.to_numpy(dtype=str)
-        pempty = (ptxt == "").to_numpy(dtype=bool) & nonempty
-        for i in np.flatnonzero(pempty):
-            loc = _loc(sheet, int(rows[i]), _PLANE)
-            ctx.add(DataIssue(int(rows[i]), _PLANE, f"{loc}: empty plane label", excluded=True, sheet=sheet or None), 8)
-        invalid |= pempty
-    else:
-        plane = np.full(n, sheet or ctx.default_plane)
-    # order
+        if bad.any():
+
+            def describe(i: int, txt: pd.Series = txt, vals: FloatArray = vals, empty: BoolArray = empty,
+                         finite: BoolArray = finite, rng: str = rng) -> tuple[str, str]:
+                raw = str(txt.iloc[i])
+                if empty[i]:
+                    return "empty cell", "invalid"
+                if np.isnan(vals[i]):
+                    return _bad_number_message(raw), "invalid"
+                if not finite[i]:
+                    return f"not a finite number ({raw!r})", "invalid"
+                return f"{raw} is out of range ({rng})", "out_of_range"
+
+            problems.append(_Problems(c, np.flatnonzero(bad), _issue_builder(t, disp, describe)))
+    plane = np.full(n, t.sheet or ctx.default_plane)
     order = np.full(n, np.nan)
     okey = _TIMESTAMP if _TIMESTAMP in known else _SEQ if _SEQ in known else None
-    if okey is not None:
-        otxt = txt_cols[known[okey]]
-        ovals, oempty = _numbers(otxt, ctx)
-        if okey == _TIMESTAMP:
-            ovals = _maybe_datetimes(otxt, ovals, oempty)
-        finite = np.isfinite(ovals)
-        not_int = finite & (np.mod(np.where(finite, ovals, 0.0), 1.0) != 0.0) if okey == _SEQ else np.zeros(n, bool)
-        bad = (~finite | not_int) & nonempty
-        bad_i = np.flatnonzero(bad)
-        raw = otxt.iloc[bad_i].tolist()
-        for b, i in enumerate(bad_i):
-            loc = _loc(sheet, int(rows[i]), okey)
-            if oempty[i]:
-                msg = f"{loc}: empty cell"
-            elif not_int[i]:
-                msg = f"{loc}: not an integer ({str(raw[b])!r})"
-            elif np.isnan(ovals[i]):
-                msg = f"{loc}: {_bad_number_message(str(raw[b]))}"
-            else:
-                msg = f"{loc}: not a finite number ({str(raw[b])!r})"
-            ctx.add(DataIssue(int(rows[i]), okey, msg, excluded=True, sheet=sheet or None), 9)
-        invalid |= bad
-        order = np.where(bad, np.nan, ovals)
-    extras = {h: txt_cols[j] for h, j in extra_cols}
-    return _Parsed(values, texts, usable, invalid, plane, order, rows, sheet, extras, okey is not None)
+    extras: dict[str, pd.Series] = {}
+    if complete:
+        # plane
+        if _PLANE in known:
+            ptxt = col(known[_PLANE])
+            ptxt = ptxt.str.replace(r"^(-?\d+)\.0$", r"\1", regex=True) if t.sheet else ptxt  # 1.0 from XLSX → "1"
+            plane = ptxt.to_numpy(dtype=str)
+            pempty = (ptxt == "").to_numpy(dtype=bool) & nonempty
+            if pempty.any():
+                problems.append(
+                    _Problems(8, np.flatnonzero(pempty), _issue_builder(t, _PLANE, lambda i: ("empty plane label", "invalid")))
+                )
+            invalid |= pempty
+        # order
+        if okey is not None:
+            otxt = col(known[okey])
+            ovals, oempty = _numbers(otxt, ctx)
+            if okey == _TIMESTAMP:
+                ovals = _maybe_datetimes(otxt, ovals, oempty)
+            finite = np.isfinite(ovals)
+            not_int = finite & (np.mod(np.where(finite, ovals, 0.0), 1.0) != 0.0) if okey == _SEQ else np.zeros(n, bool)
+            bad = (~finite | not_int) & nonempty
+            if bad.any():
+
+                def describe_order(i: int, otxt: pd.Series = otxt, ovals: FloatArray = ovals, oempty: BoolArray = oempty,
+                                   not_int: BoolArray = not_int) -> tuple[str, str]:
+                    raw = str(otxt.iloc[i])
+                    if oempty[i]:
+                        return "empty cell", "invalid"
+                    if not_int[i]:
+                        return f"not an integer ({raw!r})", "invalid"
+                    if np.isnan(ovals[i]):
+                        return _bad_number_message(raw), "invalid"
+                    return f"not a finite number ({raw!r})", "invalid"
+
+                problems.append(_Problems(9, np.flatnonzero(bad), _issue_builder(t, okey, describe_order)))
+            invalid |= bad
+            order = np.where(bad, np.nan, ovals)
+        extras = {h: col(j) for h, j in extra_cols}
+    return _Parsed(values, texts, usable, invalid, plane, order, t.rows, t.lines, t.sheet, extras, okey is not None,
+                   problems, complete)
 
 
 def _maybe_datetimes(txt: pd.Series, vals: FloatArray, empty: BoolArray) -> FloatArray:
@@ -244,4 +283,3 @@ def _maybe_datetimes(txt: pd.Series, vals: FloatArray, empty: BoolArray) -> Floa
         return vals
     ns = dt.astype("datetime64[ns]").to_numpy(dtype="datetime64[ns]").astype(np.int64).astype(float)
     return np.where(ok, ns / 1e9, np.nan)
-

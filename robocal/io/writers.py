@@ -1,0 +1,109 @@
+"""Writers: the import-format CSV of a Dataset, and the atomic text-file write every output uses."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from ..data import Dataset
+from ._common import _PLANE, _SEQ, _TIMESTAMP, NUMERIC
+
+
+def _umask() -> int:
+    """The process umask, read without changing it (Linux /proc); 0o022 where that is not available."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    return 0o022
+
+
+def write_text_atomic(path: str | Path, text: str, encoding: str = "utf-8") -> None:
+    """Write ``text`` to ``path`` so that a reader sees either the old file or the complete new one.
+
+    A temporary file in the destination's directory is written, flushed and fsync'ed, then renamed over the
+    destination (``os.replace``); a symlink is written through to its target. The new file keeps an existing
+    file's permissions, else gets 0o666 minus the umask (as ``open(path, "w")`` would). On any error the
+    destination is untouched and the temporary file removed.
+    """
+    dest = Path(os.path.realpath(path))
+    try:
+        mode = os.stat(dest).st_mode & 0o7777
+    except FileNotFoundError:
+        mode = 0o666 & ~_umask()
+    fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=f".{dest.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding=encoding, newline="") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, mode)
+        os.replace(tmp, dest)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    with contextlib.suppress(OSError):  # make the rename itself durable (best effort: not every FS allows it)
+        dfd = os.open(dest.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+
+
+def write_csv(ds: Dataset, path: str | Path) -> None:
+    """Write ``ds`` in the import format: q1..q6, L, D, plane, then seq/timestamp, then extra columns.
+
+    The order column is ``timestamp`` / ``seq`` from ``extra`` when present, else ``seq`` (integer ``order``) or
+    ``timestamp``. Floats are written with ``repr`` so :func:`load_dataset` reads back identical values. The file
+    is written atomically (:func:`write_text_atomic`).
+    """
+    extra = dict(ds.extra)
+    order_cols: dict[str, NDArray[Any]] = {}
+    for key in (_SEQ, _TIMESTAMP):
+        for name in list(extra):
+            if name.strip().lower() == key:
+                order_cols[name] = extra.pop(name)
+    if not order_cols:
+        o = np.asarray(ds.order, dtype=float)
+        is_int = bool(np.all(np.isfinite(o) & (np.mod(o, 1.0) == 0.0)))
+        order_cols[_SEQ if is_int else _TIMESTAMP] = o.astype(np.int64) if is_int else o
+    header = [*NUMERIC, _PLANE, *order_cols, *extra]
+    columns: list[list[str]] = [[_fmt(v) for v in ds.q_deg[:, j]] for j in range(6)]
+    columns.append([_fmt(v) for v in ds.L_mm])
+    columns.append([_fmt(v) for v in ds.D_mm])
+    columns.append([str(v) for v in ds.plane.tolist()])
+    for arr in (*order_cols.values(), *extra.values()):
+        columns.append([_fmt(v) for v in np.asarray(arr).tolist()])
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(zip(*columns, strict=True))
+    write_text_atomic(path, buf.getvalue())
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float | np.floating):
+        return "" if math.isnan(v) else repr(float(v))
+    if isinstance(v, int | np.integer):
+        return str(int(v))
+    return str(v)
+
+
+def columns_frame(columns: Mapping[str, NDArray[Any]]) -> pd.DataFrame:
+    """A pandas DataFrame of equal-length (N,) columns, in the given order (e.g. for ``to_csv``)."""
+    return pd.DataFrame({k: np.asarray(v) for k, v in columns.items()})
