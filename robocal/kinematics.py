@@ -90,39 +90,82 @@ class RobotModel:
 
     @staticmethod
     def from_dict(obj: Any, where: str = "robot JSON") -> RobotModel:
-        """Parse the robot JSON schema, with messages naming the bad field."""
+        """Parse the robot JSON schema; every malformed field gives one ValueError line naming ``where`` and the field.
+
+        ``dh``: 6 objects with finite ``alpha_deg``, ``theta_offset_deg`` (|v| <= 360 deg), ``a_mm``, ``d_mm``
+        (|v| <= 100 000 mm); optional ``home_deg``: 6 finite joint angles (|q| <= 720 deg); optional ``name``:
+        a string. Other keys are ignored.
+        """
+
+        def shown(v: Any) -> str:
+            if v is None:
+                return "null"
+            if isinstance(v, bool):
+                return "true" if v else "false"
+            if isinstance(v, dict):
+                return "an object"
+            if isinstance(v, list):
+                return f"a list of {len(v)}"
+            if isinstance(v, str):
+                return f"the text {v[:40]!r}"
+            return repr(v)
+
+        def number(v: Any) -> bool:
+            return not isinstance(v, bool) and isinstance(v, (int, float)) and bool(np.isfinite(v))
+
         if not isinstance(obj, dict):
-            raise ValueError(f"{where}: expected an object with 'name' and 'dh'")
+            raise ValueError(f"{where}: expected an object with 'name' and 'dh', got {shown(obj)}")
         if "dh" not in obj:
             raise ValueError(f"{where}: missing key 'dh'")
         dh = obj["dh"]
         if not isinstance(dh, list) or len(dh) != N_JOINTS:
-            raise ValueError(f"{where}: 'dh' must be a list of {N_JOINTS} joints")
-        cols: dict[str, list[float]] = {k: [] for k in ("alpha_deg", "a_mm", "d_mm", "theta_offset_deg")}
+            raise ValueError(f"{where}: 'dh' must be a list of {N_JOINTS} joints, got {shown(dh)}")
+        limits = {"alpha_deg": (360.0, "deg"), "a_mm": (1e5, "mm"), "d_mm": (1e5, "mm"), "theta_offset_deg": (360.0, "deg")}
+        cols: dict[str, list[float]] = {k: [] for k in limits}
         for i, row in enumerate(dh):
             if not isinstance(row, dict):
-                raise ValueError(f"{where}: dh[{i}] must be an object")
-            for key in cols:
+                raise ValueError(f"{where}: dh[{i}] must be an object, got {shown(row)}")
+            for key, (lim, unit) in limits.items():
                 if key not in row:
                     raise ValueError(f"{where}: dh[{i}] missing key '{key}'")
                 val = row[key]
-                if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val):
-                    raise ValueError(f"{where}: dh[{i}].{key} must be a finite number, got {val!r}")
+                if not number(val):
+                    raise ValueError(f"{where}: dh[{i}].{key} must be a finite number, got {shown(val)}")
+                if abs(val) > lim:
+                    raise ValueError(f"{where}: dh[{i}].{key} = {val!r} is out of range (|{key}| <= {lim:g} {unit})")
                 cols[key].append(float(val))
         home = obj.get("home_deg", [0.0] * N_JOINTS)
+        if not isinstance(home, list) or len(home) != N_JOINTS or not all(number(v) for v in home):
+            raise ValueError(f"{where}: 'home_deg' must be a list of {N_JOINTS} finite joint angles (deg), got {shown(home)}")
+        if any(abs(v) > 720.0 for v in home):
+            raise ValueError(f"{where}: 'home_deg' = {home!r} is out of range (|q| <= 720 deg)")
         name = obj.get("name", "robot")
         if not isinstance(name, str):
-            raise ValueError(f"{where}: 'name' must be a string")
+            raise ValueError(f"{where}: 'name' must be a string, got {shown(name)}")
         return RobotModel(name=name, home_deg=np.asarray(home, dtype=float), **{k: np.asarray(v) for k, v in cols.items()})
 
 
 def load_robot(path: str | Path) -> RobotModel:
-    """Load a robot JSON file."""
+    """Load a robot JSON file (UTF-8, at most 1 MB); every problem is one ValueError line naming the file."""
     p = Path(path)
     try:
-        obj = json.loads(p.read_text(encoding="utf-8"))
+        if p.stat().st_size > 1_000_000:
+            raise ValueError(f"{p}: larger than 1 MB; a robot JSON is a few hundred bytes")
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise ValueError(f"robot file not found: {p}") from None
+    except IsADirectoryError:
+        raise ValueError(f"{p}: is a directory, not a robot JSON file") from None
+    except OSError as exc:
+        raise ValueError(f"{p}: cannot read file ({exc.strerror or exc})") from None
+    try:
+        obj = json.loads(data.decode("utf-8-sig"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start}); save the robot JSON as UTF-8") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{p}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except RecursionError:
+        raise ValueError(f"{p}: not valid JSON (nested too deeply)") from None
     return RobotModel.from_dict(obj, where=str(p))
 
 

@@ -10,6 +10,9 @@ import pytest
 from robocal.kinematics import DH_NAMES, PRESETS, RobotModel, fk, fk_jacobian, get_robot, load_robot, save_robot
 
 
+GOOD = {"alpha_deg": 0, "a_mm": 0, "d_mm": 0, "theta_offset_deg": 0}
+
+
 def dh_matrix(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
     """Eq. (1) written out element by element (radians)."""
     ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
@@ -87,11 +90,35 @@ def test_robot_json_round_trip(tmp_path) -> None:
         ({"dh": [{}] * 5}, "list of 6 joints"),
         ({"dh": [{"alpha_deg": 0, "a_mm": 0, "d_mm": 0}] * 6}, r"dh\[0\] missing key 'theta_offset_deg'"),
         ({"dh": [{"alpha_deg": "x", "a_mm": 0, "d_mm": 0, "theta_offset_deg": 0}] * 6}, r"dh\[0\].alpha_deg must be a finite number"),
+        # issue 14 items 11 and 15: every malformed field is one line naming the field
+        ({"dh": [GOOD] * 6, "home_deg": {"a": 1}}, r"^r\.json: 'home_deg' must be a list of 6 finite joint angles \(deg\), got an object$"),
+        ({"dh": [GOOD] * 6, "home_deg": [0, 0, 0]}, r"^r\.json: 'home_deg' must be a list of 6 .*, got a list of 3$"),
+        ({"dh": [GOOD] * 6, "home_deg": [0, 0, "x", 0, 0, 0]}, r"^r\.json: 'home_deg' must be a list of 6"),
+        ({"dh": [GOOD] * 6, "home_deg": [0, 0, 1e9, 0, 0, 0]}, r"^r\.json: 'home_deg' = .* is out of range \(\|q\| <= 720 deg\)$"),
+        ({"dh": [{**GOOD, "alpha_deg": 1e308}] * 6}, r"^r\.json: dh\[0\]\.alpha_deg = 1e\+308 is out of range \(\|alpha_deg\| <= 360 deg\)$"),
+        ({"dh": [{**GOOD, "d_mm": -2e5}] * 6}, r"^r\.json: dh\[0\]\.d_mm = -200000\.0 is out of range \(\|d_mm\| <= 100000 mm\)$"),
+        ({"dh": [GOOD] * 5 + [[1, 2]]}, r"^r\.json: dh\[5\] must be an object, got a list of 2$"),
+        ({"dh": {"a": 1}}, r"^r\.json: 'dh' must be a list of 6 joints, got an object$"),
+        ({"dh": [{**GOOD, "a_mm": None}] * 6}, r"^r\.json: dh\[0\]\.a_mm must be a finite number, got null$"),
+        ({"dh": [{**GOOD, "a_mm": True}] * 6}, r"^r\.json: dh\[0\]\.a_mm must be a finite number, got true$"),
+        ({"dh": [GOOD] * 6, "name": 5}, r"^r\.json: 'name' must be a string, got 5$"),
+        (None, r"^r\.json: expected an object with 'name' and 'dh', got null$"),
     ],
 )
 def test_robot_json_validation(obj, msg) -> None:
     with pytest.raises(ValueError, match=msg):
-        RobotModel.from_dict(obj)
+        RobotModel.from_dict(obj, where="r.json")
+
+
+def test_load_robot_names_the_file_for_bad_bytes(tmp_path) -> None:
+    p = tmp_path / "r.json"
+    p.write_bytes(b'{"name": "\xff"}')
+    with pytest.raises(ValueError, match=rf"^{p}: not UTF-8 text \(invalid start byte at byte 10\); save the robot JSON as UTF-8$"):
+        load_robot(p)
+    p.write_bytes(b"\xef\xbb\xbf" + json.dumps(PRESETS["UR5"].to_dict()).encode())  # a UTF-8 BOM is fine
+    assert load_robot(p).name == "UR5"
+    with pytest.raises(ValueError, match=rf"^{tmp_path}: is a directory"):
+        load_robot(tmp_path)
 
 
 def test_unknown_preset_message() -> None:
