@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from .data import Dataset
 from .kinematics import RobotModel, fk_jacobian
@@ -25,27 +24,14 @@ MAX_BYTES = 20_000_000
 
 
 def read_candidates(path: Path) -> Dataset:
-    """CSV with q1..q6 (deg) and optionally plane; L and D are not needed (and ignored if present)."""
-    if path.stat().st_size > MAX_BYTES:
-        raise ValueError(f"larger than {MAX_BYTES // 1_000_000} MB")
-    try:
-        df = pd.read_csv(path, dtype=str, sep=None, engine="python")
-    except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
-        raise ValueError(f"not a readable CSV ({exc})") from None
-    df.columns = [str(c).strip().lower() for c in df.columns]
-    need = [f"q{i}" for i in range(1, 7)]
-    missing = [c for c in need if c not in df.columns]
-    if missing:
-        raise ValueError(f"missing columns: {', '.join(missing)} (found: {', '.join(df.columns)})")
-    q = np.zeros((len(df), 6))
-    for i, c in enumerate(need):
-        vals = pd.to_numeric(df[c].str.strip(), errors="coerce")
-        bad = np.flatnonzero(vals.isna().to_numpy())
-        if bad.size:
-            raise ValueError(f"row {bad[0] + 1}, column {c}: not a number ({df[c].iloc[bad[0]]!r})")
-        q[:, i] = vals.to_numpy()
-    plane = df["plane"].fillna("P1").str.strip().to_numpy() if "plane" in df.columns else np.full(len(df), "P1")
-    return Dataset.from_arrays(q, np.zeros(len(df)), np.zeros(len(df)), plane, source=str(path))
+    """Candidate poses: q1..q6 (deg) and optionally plane, read and validated like a measurement file.
+
+    :func:`robocal.io.load_candidates` (L and D not needed; invalid rows excluded with issues; at most MAX_BYTES).
+    Raises :class:`robocal.io.DataFormatError` (a ValueError naming the file, line and column).
+    """
+    from .io import load_candidates
+
+    return load_candidates(path, max_bytes=MAX_BYTES)
 
 
 def synthetic_readings(cands: Dataset, robot: RobotModel, anchor_drop_mm: float = 600.0) -> Dataset:
