@@ -15,6 +15,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -43,6 +44,70 @@ def _load(path: str, exclude_outliers: bool) -> Any:
     if not p.exists():
         raise CliError(f"{path}: file not found")
     return load_dataset(p, exclude_outliers=exclude_outliers)
+
+
+def _warn_data(command: str, ds: Any, exclude_outliers: bool | None = None) -> None:
+    """Print the import warnings of weight (robocal.io.data_warnings) on stderr, one line each."""
+    from robocal.io import data_warnings
+
+    for w in data_warnings(ds):
+        hint = "; --exclude-outliers drops them" if w.kind == "suspect" and exclude_outliers is False else ""
+        print(f"robocal {command}: warning: {ds.source}: {w.message}{hint}", file=sys.stderr)
+
+
+def _check_out(out: str | None, inputs: list[str], session_dir: str | None = None) -> None:
+    """Refuse an ``--out`` that is an input (same path, symlink or hard link) or cannot be written — before any work.
+
+    The directory is probed by creating (and removing) a temporary file in it, which also catches read-only file
+    systems and permission rules that ``os.access`` does not see.
+    """
+    if not out:
+        return
+    real = os.path.realpath(out)
+    if os.path.isdir(real):
+        raise CliError(f"--out {out}: is a directory; give a file name")
+    for src in inputs:
+        if not src or not os.path.isfile(src):
+            continue
+        same = os.path.realpath(src) == real
+        if not same and os.path.exists(real):
+            try:
+                same = os.path.samefile(src, real)
+            except OSError:
+                same = False
+        if same:
+            raise CliError(f"--out {out}: is the input file {src}; refusing to overwrite it (choose another output file)")
+    if session_dir:
+        sdir = os.path.realpath(session_dir)
+        if os.path.commonpath([sdir, real]) == sdir:
+            raise CliError(f"--out {out}: is inside the session directory {session_dir}; write it elsewhere "
+                           "(the session keeps its own copy of the result)")
+    parent = os.path.dirname(real) or "."
+    if not os.path.isdir(parent):
+        raise CliError(f"--out {out}: directory {os.path.dirname(out) or '.'} does not exist")
+    if os.path.exists(real) and not os.access(real, os.W_OK):
+        raise CliError(f"--out {out}: file is read-only")
+    try:
+        fd, probe = tempfile.mkstemp(dir=parent, prefix=".robocal-write-test-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise CliError(f"--out {out}: cannot write in {os.path.dirname(out) or '.'} ({exc.strerror or exc})") from None
+
+
+def _write_out(out: str, text: str) -> None:
+    """Write an output file atomically (temp file in the same directory, fsync, rename)."""
+    from robocal.io import write_text_atomic
+
+    try:
+        write_text_atomic(out, text)
+    except OSError as exc:
+        raise CliError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+
+
+def _positive(value: int | None, flag: str, what: str) -> None:
+    if value is not None and value < 1:
+        raise CliError(f"{flag} must be a positive number of {what}, got {value}")
 
 
 def format_report(res: dict[str, Any]) -> str:
@@ -75,8 +140,10 @@ def format_report(res: dict[str, Any]) -> str:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from robocal.calibrate import CalibrationOptions, calibrate
 
+    _check_out(args.out, [args.data, args.robot], args.session_dir)
+    _positive(args.select, "--select", "configurations per plane")
+    _positive(args.per_plane, "--per-plane", "samples per plane")
     robot = _robot(args.robot)
-    ds = _load(args.data, args.exclude_outliers)
     try:
         opts = CalibrationOptions(
             method=args.method, anchor=args.anchor, drift=args.drift, kinematics=args.kinematics,
@@ -85,6 +152,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
+    ds = _load(args.data, args.exclude_outliers)
+    _warn_data("calibrate", ds, args.exclude_outliers)
     recorder = None
     session = None
     if args.session_dir:
@@ -103,7 +172,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if session is not None:
         _save_session_result(session, recorder, args.run_name or args.method, res)
     if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=2, default=_json_default) + "\n", encoding="utf-8")
+        _write_out(args.out, json.dumps(res, indent=2, default=_json_default) + "\n")
     if not args.quiet:
         print(format_report(res))
     return 0
@@ -134,16 +203,24 @@ def _save_session_result(session: Any, recorder: Any, run: str, res: dict[str, A
 
 
 def cmd_select(args: argparse.Namespace) -> int:
-    from robocal.planning import plan_selection
+    from robocal.io import DataFormatError
+    from robocal.planning import plan_selection, read_candidates
 
+    _check_out(args.out, [args.candidates, args.robot])
+    _positive(args.k, "--k", "poses")
     robot = _robot(args.robot)
+    if not Path(args.candidates).exists():
+        raise CliError(f"{args.candidates}: file not found")
     try:
+        _warn_data("select", read_candidates(Path(args.candidates)))  # the same reader plan_selection uses
         out = plan_selection(Path(args.candidates), robot, k=args.k, index=args.index, method=args.selector,
                              seed=args.seed, per_plane=not args.pooled)
+    except DataFormatError as exc:
+        raise CliError(str(exc)) from None
     except (ValueError, OSError) as exc:
         raise CliError(f"{args.candidates}: {exc}") from None
     if args.out:
-        Path(args.out).write_text(json.dumps(out, indent=2, default=_json_default) + "\n", encoding="utf-8")
+        _write_out(args.out, json.dumps(out, indent=2, default=_json_default) + "\n")
     if not args.quiet:
         print(f"selected {len(out['selected_rows'])} of {out['n_candidates']} candidate poses by {out['index']} "
               f"({out['method']}): {out['index']} = {out['value']:.4g}")
@@ -156,23 +233,39 @@ def cmd_select(args: argparse.Namespace) -> int:
 def cmd_predict(args: argparse.Namespace) -> int:
     from robocal.predict import predict_rows
 
-    try:
-        res = json.loads(Path(args.result).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CliError(f"{args.result}: file not found") from None
-    except json.JSONDecodeError as exc:
-        raise CliError(f"{args.result}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    _check_out(args.out, [args.result, args.data])
+    res = _read_json(args.result)
     ds = _load(args.data, False)
     try:
-        table = predict_rows(res, ds)
-    except (ValueError, KeyError) as exc:
-        raise CliError(f"{args.result}: {exc}") from None
+        table = predict_rows(res, ds, where=args.result)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     text = table.to_csv(index=False)
     if args.out:
-        Path(args.out).write_text(text, encoding="utf-8")
+        _write_out(args.out, text)
     else:
         sys.stdout.write(text)
     return 0
+
+
+def _read_json(path: str) -> Any:
+    """A JSON file (UTF-8, optional BOM) with one-line messages naming the file."""
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise CliError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise CliError(f"{path}: is a directory, not a JSON file") from None
+    except OSError as exc:
+        raise CliError(f"{path}: cannot read file ({exc.strerror or exc})") from None
+    try:
+        return json.loads(data.decode("utf-8-sig"))
+    except UnicodeDecodeError as exc:
+        raise CliError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); not a RESULT.json?") from None
+    except json.JSONDecodeError as exc:
+        raise CliError(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except RecursionError:
+        raise CliError(f"{path}: not valid JSON (nested too deeply)") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
