@@ -3,6 +3,11 @@
 Data root: ``$ROBOCAL_DATA`` if set, else ``$XDG_DATA_HOME/robocal`` or ``~/.local/share/robocal``
 (``sessions.store.data_root``). Extra arguments are passed to ``streamlit run`` (e.g. ``--server.port 8600``).
 No hardware is needed: the capture step offers the simulated rig, and the demo session holds simulated samples.
+
+DNS rebinding: the app's websocket (everything the wizard does goes through it) is accepted only with a ``Host``
+header in ``server.allowedHosts``: localhost, 127.0.0.1 and ::1, plus the names in ``$ROBOCAL_ALLOWED_HOSTS``
+(comma-separated, e.g. the machine's LAN name when the Docker image is reached from another computer). A web page
+whose domain an attacker re-points at 127.0.0.1 sends its own name as Host and is refused (HTTP 403).
 """
 
 from __future__ import annotations
@@ -33,6 +38,14 @@ HARDENED = {
     "browser.gatherUsageStats": "false",
     "client.showErrorDetails": "type",
 }
+# Host names the websocket accepts (server.allowedHosts, a list option: one flag per name).
+ALLOWED_HOSTS = ("localhost", "127.0.0.1", "::1")
+
+
+def allowed_hosts() -> list[str]:
+    """ALLOWED_HOSTS plus the comma-separated names in ``$ROBOCAL_ALLOWED_HOSTS``."""
+    extra = [h.strip() for h in os.environ.get("ROBOCAL_ALLOWED_HOSTS", "").split(",") if h.strip()]
+    return list(dict.fromkeys([*ALLOWED_HOSTS, *extra]))
 
 
 def streamlit_argv(extra: list[str]) -> list[str]:
@@ -42,6 +55,9 @@ def streamlit_argv(extra: list[str]) -> list[str]:
     for key, value in HARDENED.items():
         if key not in given:
             argv += [f"--{key}", value]
+    if "server.allowedHosts" not in given:
+        for host in allowed_hosts():
+            argv += ["--server.allowedHosts", host]
     return argv + extra
 
 

@@ -110,7 +110,7 @@ def test_streamlit_config_is_hardened() -> None:
     from app.launch import HARDENED, streamlit_argv
 
     argv = streamlit_argv(["--server.port", "9999", "--server.address", "0.0.0.0"])
-    assert argv[argv.index("--server.maxUploadSize") + 1] == "50" and "127.0.0.1" not in argv
+    assert argv[argv.index("--server.maxUploadSize") + 1] == "50" and argv.count("--server.address") == 1
     assert argv[-4:] == ["--server.port", "9999", "--server.address", "0.0.0.0"]
     assert HARDENED["server.enableXsrfProtection"] == "true"
 
