@@ -9,7 +9,6 @@ import pytest
 
 from robocal.kinematics import DH_NAMES, PRESETS, RobotModel, fk, fk_jacobian, get_robot, load_robot, save_robot
 
-
 GOOD = {"alpha_deg": 0, "a_mm": 0, "d_mm": 0, "theta_offset_deg": 0}
 
 
