@@ -21,6 +21,7 @@ BENCHES = [
     ("bench_capture.py", "benchmarks-capture.md"),
     ("bench_sessions.py", "benchmarks-sessions.md"),
     ("bench_app.py", "benchmarks-app.md"),
+    ("bench_io.py", "benchmarks-io.md"),
 ]
 
 HEADER = """# Benchmarks
