@@ -107,7 +107,7 @@ class RobotModel:
             if isinstance(v, list):
                 return f"a list of {len(v)}"
             if isinstance(v, str):
-                return f"the text {v[:40]!r}"
+                return repr(v[:40])
             return repr(v)
 
         def number(v: Any) -> bool:

@@ -40,7 +40,7 @@ def _shown(v: Any) -> str:
     if isinstance(v, list):
         return f"a list of {len(v)}"
     if isinstance(v, str):
-        return f"the text {v[:40]!r}"
+        return repr(v[:40])
     return repr(v)
 
 

@@ -134,11 +134,11 @@ def test_calibrate_prints_data_warnings_on_stderr(work: Path, tmp_path: Path) ->
         (b"\xff\xfe{}", "R.json: not UTF-8 text"),
         (b"{", "R.json: not valid JSON (line 1, column 2"),
         ("anchors=5", "R.json: 'anchors' must be a non-empty list of objects, got 5"),
-        ("drift=x", "R.json: 'drift' must be an object or null, got the text 'x'"),
+        ("drift=x", "R.json: 'drift' must be an object or null, got 'x'"),
         ("no-normal", "R.json: planes[0] missing key 'normal'"),
         ("no-label", "R.json: planes[1] missing key 'label'"),
         ("position", "R.json: anchors[0].position_mm must be 3 finite numbers, got a list of 2"),
-        ("dh", "R.json: dh[2].a_mm must be a finite number, got the text 'x'"),
+        ("dh", "R.json: dh[2].a_mm must be a finite number, got 'x'"),
     ],
 )
 def test_predict_bad_result_json_is_one_line(work: Path, tmp_path: Path, content: bytes | str, needle: str) -> None:
