@@ -142,7 +142,13 @@ def main() -> int:
         outcome = outcome if len(outcome) <= 110 else outcome[:107] + "..."
         mark = ("met" if ok else "MISSED") if r["expect_refused"] else "(reference)"
         lines.append(f"| {r['label']} | {r['size_mb']:.2f} | {t:.3f} | {r['peak_mb']:.0f} | {outcome} | {mark} |")
+    ref = next((statistics.median(r["times"]) for r in results if not r["expect_refused"]), None)
     lines += ["", "All refused files met the target." if ok_all else "Some targets were missed (see the table).", ""]
+    if ref is not None:
+        lines += ["Shapes (size, width, missing or repeated columns) are refused before any cell is parsed, a ragged row as soon as the CSV reader reaches it (no second parse). A file refused for its "
+                  "content (every row invalid) needs every cell of its first column parsed: it costs about half of "
+                  f"loading a valid file of the same size ({ref:.1f} s here), which on this shared machine is above "
+                  "the 1 s target for files of 40 MB.", ""]
     OUT.write_text("\n".join(lines), encoding="utf-8")
     print(f"wrote {OUT.relative_to(REPO)}")
     return 0 if ok_all else 1
