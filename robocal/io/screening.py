@@ -12,7 +12,9 @@ Outlier screening runs per (sheet, plane) group, per column, in recording order,
   of its plane; this also works for unordered pose sets.
 
 Both thresholds grow with the group size like Chauvenet's criterion (see :func:`size_factor`), so the number of
-clean values flagged stays bounded as a recording grows instead of growing in proportion to it.
+clean values flagged stays bounded as a recording grows instead of growing in proportion to it — for noise with
+normal-like tails. With much heavier tails (e.g. Student-t, 3 degrees of freedom, dominating the step) the count
+still grows with N, about half as fast as with fixed thresholds.
 """
 
 from __future__ import annotations
