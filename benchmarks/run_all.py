@@ -22,6 +22,8 @@ BENCHES = [
     ("bench_sessions.py", "benchmarks-sessions.md"),
     ("bench_app.py", "benchmarks-app.md"),
     ("bench_compensate.py", "benchmarks-compensate.md"),
+    ("bench_io.py", "benchmarks-io.md"),
+    ("bench_accuracy.py", "benchmarks-accuracy.md"),
 ]
 
 HEADER = """# Benchmarks

@@ -135,7 +135,8 @@ def screen_planes(ds: Dataset, minimum: int = MIN_PLANE_POSES) -> tuple[Dataset,
         if distinct >= minimum:
             keep.append(pl)
             continue
-        what = f"{counts[pl][0]} samples" + (f", {distinct} distinct poses" if distinct != counts[pl][0] else "")
+        n_s = counts[pl][0]
+        what = f"{n_s} sample{'s' if n_s != 1 else ''}" + (f", {distinct} distinct poses" if distinct != n_s else "")
         issues.append(DataIssue(row=0, column="plane", kind="plane_left_out", excluded=True,
                                 message=f"plane {pl}: {what}; a plane needs at least {minimum} distinct poses to be "
                                         "calibrated, so it was left out of the fit"))

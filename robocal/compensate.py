@@ -275,12 +275,12 @@ def compensate(kin: CalibratedKinematics, targets: Targets, model: RobotModel | 
             continue
         r = ""
         jmax = int(np.argmax(np.abs(dq[i])))
-        if not ik.converged[i]:
-            r = (f"no convergence: the calibrated model misses the intended pose by {ik.residual_mm[i]:.3g} mm / "
-                 f"{ik.residual_deg[i]:.3g}° after {o.max_iter} iterations (target out of reach?)")
-        elif ik.sv_ratio[i] < o.min_sv_ratio:
+        if ik.sv_ratio[i] < o.min_sv_ratio:  # the cause first: near a singularity the IK also fails to converge
             r = (f"near a singularity: Jacobian conditioning σmin/σmax = {ik.sv_ratio[i]:.2g} < {o.min_sv_ratio:g} "
                  "(e.g. wrist straight, q5 ≈ 0)")
+        elif not ik.converged[i]:
+            r = (f"no convergence: the calibrated model misses the intended pose by {ik.residual_mm[i]:.3g} mm / "
+                 f"{ik.residual_deg[i]:.3g}° after {o.max_iter} iterations (target out of reach?)")
         elif abs(dq[i, jmax]) > o.max_correction_deg:
             r = (f"near a singularity or another IK branch: joint {jmax + 1} would move {dq[i, jmax]:+.3g}° "
                  f"(more than {o.max_correction_deg:g}°)")

@@ -67,7 +67,11 @@ def test_parse_reads_calibrated_and_nominal(result: dict[str, Any]) -> None:
     assert np.array_equal(kin.calibrated.params, cal)
     assert set(kin.fixed) == {d["name"] for d in result["fixed_parameters"]}
     assert np.all(np.isnan(kin.std[[DH_NAMES.index(n) for n in kin.fixed]]))
-    assert kin.cov is None and not kin.tool_given and np.array_equal(kin.tool, np.eye(4)) and kin.limits_deg is None
+    assert kin.cov is not None and not kin.tool_given and np.array_equal(kin.tool, np.eye(4)) and kin.limits_deg is None
+    # the covariance's DH block lines up with the std columns of dh_table
+    free = [k for k, n in enumerate(DH_NAMES) if n not in kin.fixed]
+    assert np.allclose(np.sort(np.sqrt(np.diag(kin.cov))), np.sort(kin.std[free]), rtol=1e-9)
+    assert parse_result({k: v for k, v in result.items() if k != "covariance"}).cov is None
 
 
 @pytest.mark.parametrize(("edit", "message"), [
@@ -125,7 +129,7 @@ def test_tool_and_limits_from_result_robot_object_and_robot_file(result: dict[st
 
 # --------------------------------------------------------------------------- significance gate
 def test_gate_rule_uses_std_columns_without_covariance(result: dict[str, Any]) -> None:
-    kin = parse_result(result)
+    kin = parse_result({k: v for k, v in result.items() if k != "covariance"})
     g = gate(kin, 2.0)
     assert g.sigma_source == "dh_table std columns" and not g.adjusted
     for k, name in enumerate(DH_NAMES):
@@ -261,6 +265,7 @@ def test_export_text_rejects_unknown_format(result: dict[str, Any]) -> None:
 
 # --------------------------------------------------------------------------- CLI
 def test_cli_export_formats(result: dict[str, Any], tmp_path: Path) -> None:
+    result = {k: v for k, v in result.items() if k != "covariance"}  # the fallback path: std columns only
     rp = tmp_path / "RESULT.json"
     rp.write_text(json.dumps(result))
     p = robocal("export", str(rp), "--format", "dh-csv")
