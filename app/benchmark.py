@@ -22,7 +22,6 @@ Outputs (:func:`write_outputs`): results.json, meta.json, table3.md, table4.md, 
 
 from __future__ import annotations
 
-import contextlib
 import inspect
 import json
 import math
@@ -32,7 +31,7 @@ import platform
 import sys
 import time
 import traceback
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -40,11 +39,12 @@ from typing import Any
 
 import numpy as np
 
+from robocal.jsonutil import json_default as _json_default
+from robocal.threads import forced_blas_threads
+
 PAPER_METHODS: tuple[str, ...] = ("M1", "M2", "M3", "M4", "M5", "M6", "M7", "M8", "M9")
 PAPER_DATASETS: tuple[str, ...] = ("H1", "H2", "H3")
 METRICS: tuple[str, ...] = ("rmse_mm", "mean_mm", "max_mm")
-THREAD_VARS: tuple[str, ...] = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 
 # Table III of the paper: (RMSE, 'STD' = mean absolute error, MAX) in mm, means over 10 repeats.
 PAPER_TABLE3: dict[str, dict[str, tuple[float, float, float]]] = {
@@ -367,21 +367,6 @@ class BenchmarkRun:
     details: dict[str, Any] = field(default_factory=dict)
 
 
-@contextlib.contextmanager
-def _single_thread_env() -> Iterator[None]:
-    """Workers are spawned inside this block and inherit one BLAS/OpenMP thread each."""
-    saved = {k: os.environ.get(k) for k in THREAD_VARS}
-    os.environ.update({k: "1" for k in THREAD_VARS})
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
 def _progress(total: int, enabled: bool) -> Any:
     from tqdm import tqdm
 
@@ -432,7 +417,7 @@ def run_benchmark(opts: BenchmarkOptions, *, fig2_ks: Sequence[int] | None = Non
     details: dict[str, Any] = {"dataset": fig_dataset, "repeat": fig_repeat, "fits": {}, "fig2": []}
     cpu0, load0 = os.times(), os.getloadavg()
     ctx = multiprocessing.get_context("spawn")
-    with _single_thread_env(), ProcessPoolExecutor(max_workers=opts.jobs, mp_context=ctx, initializer=_init_worker,
+    with forced_blas_threads(1), ProcessPoolExecutor(max_workers=opts.jobs, mp_context=ctx, initializer=_init_worker,
                                                    initargs=(opts.data, opts.exclude_outliers, opts.robot)) as ex, \
             _progress(total, opts.progress) as bar:
         pending: dict[Future[dict[str, Any]], tuple[Any, ...]] = {}
@@ -729,16 +714,6 @@ def write_outputs(run: BenchmarkRun, out_dir: str | Path) -> dict[str, Path]:
             paths[png.name], paths[html.name] = png, html
     put("meta.json", json.dumps(meta, indent=1, default=_json_default) + "\n")
     return paths
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, tuple):
-        return list(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 # --------------------------------------------------------------------------------------------- figures

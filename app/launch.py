@@ -11,14 +11,15 @@ import os
 import sys
 from pathlib import Path
 
+from robocal.threads import limit_blas_threads
+
 REPO = Path(__file__).resolve().parents[1]
 MAIN = Path(__file__).resolve().parent / "main.py"
 DEMO_ID = "demo-simulated-rig"
 # One BLAS thread per solve: the server also runs the UI threads (and, locally, the browser). Measured on the
 # 2-core box with HSR-P + AMPC: 0.9 s single-threaded vs 1.8 s with OpenBLAS's default 2 threads, and 1.8 s vs
 # 3.1 s with one busy core; multi-threaded OpenBLAS spinning against the UI made solves in the app 7-10x slower.
-BLAS_THREADS = "1"
-BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+# (robocal.threads sets it; main() applies it to the streamlit process it execs.)
 
 
 # The security-relevant settings of .streamlit/config.toml, also passed as flags so that they hold whatever the
@@ -71,8 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"robocal: demo session not created ({exc})", file=sys.stderr, flush=True)
     if (REPO / ".streamlit" / "config.toml").exists():
         os.chdir(REPO)  # a source checkout: .streamlit/config.toml is read from the working directory
-    for var in BLAS_THREAD_VARS:  # see BLAS_THREADS; an explicit setting wins
-        os.environ.setdefault(var, BLAS_THREADS)
+    limit_blas_threads(1)  # see the note on BLAS threads above; an explicit setting wins
     cmd = streamlit_argv(extra)
     os.execv(cmd[0], cmd)
     return 0  # pragma: no cover - execv does not return

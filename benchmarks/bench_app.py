@@ -13,6 +13,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from robocal.threads import blas_thread_env
+
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "benchmarks-app.md"
 
@@ -20,7 +22,7 @@ OUT = REPO / "docs" / "benchmarks-app.md"
 def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         tfile = Path(d) / "timings.json"
-        env = dict(os.environ, ROBOCAL_E2E_TIMINGS=str(tfile), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+        env = dict(blas_thread_env(1), ROBOCAL_E2E_TIMINGS=str(tfile))
         rc = subprocess.call([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "e2e",
                               "tests/e2e"], cwd=REPO, env=env)
         t = json.loads(tfile.read_text()) if tfile.exists() else {}

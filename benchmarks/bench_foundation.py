@@ -6,12 +6,12 @@ simulated rig's recovery, drift and glitch screening. Writes docs/benchmarks-fou
 
 from __future__ import annotations
 
-import os
+from robocal.threads import limit_blas_threads
 
-for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
+limit_blas_threads()
 
 import argparse  # noqa: E402
+import os  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import os
+from robocal.threads import limit_blas_threads
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")  # small dense problems: one BLAS thread is much faster here
+limit_blas_threads()  # before numpy: small dense problems, one BLAS thread is much faster here
 
 from pathlib import Path  # noqa: E402
 
