@@ -6,11 +6,9 @@ Bad input gives a non-zero exit and a one-line message, never a traceback.
 
 from __future__ import annotations
 
-import os
+from robocal.threads import limit_blas_threads
 
-# Small dense problems: one BLAS thread is several times faster than two fighting over two cores.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+limit_blas_threads()  # before numpy: small dense problems run several times faster on one BLAS thread
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -18,7 +16,7 @@ import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
-import numpy as np  # noqa: E402
+from robocal.jsonutil import json_default as _json_default  # noqa: E402
 
 EXIT_BAD_INPUT = 2
 
@@ -109,26 +107,16 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, tuple):
-        return list(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def _open_session(session_dir: str, robot: Any, ds: Any) -> tuple[Any, Any]:
     try:
-        from sessions import bridge
+        from sessions import calibration_io as bridge
     except ImportError as exc:  # pragma: no cover - sessions is part of the package
         raise CliError(f"sessions package unavailable: {exc}") from None
     return bridge.open_for_calibration(Path(session_dir), robot, ds)
 
 
 def _save_session_result(session: Any, recorder: Any, run: str, res: dict[str, Any]) -> None:
-    from sessions import bridge
+    from sessions import calibration_io as bridge
 
     bridge.save_calibration(session, recorder, run, res)
 

@@ -3,7 +3,8 @@ live readings with a settle indicator, single captures and a background capture 
 
 No streamlit here. One :class:`RigService` per session in this process (registry); all device access goes
 through its lock, so the live-readings poll and a capture never talk to a serial port at the same time.
-Captured samples go straight to the session store (``sessions.append_sample``, fsync'd per sample), so a reload,
+Captured samples go to the session through ``sessions.capture_sink.SessionSink`` (the same sink as ``robocal
+capture``: fsync'd per sample, streamed to the Rerun recording, one capture per session at a time), so a reload,
 a second tab or a crash never loses one; pose ids make a resumed capture skip what is done.
 """
 
@@ -35,6 +36,7 @@ from drivers import (
     parse_rig_config,
 )
 from drivers.rig import Rig, Sample
+from sessions.capture_sink import SessionSink
 
 RIG_TEMPLATE = """# RIG.toml: the serial devices of the rig (see docs/rig-config.md)
 [rig]
@@ -105,23 +107,15 @@ class CaptureJob:
         return self.thread is not None and self.thread.is_alive()
 
 
-class SessionSink:
-    """drivers.capture.SampleSink on the session store: pose_id based resume; stops cleanly after a sample."""
+def _job_hook(job: CaptureJob) -> Any:
+    """``SessionSink.on_append`` of a background capture: count the sample, stop cleanly after it if asked."""
 
-    def __init__(self, session: store.Session, job: CaptureJob | None = None) -> None:
-        self.session = session
-        self.job = job
+    def hook(sample: Sample) -> None:
+        job.captured += 1
+        if job.stop.is_set():
+            raise CaptureAborted("stopped by the operator")
 
-    def done_pose_ids(self) -> set[str]:
-        return store.done_pose_ids(self.session)
-
-    def append(self, sample: Sample) -> None:
-        store.append_sample(self.session, sample.q_deg, sample.L_mm, sample.D_mm, sample.plane,
-                            timestamp=sample.timestamp, source=sample.source, pose_id=sample.pose_id or None)
-        if self.job is not None:
-            self.job.captured += 1
-            if self.job.stop.is_set():
-                raise CaptureAborted("stopped by the operator")
+    return hook
 
 
 class RigService:
@@ -200,7 +194,12 @@ class RigService:
                 sample = self.rig.capture(plane, pose_id)
             except (CaptureError, DeviceFault) as exc:
                 raise ValueError(f"capture failed ({getattr(exc, 'kind', 'error')}): {exc}") from None
-        SessionSink(session).append(sample)
+        try:
+            sink = SessionSink(session, record=False)  # one sample: the viewer rebuilds the recording from the files
+        except RuntimeError as exc:  # another capture is writing into this session
+            raise ValueError(str(exc)) from None
+        with sink:
+            sink.append(sample)
         return sample
 
     def start_capture(self, session: store.Session, poses: list[Pose]) -> CaptureJob:
@@ -211,7 +210,10 @@ class RigService:
             raise ValueError("a capture is already running")
         done = store.done_pose_ids(session)
         job = CaptureJob(total=len(poses), done_before=sum(p.pose_id in done for p in poses))
-        sink = SessionSink(session, job)
+        try:
+            sink = SessionSink(session, on_append=_job_hook(job))  # streams each sample to the Rerun recording
+        except RuntimeError as exc:  # another capture (a CLI run, another app) is writing into this session
+            raise ValueError(str(exc)) from None
         failures = CsvFailureLog(session.path / "failures.csv")
 
         def run() -> None:
@@ -225,6 +227,7 @@ class RigService:
                     job.summary = f"capture stopped: {type(exc).__name__}: {exc}"
                 finally:
                     failures.close()
+                    sink.close()
                     job.finished = True
 
         job.thread = threading.Thread(target=run, name=f"robocal-capture-{session.id}", daemon=True)

@@ -1,7 +1,9 @@
 """Capture a session: move (or ask the operator to move) through the poses, append one settled sample per pose.
 
 Samples go through a :class:`SampleSink` (``done_pose_ids()``, ``append(sample)``); the bundled :class:`CsvSink`
-is an append-only CSV with flush + fsync per sample whose torn last line (a crash mid-write) is dropped on open.
+is an append-only CSV (:class:`robocal.fileio.DurableCsv`) with one fsync per sample whose torn last line (a crash
+mid-write) is dropped on open; it holds the folder's capture lock (``.capture.lock``), so a second capture into
+the same folder is refused at once instead of interleaving.
 Resuming is pose_id based: poses already in the sink are skipped, so a re-run after a crash (even kill -9)
 loses nothing and duplicates nothing.
 
@@ -13,9 +15,6 @@ durability) with the reason, and the capture goes on. A failed pose is not "done
 
 from __future__ import annotations
 
-import csv
-import io
-import os
 import sys
 import termios
 import time
@@ -29,6 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from robocal.data import Dataset
+from robocal.fileio import DurableCsv, HeldLock, parse_csv_line
 
 if TYPE_CHECKING:
     from .screening import GlitchScreen
@@ -45,6 +45,7 @@ FAILURE_COLUMNS = (
 )  # fmt: skip
 SAMPLES_FILE = "samples.csv"
 FAILURES_FILE = "failures.csv"
+CAPTURE_LOCK_FILE = ".capture.lock"
 
 
 @dataclass(frozen=True)
@@ -77,75 +78,59 @@ class FailureSink(Protocol):
 
 
 class _DurableCsv:
-    """Append-only CSV: header written once, one fsync'd line per record, a torn last line dropped on open."""
+    """A fixed-column :class:`robocal.fileio.DurableCsv` read into dicts: the header is written once (a missing,
+    empty or torn header is rewritten), a torn last line is dropped on open (``repaired_bytes``), one fsync'd line
+    per record. ``read_only`` parses the complete lines and never touches the file."""
 
     def __init__(self, path: str | Path, columns: Sequence[str], read_only: bool = False) -> None:
         self.path = Path(path)
         self.columns = tuple(columns)
         self.rows: list[dict[str, str]] = []
         self.repaired_bytes = 0
-        self._fh: io.TextIOWrapper | None = None
+        self.repair_message = ""
+        self.read_only = read_only
+        self._log = DurableCsv(self.path, self.columns)
         if read_only:
-            data = self.path.read_bytes()
-            self._parse(data[: data.rfind(b"\n") + 1])
-            return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        header = (",".join(self.columns) + "\n").encode()
-        data = self.path.read_bytes() if self.path.exists() else b""
-        if not data.endswith(b"\n"):
-            cut = data.rfind(b"\n") + 1
-            self.repaired_bytes = len(data) - cut
-            with self.path.open("r+b" if self.path.exists() else "wb") as fh:
-                fh.truncate(cut)
-                fh.flush()
-                os.fsync(fh.fileno())
-            data = data[:cut]
-        if not data:
-            with self.path.open("wb") as fh:
-                fh.write(header)
-                fh.flush()
-                os.fsync(fh.fileno())
-            self._fsync_dir()
+            header, lines, _ = self._log.snapshot()
         else:
-            self._parse(data)
-        self._fh = self.path.open("a", newline="", encoding="utf-8")
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            _, rep = self._log.repair()
+            if rep is not None:
+                self.repaired_bytes, self.repair_message = rep.nbytes, rep.message
+            header, lines, _ = self._log.snapshot()
+        if header is not None:
+            self._parse(header, lines)
 
-    def _parse(self, data: bytes) -> None:
-        if not data:
-            return
-        reader = csv.reader(io.StringIO(data.decode("utf-8")))
-        got = tuple(next(reader))
-        if got != self.columns:
-            raise ValueError(f"{self.path}: unexpected header {','.join(got)!r}, expected {','.join(self.columns)!r}")
-        for i, row in enumerate(reader, start=1):
+    def _parse(self, header: tuple[str, ...], lines: list[str]) -> None:
+        if header != self.columns:
+            raise ValueError(f"{self.path}: unexpected header {','.join(header)!r}, expected {','.join(self.columns)!r}")
+        for i, line in enumerate(lines, start=1):
+            row = parse_csv_line(line)
+            if row is None:
+                raise ValueError(f"{self.path}: row {i} is not a valid CSV line")
             if len(row) != len(self.columns):
                 raise ValueError(f"{self.path}: row {i} has {len(row)} fields, expected {len(self.columns)}")
             self.rows.append(dict(zip(self.columns, row, strict=True)))
 
-    def _fsync_dir(self) -> None:
-        try:
-            fd = os.open(self.path.parent, os.O_RDONLY)
-        except OSError:
-            return
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
     def append_row(self, values: Sequence[object]) -> None:
-        if self._fh is None:
+        if self.read_only:
             raise ValueError(f"{self.path}: opened read-only")
-        buf = io.StringIO()
-        csv.writer(buf, lineterminator="\n").writerow(values)
-        self._fh.write(buf.getvalue())
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
+        self._log.append_row(values)
         self.rows.append(dict(zip(self.columns, (str(v) for v in values), strict=True)))
 
     def close(self) -> None:
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
+        """Nothing stays open between appends; kept for the sink interface."""
+
+
+def capture_lock(folder: str | Path) -> HeldLock:
+    """The capture lock of a session folder (``.capture.lock``), held by the one capture writing into it.
+
+    RuntimeError ``another capture is writing into <folder> (pid N): wait for it to finish or stop it`` when busy.
+    """
+    d = Path(folder)
+    d.mkdir(parents=True, exist_ok=True)
+    return HeldLock(d / CAPTURE_LOCK_FILE,
+                    lambda pid: f"another capture is writing into {d} (pid {pid}): wait for it to finish or stop it")
 
 
 def _q_cols(row: dict[str, str]) -> tuple[float, ...]:
@@ -156,14 +141,24 @@ class CsvSink:
     """``samples.csv``: one line per captured sample (columns ``SAMPLE_COLUMNS``), fsync'd; refuses duplicates."""
 
     def __init__(self, path: str | Path, read_only: bool = False) -> None:
-        self._csv = _DurableCsv(path, SAMPLE_COLUMNS, read_only=read_only)
+        self._lock = None if read_only else capture_lock(Path(path).parent)
+        try:
+            self._csv = _DurableCsv(path, SAMPLE_COLUMNS, read_only=read_only)
+        except BaseException:
+            self.close()
+            raise
         self.path = self._csv.path
         self._done = {r["pose_id"] for r in self._csv.rows}
 
     @property
     def repaired_bytes(self) -> int:
-        """Bytes of a torn last line dropped on open (0 normally)."""
+        """Bytes of a torn last line (or header) dropped on open (0 normally)."""
         return self._csv.repaired_bytes
+
+    @property
+    def repair_message(self) -> str:
+        """What was repaired on open, in one line ("" normally)."""
+        return self._csv.repair_message
 
     def done_pose_ids(self) -> set[str]:
         return set(self._done)
@@ -185,7 +180,10 @@ class CsvSink:
         ]
 
     def close(self) -> None:
-        self._csv.close()
+        """Release the capture lock (idempotent)."""
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
 
 class CsvFailureLog:

@@ -1,8 +1,10 @@
 """CLI subcommands of the drivers: ``devices list|read``, ``rig simulate|poses``, ``capture``.
 
 Hooked into ``robocal`` by ``robocal.cli`` (``add_subparsers`` + ``run``); also runnable standalone:
-``python -m drivers.cli devices list``. Exit codes: 0 ok, 1 error (message on stderr), 3 capture finished with
-failed poses (listed in failures.csv), 130 capture stopped (Ctrl-C / SIGTERM / stdin closed; run again to resume).
+``python -m drivers.cli devices list``. Exit codes: 0 ok, 2 bad input (a RIG.toml, pose file or argument that is
+wrong, a device that cannot be opened, a session another capture is writing into: one line ``error: …`` on
+stderr), 1 a device of ``devices read`` did not answer, 3 capture finished with failed poses (listed in
+failures.csv), 130 capture stopped (Ctrl-C / SIGTERM / stdin closed; run again to resume).
 """
 
 from __future__ import annotations
@@ -59,9 +61,13 @@ def add_subparsers(subparsers: Any) -> None:
     p.set_defaults(drivers_command="capture")
 
 
+EXIT_BAD_INPUT = 2
+
+
 def _err(msg: str) -> int:
-    print(f"error: {msg}", file=sys.stderr)
-    return 1
+    """Print ``error: msg`` as one line on stderr; the exit code for bad input."""
+    print(f"error: {' '.join(str(msg).split())}", file=sys.stderr)
+    return EXIT_BAD_INPUT
 
 
 def _devices_list(args: argparse.Namespace) -> int:
@@ -176,16 +182,28 @@ def _capture(args: argparse.Namespace) -> int:
         sink, failures_path = factory(args.session_dir, cfg.robot)
     else:
         sink = CsvSink(samples_path)
-    failures = CsvFailureLog(failures_path)
-    if sink.repaired_bytes:
-        print(f"{samples_path}: dropped a torn last line ({sink.repaired_bytes} bytes) from an interrupted run",
-              file=sys.stderr)  # fmt: skip
+    try:
+        failures = CsvFailureLog(failures_path)
+    except BaseException:
+        sink.close()
+        raise
+    note = getattr(sink, "repair_message", "") or (
+        f"dropped a torn last line ({sink.repaired_bytes} bytes) from an interrupted run" if sink.repaired_bytes else "")
+    if note:
+        print(f"{samples_path}: {note}", file=sys.stderr)
 
     def on_term(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt
 
     old = signal.signal(signal.SIGTERM, on_term) if threading.current_thread() is threading.main_thread() else None
-    rig = build_rig(cfg)
+    try:
+        rig = build_rig(cfg)
+    except BaseException:
+        sink.close()
+        failures.close()
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+        raise
     try:
         screen = None
         if not getattr(args, "no_screen", False):
@@ -229,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
         return _err(f"not a drivers command: {cmd!r} (one of {', '.join(COMMANDS)})")
     try:
         return _HANDLERS[cmd](args)
-    except (RigConfigError, ValueError, OSError) as exc:
+    except (RigConfigError, ValueError, OSError, RuntimeError, TimeoutError, DeviceFault) as exc:
         return _err(str(exc))
 
 

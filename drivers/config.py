@@ -35,6 +35,9 @@ Schema (defaults in parentheses; ``*`` = required)::
     [simulation] seed (0), faults (0.0, rate 0..1), fault_kinds (all of "timeout", "crc", "garbage",
                 "unplug", "unstable"), move_time_s (0.05), wander_s (0.3), unplug_s (0.3) — written by the
                 simulator; its presence makes ``rig poses`` plan with robocal.sim (hidden truth make_rig(seed)).
+
+Longer than ~500 lines for a reason: one schema, kept in one place — its reader (one validator per section), its
+writer and the device factory must change together when a key is added.
 """
 
 from __future__ import annotations

@@ -7,6 +7,7 @@ Pose files (``POSES.csv``, also accepted as a pendant export) have the columns `
 from __future__ import annotations
 
 import csv
+import io
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,7 +33,20 @@ def read_poses(path: str | Path, require_plane: bool = True) -> list[Pose]:
     p = Path(path)
     if not p.exists():
         raise ValueError(f"{p}: file not found")
-    with p.open(newline="", encoding="utf-8") as fh:
+    if p.is_dir():
+        raise ValueError(f"{p}: is a folder, not a pose file")
+    try:
+        text = p.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    try:
+        return _parse_poses(p, text, require_plane)
+    except csv.Error as exc:
+        raise ValueError(f"{p}: not a valid CSV file ({exc})") from None
+
+
+def _parse_poses(p: Path, text: str, require_plane: bool) -> list[Pose]:
+    with io.StringIO(text, newline="") as fh:
         reader = csv.DictReader(fh)
         header = [h.strip().lower() for h in (reader.fieldnames or [])]
         cols: dict[str, str] = {}

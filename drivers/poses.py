@@ -1,7 +1,9 @@
 """Pose planning: N reachable joint configurations spread over the rig's planes (``robocal rig poses``).
 
 * Simulated rig (``[simulation]`` and no taught corners): ``robocal.sim.SimRig.plan_poses`` on the nominal model
-  (TCP on a 300 mm patch per plane, dial mid-stroke, tool tilted up to ±12°), kept within the cable range.
+  (TCP on a 300 mm patch per plane, dial mid-stroke, tool tilted up to ±12°), kept inside the dial stroke and
+  the cable range of RIG.toml with a margin (:func:`margin_mm`: 0.25 mm of stroke, 1 mm of cable), so sensor
+  noise never pushes a planned pose's reading out of range (a pose read 0.499 mm on a 0.5 mm stroke start).
 * Real rig: each ``[[planes]]`` entry has three taught ``corners`` (joint values touching the plane). Their TCPs
   (nominal FK) span a parallelogram (corner 1 + u·(c2 − c1) + v·(c3 − c1), u, v ∈ [0, 1]) or a triangle;
   random points in it are reached by IK (``robocal.sim.ik_position_z``) with the corners' mean tool axis and
@@ -26,6 +28,17 @@ from .joints import Pose
 FloatArray = NDArray[np.float64]
 
 
+STROKE_MARGIN_MM = 0.25  # ≫ the dial's noise (σ 0.005 mm simulated) and its settle spread (0.03 mm)
+CABLE_MARGIN_MM = 1.0  # ≫ the cable's noise (σ 0.02 mm) and settle spread (0.1 mm)
+
+
+def margin_mm(limits: tuple[float, float], margin: float) -> tuple[float, float]:
+    """``limits`` shrunk by ``margin`` at both ends (by at most a quarter of the span each)."""
+    lo, hi = float(limits[0]), float(limits[1])
+    m = min(margin, 0.25 * (hi - lo)) if hi > lo else 0.0
+    return lo + m, hi - m
+
+
 def split_counts(n: int, k: int) -> list[int]:
     """n poses over k planes, as evenly as possible (first planes get the remainder)."""
     return [n // k + (1 if i < n % k else 0) for i in range(k)]
@@ -39,7 +52,7 @@ def _cable_ok(cfg: RigConfig, p: FloatArray, anchor: FloatArray | None, offset: 
     if anchor is None:
         return np.ones(p.shape[0], dtype=bool)
     L = np.linalg.norm(p - anchor, axis=1) - offset
-    lo, hi = cfg.cable.limits_mm
+    lo, hi = margin_mm(cfg.cable.limits_mm, CABLE_MARGIN_MM)
     return np.asarray((L >= lo) & (L <= hi))
 
 
@@ -54,17 +67,25 @@ def plan_simulated(cfg: RigConfig, n: int, seed: int = 0) -> list[Pose]:
         raise ValueError(f"planes {', '.join(unknown)} are not planes of the simulated rig ({', '.join(rig.plane_labels)})")
     counts = split_counts(n, len(labels))
     rng = np.random.default_rng(seed)
+    lo, hi = margin_mm(cfg.cable.limits_mm, CABLE_MARGIN_MM)
+    d_lo, d_hi = margin_mm(cfg.dial.limits_mm, STROKE_MARGIN_MM)
     m = max(counts) + max(2, max(counts) // 5)
-    q, lab = rig.plan_poses(m, rng)
-    L, _ = rig.true_readings(q, lab)
-    lo, hi = cfg.cable.limits_mm
-    ok = (L >= lo) & (L <= hi)
+    for attempt in range(3):  # candidates outside the margins are dropped: plan more if a plane runs short
+        q, lab = rig.plan_poses(m, rng)
+        L, D = rig.true_readings(q, lab)
+        ok = (L >= lo) & (L <= hi) & (D >= d_lo) & (D <= d_hi)
+        have = {label: int(np.count_nonzero((lab == label) & ok)) for label in labels}
+        short = [(label, have[label], c) for label, c in zip(labels, counts, strict=True) if have[label] < c]
+        if not short:
+            break
+        if attempt == 2:
+            label, got, c = short[0]
+            raise ValueError(f"plane {label}: only {got} poses within the cable range and the dial stroke "
+                             f"(with margins) of {c} wanted")
+        m *= 2
     out: list[Pose] = []
     for label, c in zip(labels, counts, strict=True):
-        sel = q[(lab == label) & ok]
-        if sel.shape[0] < c:
-            raise ValueError(f"plane {label}: only {sel.shape[0]} poses within the cable range of {c} wanted")
-        out += _ids(label, sel[:c])
+        out += _ids(label, q[(lab == label) & ok][:c])
     return out
 
 

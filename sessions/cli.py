@@ -48,7 +48,8 @@ def _fill(p: argparse.ArgumentParser) -> None:
     ex = sub.add_parser("export", help="zip a session folder")
     ex.add_argument("id")
     ex.add_argument("--out", default=None, metavar="ZIP", help="zip path (default: <session>/exports/<id>-<time>.zip)")
-    view = sub.add_parser("view", help="serve the session's Rerun recording in the web viewer (127.0.0.1)")
+    view = sub.add_parser("view", help="serve the session's Rerun recording in the web viewer "
+                          "(127.0.0.1, or $ROBOCAL_VIEWER_BIND)")
     view.add_argument("id")
     view.add_argument("--port", type=int, default=None, metavar="P", help="web viewer HTTP port (default: a free one)")
     view.add_argument("--rebuild", action="store_true", help="rebuild recording.rrd from the session files first")
@@ -112,7 +113,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
     runs: dict[str, Any] = {}
     for run in store.list_runs(session):
         try:
-            res = store.load_result(session, run)
+            res = store.load_result(session, run)  # ValueError for a damaged file (bad JSON or shape)
             runs[run] = {
                 "method": res.get("method"),
                 "iterations": res.get("iterations"),
@@ -146,7 +147,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
         print("runs")
         for run, r in runs.items():
             if "error" in r:
-                print(f"  {run}: ERROR {r['error']}")
+                print(f"  {run}: DAMAGED: {' '.join(str(r['error']).split())}")
                 continue
             test = (r.get("metrics") or {}).get("test") or {}
             rmse = test.get("rmse_mm")
@@ -156,7 +157,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    session = store.open_session(args.id, args.data_dir, check=False)
+    session = store.open_session(args.id, args.data_dir, check=False)  # export_zip refuses a folder without manifest
     out = store.export_zip(session, args.out)
     print(out)
     return 0
@@ -168,14 +169,13 @@ class _Stop(Exception):
 
 def _cmd_view(args: argparse.Namespace) -> int:
     from . import viewer
+    from .recorder import rebuild_recording, recording_stale
 
     session = store.open_session(args.id, args.data_dir, check=False)
-    if args.rebuild or not session.recording_path.exists():
-        from .recorder import rebuild_recording
-
+    if args.rebuild or recording_stale(session):
         print(f"building {session.recording_path} from the session files", file=sys.stderr)
         rebuild_recording(session)
-    proc, url = viewer.start_viewer(session.recording_path, host=viewer.DEFAULT_HOST, port=args.port)
+    proc, url = viewer.start_viewer(session.recording_path, port=args.port)  # bind: $ROBOCAL_VIEWER_BIND
     print(url, flush=True)
     print("serving the Rerun web viewer; press Ctrl-C to stop", file=sys.stderr, flush=True)
 
@@ -200,8 +200,8 @@ def run(args: argparse.Namespace) -> int:
     """Execute a parsed ``sessions`` command; errors print ``error: …`` to stderr and return 2."""
     try:
         return _COMMANDS[args.sessions_cmd](args)
-    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError, TimeoutError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except (ValueError, OSError, RuntimeError, TimeoutError) as exc:
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
 
 

@@ -7,17 +7,29 @@ recording must never break a capture or a calibration.
 
 Re-opening a session rebuilds ``recording.rrd`` from the session files (manifest, samples.csv, selection.json,
 results/*.json) — the files are the source of truth; the previous recording is kept as ``recording.prev.rrd``
-until the new recorder closes cleanly.
+until the new recorder closes cleanly (recorders still open at exit are closed then; the export leaves a
+``recording.prev.rrd`` of a killed process out).
+
+One recorder per session at a time (``.recording.lock``): a file sink cannot be shared by two processes. A run
+that finds the session being recorded by another process (e.g. four ``robocal calibrate --session-dir`` at once)
+calibrates without live logging and, once its result is saved, :func:`record_later` waits for the other
+recorder to close and rebuilds the recording from the files, so every saved run ends up in it (history
+included). If that wait times out, :func:`recording_stale` makes ``robocal sessions view`` rebuild it.
+
+Longer than ~500 lines for a reason: one class whose methods share one ``RecordingStream`` and the state logged
+so far (TCPs per sample, plane colours, runs); the pure parts live in :mod:`sessions.recording_layout` (geometry,
+blueprint) and :mod:`sessions.report_md` (markdown rendering).
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import fcntl
 import functools
-import math
 import os
 import threading
+import time
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -30,32 +42,32 @@ from robocal.kinematics import RobotModel, fk, frames
 from robocal.solvers.base import IterationRecord
 
 from . import store
+from .recording_layout import (
+    PALETTE,
+    PLANE_HALF_SIZE_MM,
+    SELECTED_RADIUS_MM,
+    TCP_RADIUS_MM,
+    blueprint,
+    floats_of,
+    palette_color,
+    plane_patch,
+)
+from .report_md import dh_markdown, report_markdown, session_markdown
 from .store import Session
 
 try:
     import rerun as rr
-    import rerun.blueprint as rrb
 except ImportError:  # pragma: no cover - rerun-sdk is a dependency
     rr = None  # type: ignore[assignment]
-    rrb = None  # type: ignore[assignment]
+
+__all__ = [
+    "APPLICATION_ID", "PALETTE", "PLANE_HALF_SIZE_MM", "SELECTED_RADIUS_MM", "TCP_RADIUS_MM", "Recorder",
+    "RecorderWarning", "dh_markdown", "get_recorder", "plane_patch", "rebuild_recording", "report_markdown",
+    "try_recorder",
+]  # fmt: skip
 
 APPLICATION_ID = "robocal"
-PALETTE: tuple[tuple[int, int, int], ...] = (
-    (31, 119, 180),
-    (255, 127, 14),
-    (44, 160, 44),
-    (214, 39, 40),
-    (148, 103, 189),
-    (140, 86, 75),
-    (227, 119, 194),
-    (127, 127, 127),
-    (188, 189, 34),
-    (23, 190, 207),
-)
-TCP_RADIUS_MM = 4.0
-SELECTED_RADIUS_MM = 9.0
-PLANE_HALF_SIZE_MM = 400.0
-
+RECORD_WAIT_S = 120.0  # how long a run that could not record live waits for the session's recorder to close
 F = TypeVar("F", bound=Callable[..., Any])
 
 
@@ -87,207 +99,6 @@ def _part(name: Any) -> str:
     return rr.escape_entity_path_part(s) if rr is not None else s
 
 
-def _color(i: int) -> tuple[int, int, int]:
-    return PALETTE[i % len(PALETTE)]
-
-
-def _unit(v: Any) -> np.ndarray:
-    a = np.asarray(v, dtype=float).reshape(3)
-    n = float(np.linalg.norm(a))
-    if not math.isfinite(n) or n == 0.0:
-        raise ValueError(f"plane normal must be a non-zero 3-vector, got {v!r}")
-    return a / n
-
-
-def _basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(n, helper)
-    u /= np.linalg.norm(u)
-    return u, np.cross(n, u)
-
-
-def plane_patch(
-    plane: Mapping[str, Any],
-    points: np.ndarray | None = None,
-    half_size: float = PLANE_HALF_SIZE_MM,
-    center_hint: Any = None,
-) -> np.ndarray:
-    """Four corners (4,3) mm of a square-ish patch of plane ``{normal, offset_mm}`` (n̂·x = offset/|n|).
-
-    With ``points`` (M,3) the patch covers their projection plus a margin; else it is centred on the projection
-    of ``center_hint`` (default the origin) with half-size ``half_size``.
-    """
-    raw_n = np.asarray(plane["normal"], dtype=float).reshape(3)
-    n = _unit(raw_n)
-    d = float(plane.get("offset_mm", 0.0)) / float(np.linalg.norm(raw_n))
-    u, v = _basis(n)
-    if points is not None and len(points):
-        pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        pu, pv = pts @ u, pts @ v
-        margin = max(0.1 * max(np.ptp(pu), np.ptp(pv)), 50.0)
-        u0, u1 = pu.min() - margin, pu.max() + margin
-        v0, v1 = pv.min() - margin, pv.max() + margin
-    else:
-        c = np.zeros(3) if center_hint is None else np.asarray(center_hint, dtype=float).reshape(3)
-        cu, cv = c @ u, c @ v
-        u0, u1, v0, v1 = cu - half_size, cu + half_size, cv - half_size, cv + half_size
-    base = d * n
-    return np.array([base + a * u + b * v for a, b in ((u0, v0), (u1, v0), (u1, v1), (u0, v1))])
-
-
-def _floats(values: Any) -> np.ndarray | None:
-    """Per-sample scalars from a list of numbers (or of vectors → their norms); None if not understood."""
-    if values is None:
-        return None
-    try:
-        arr = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        return None
-    if arr.ndim == 1:
-        return arr
-    if arr.ndim == 2:
-        norms: np.ndarray = np.linalg.norm(arr, axis=1)
-        return norms
-    return None
-
-
-def _md_escape(s: Any) -> str:
-    return str(s).replace("|", "\\|").replace("\n", " ")
-
-
-def _fmt(v: Any, nd: int = 4) -> str:
-    if isinstance(v, bool) or v is None:
-        return "—" if v is None else str(v)
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        return f"{float(v):.{nd}f}" if math.isfinite(float(v)) else "—"
-    return _md_escape(v)
-
-
-def dh_markdown(run: str, result: Mapping[str, Any], nominal: RobotModel | None = None) -> str:
-    """The calibrated DH table of ``result['dh']`` as markdown (with Δ to the nominal model when known)."""
-    lines = [f"# Calibrated DH — run `{run}`", ""]
-    dh = result.get("dh")
-    keys = ("alpha_deg", "a_mm", "d_mm", "theta_offset_deg")
-    if not isinstance(dh, list) or not dh:
-        lines.append("_No DH table in this result._")
-        return "\n".join(lines) + "\n"
-    if nominal is not None:
-        nom = np.stack([nominal.alpha_deg, nominal.a_mm, nominal.d_mm, nominal.theta_offset_deg], axis=1)
-        lines += [
-            "| joint | α (deg) | Δα | a (mm) | Δa | d (mm) | Δd | θ offset (deg) | Δθ |",
-            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-        ]
-    else:
-        nom = None
-        lines += ["| joint | α (deg) | a (mm) | d (mm) | θ offset (deg) |", "|---:|---:|---:|---:|---:|"]
-    for i, row in enumerate(dh):
-        row = row if isinstance(row, Mapping) else {}
-        cells = [str(i + 1)]
-        for j, k in enumerate(keys):
-            val = row.get(k)
-            cells.append(_fmt(val))
-            if nom is not None:
-                ok = isinstance(val, (int, float)) and not isinstance(val, bool) and i < nom.shape[0]
-                cells.append(f"{float(val) - nom[i, j]:+.4f}" if ok else "—")  # type: ignore[arg-type]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def report_markdown(run: str, result: Mapping[str, Any]) -> str:
-    """Run summary and identifiability report of a RESULT.json dict as markdown (unknown keys listed)."""
-    out = [f"# Run `{run}`", ""]
-    for key, label in (
-        ("method", "method"),
-        ("iterations", "iterations"),
-        ("time_s", "time (s)"),
-        ("status", "status"),
-        ("message", "message"),
-    ):
-        if key in result:
-            out.append(f"- **{label}**: {_fmt(result[key])}")
-    metrics = result.get("metrics")
-    if isinstance(metrics, Mapping) and metrics:
-        out += ["", "## Metrics (mm)", "", "| set | RMSE | mean | max |", "|---|---:|---:|---:|"]
-        for name, m in metrics.items():
-            if isinstance(m, Mapping):
-                out.append(
-                    f"| {_md_escape(name)} | {_fmt(m.get('rmse_mm'))} | {_fmt(m.get('mean_mm'))} | "
-                    f"{_fmt(m.get('max_mm'))} |"
-                )
-    out += ["", "## Identifiability", ""]
-    fixed = result.get("fixed_parameters")
-    if isinstance(fixed, list) and fixed:
-        out += ["Fixed (not identifiable from these data):", "", "| parameter | reason |", "|---|---|"]
-        for f in fixed:
-            if isinstance(f, Mapping):
-                out.append(f"| {_md_escape(f.get('name', '?'))} | {_md_escape(f.get('reason', ''))} |")
-            else:
-                out.append(f"| {_md_escape(f)} | |")
-    else:
-        out.append("No parameter was fixed.")
-    ident = result.get("identifiability")
-    if isinstance(ident, Mapping):
-        out += [""] + [f"- **{_md_escape(k)}**: {_fmt(v)}" for k, v in ident.items() if not isinstance(v, (list, dict))]
-    anchors = result.get("anchors")
-    if isinstance(anchors, list) and anchors:
-        out += ["", "## Anchors", "", "| planes | position (mm) | cable offset (mm) |", "|---|---|---:|"]
-        for a in anchors:
-            if isinstance(a, Mapping):
-                pos = a.get("position_mm")
-                pos_s = ", ".join(_fmt(x, 3) for x in pos) if isinstance(pos, list) else _fmt(pos)
-                planes = a.get("planes")
-                planes_s = ", ".join(map(str, planes)) if isinstance(planes, list) else _fmt(planes)
-                out.append(f"| {_md_escape(planes_s)} | {pos_s} | {_fmt(a.get('cable_offset_mm'), 3)} |")
-    planes = result.get("planes")
-    if isinstance(planes, list) and planes:
-        out += ["", "## Planes", "", "| label | normal | offset (mm) |", "|---|---|---:|"]
-        for p in planes:
-            if isinstance(p, Mapping):
-                nrm = p.get("normal")
-                nrm_s = ", ".join(_fmt(x, 5) for x in nrm) if isinstance(nrm, list) else _fmt(nrm)
-                out.append(f"| {_md_escape(p.get('label', '?'))} | {nrm_s} | {_fmt(p.get('offset_mm'), 3)} |")
-    issues = result.get("data_issues")
-    if isinstance(issues, list) and issues:
-        n_ex = sum(1 for i in issues if isinstance(i, Mapping) and i.get("excluded"))
-        out += [
-            "",
-            f"## Data issues ({len(issues)}, {n_ex} excluded)",
-            "",
-            "| row | column | message | excluded |",
-            "|---:|---|---|---|",
-        ]
-        for i in issues[:50]:
-            if isinstance(i, Mapping):
-                out.append(
-                    f"| {_fmt(i.get('row'))} | {_md_escape(i.get('column', ''))} | "
-                    f"{_md_escape(i.get('message', ''))} | {_fmt(i.get('excluded'))} |"
-                )
-        if len(issues) > 50:
-            out.append(f"| … | | {len(issues) - 50} more | |")
-    known = {
-        "dh",
-        "anchors",
-        "planes",
-        "fixed_parameters",
-        "metrics",
-        "iterations",
-        "time_s",
-        "data_issues",
-        "method",
-        "history",
-        "residuals",
-        "identifiability",
-        "status",
-        "message",
-    }
-    other = sorted(k for k in result if k not in known)
-    if other:
-        out += ["", "Other keys: " + ", ".join(f"`{_md_escape(k)}`" for k in other)]
-    return "\n".join(out) + "\n"
-
-
 class Recorder:
     """Log a session to ``recording.rrd`` (and optionally to a live viewer).
 
@@ -308,9 +119,12 @@ class Recorder:
         replay: bool = True,
         live_port: int | None = None,
         connect: str | None = None,
+        wait: float = 0.0,
+        warn_busy: bool = True,
     ) -> None:
         self.session = session
         self.enabled = False
+        self.busy = False  # another recorder holds the session's recording
         self.errors = 0
         self.live_url: str | None = None
         self.path: Path | None = None
@@ -327,7 +141,7 @@ class Recorder:
         self._runs: list[str] = []
         self._iterations: dict[str, int] = {}
         try:
-            self._open(live, path, live_port, connect)
+            self._open(live, path, live_port, connect, wait)
             self.enabled = True
             if session is not None and replay:
                 self.replay()
@@ -342,24 +156,33 @@ class Recorder:
                     os.replace(self._prev, self.path)
                 self._prev = None
             self._release()
-            warnings.warn(f"rerun recorder disabled: {type(exc).__name__}: {exc}", RecorderWarning, stacklevel=2)
+            if not (self.busy and not warn_busy):
+                warnings.warn(f"rerun recorder disabled: {type(exc).__name__}: {exc}", RecorderWarning, stacklevel=2)
 
     # ------------------------------------------------------------------------------------------ lifecycle
 
-    def _open(self, live: bool, path: str | Path | None, live_port: int | None, connect: str | None) -> None:
+    def _open(
+        self, live: bool, path: str | Path | None, live_port: int | None, connect: str | None, wait: float
+    ) -> None:
         if rr is None:
             raise RuntimeError("rerun-sdk is not installed")
         if self.session is not None:
             self.path = self.session.recording_path
             lock_path = self.session.path / ".recording.lock"
             fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                raise RuntimeError(
-                    f"session {self.session.id!r} is already being recorded by another recorder"
-                ) from None
+            deadline = time.monotonic() + wait
+            while True:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if time.monotonic() >= deadline:
+                        os.close(fd)
+                        self.busy = True
+                        raise RuntimeError(
+                            f"session {self.session.id!r} is already being recorded by another recorder"
+                        ) from None
+                    time.sleep(0.05)
             self._lock_fd = fd
             recording_id = self.session.id
         elif path is not None:
@@ -367,9 +190,12 @@ class Recorder:
             recording_id = self.path.stem
         else:
             raise ValueError("Recorder needs a session or a path")
+        prev = self.path.with_name(self.path.stem + ".prev.rrd")
         if self.path.exists():
-            self._prev = self.path.with_name(self.path.stem + ".prev.rrd")
-            os.replace(self.path, self._prev)
+            os.replace(self.path, prev)
+            self._prev = prev
+        elif prev.exists():  # left by a recorder that was killed: removed when this one closes cleanly
+            self._prev = prev
         rec = rr.RecordingStream(
             APPLICATION_ID, recording_id=recording_id, make_default=False, make_thread_default=False
         )
@@ -439,56 +265,8 @@ class Recorder:
     # ------------------------------------------------------------------------------------------- blueprint
 
     def blueprint(self) -> Any:
-        """The layout: 3D cell (samples up to the time cursor) | pose at cursor; L, D, residual and selection
-        curves; solver cost / block RMS / step; markdown documents (session, selection, DH and report per run)."""
-        all_upto = [
-            rrb.VisibleTimeRange(
-                "sample", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
-            )
-        ]
-        runs = self._runs
-        docs = [
-            rrb.TextDocumentView(name="Session", origin="/session/info"),
-            rrb.TextDocumentView(name="Selection", origin="/selection/summary"),
-        ]
-        for r in runs:
-            docs += [
-                rrb.TextDocumentView(name=f"{r}: DH", origin=f"/runs/{r}/dh"),
-                rrb.TextDocumentView(name=f"{r}: report", origin=f"/runs/{r}/report"),
-            ]
-        return rrb.Blueprint(
-            rrb.Horizontal(
-                rrb.Tabs(
-                    rrb.Spatial3DView(
-                        name="Cell: samples up to cursor",
-                        origin="/world",
-                        contents=["+ /world/**", "- /world/robot/pose"],
-                        time_ranges=all_upto,
-                    ),
-                    rrb.Spatial3DView(
-                        name="Pose at cursor",
-                        origin="/world",
-                        contents=["+ /world/**", "- /world/cables", "- /world/calibrated/**"],
-                    ),
-                ),
-                rrb.Vertical(
-                    rrb.Tabs(
-                        rrb.TimeSeriesView(name="Cable length L", origin="/samples/L"),
-                        rrb.TimeSeriesView(name="Dial D", origin="/samples/D"),
-                        rrb.TimeSeriesView(name="Residuals", contents=[f"+ /runs/{r}/residual/**" for r in runs]),
-                        rrb.TimeSeriesView(name="Selection curve", origin="/selection/curve"),
-                    ),
-                    rrb.Tabs(
-                        rrb.TimeSeriesView(name="Cost", contents=[f"+ /runs/{r}/cost" for r in runs]),
-                        rrb.TimeSeriesView(name="Block RMS", contents=[f"+ /runs/{r}/rms/**" for r in runs]),
-                        rrb.TimeSeriesView(name="Step", contents=[f"+ /runs/{r}/step" for r in runs]),
-                    ),
-                    rrb.Tabs(*docs),
-                ),
-                column_shares=[3, 2],
-            ),
-            collapse_panels=False,
-        )
+        """The layout for the runs logged so far (see :func:`sessions.recording_layout.blueprint`)."""
+        return blueprint(self._runs)
 
     def _send_blueprint(self) -> None:
         self._rec.send_blueprint(self.blueprint(), make_active=True, make_default=True)
@@ -506,7 +284,7 @@ class Recorder:
 
     def _color_for(self, plane: str) -> tuple[int, int, int]:
         if plane not in self._plane_color:
-            self._plane_color[plane] = _color(len(self._plane_color))
+            self._plane_color[plane] = palette_color(len(self._plane_color))
         return self._plane_color[plane]
 
     def _anchor_for(self, plane: str) -> np.ndarray | None:
@@ -573,23 +351,16 @@ class Recorder:
         )
 
     def _session_md(self) -> str:
-        lines = ["# Session", ""]
         manifest: dict[str, Any] = {}
         if self.session is not None:
             with contextlib.suppress(Exception):
                 manifest = store.read_manifest(self.session)
-            lines.append(f"- **id**: `{self.session.id}`")
-        for key in ("created", "operator", "status"):
-            if manifest.get(key):
-                lines.append(f"- **{key}**: {_md_escape(manifest[key])}")
-        if self._robot is not None:
-            lines.append(f"- **robot**: {_md_escape(self._robot.name)}")
-        if self._planes:
-            lines.append("- **planes**: " + ", ".join(_md_escape(p.get("label", "?")) for p in self._planes))
-        devices = manifest.get("devices")
-        if devices:
-            lines.append(f"- **devices**: `{_md_escape(devices)}`")
-        return "\n".join(lines) + "\n"
+        return session_markdown(
+            None if self.session is None else self.session.id,
+            manifest,
+            None if self._robot is None else self._robot.name,
+            [p.get("label", "?") for p in self._planes],
+        )
 
     # ---------------------------------------------------------------------------------------------- samples
 
@@ -821,7 +592,7 @@ class Recorder:
             idx_src = residuals.get("index", residuals.get("sample"))
             rows = residuals.get("rows", residuals.get("row"))
             for kind in ("before", "after"):
-                vals = _floats(residuals.get(kind))
+                vals = floats_of(residuals.get(kind))
                 if vals is None or vals.size == 0:
                     continue
                 if idx_src is not None:
@@ -903,6 +674,61 @@ def get_recorder(session: Session, live: bool = False, **kwargs: Any) -> Recorde
         if rec.enabled:
             _REGISTRY[key] = rec
         return rec
+
+
+def try_recorder(session: Session, **kwargs: Any) -> Recorder | None:
+    """Like :func:`get_recorder`, but None (and no warning) when another process is recording the session: the
+    caller records its part later (:func:`record_later`); any other failure still warns."""
+    rec = get_recorder(session, warn_busy=False, **kwargs)
+    return None if rec.busy else rec
+
+
+def record_later(session: Session, wait: float = RECORD_WAIT_S) -> bool:
+    """Bring ``recording.rrd`` up to date with the session files once the recorder that holds it has closed:
+    waits up to ``wait`` s for it, then rebuilds the recording from the files (every saved run, with its
+    history). For a run that could not record live because another process was recording the same session.
+    Returns True when done; False (with a :class:`RecorderWarning` naming the command that does it later)
+    when the other recorder is still busy or the rebuild failed."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rec = Recorder(session, replay=True, wait=wait)
+        ok = rec.enabled and rec.errors == 0
+        rec.close()
+    if not ok:
+        why = "; ".join(str(w.message) for w in caught) or "unknown reason"
+        warnings.warn(
+            f"rerun recorder: recording.rrd not updated ({why}); run `robocal sessions view {session.id} --rebuild` "
+            "to rebuild it from the session files", RecorderWarning, stacklevel=2
+        )
+    return ok
+
+
+def close_all() -> None:
+    """Close every open recorder of this process (their .rrd footers written, previous recordings removed);
+    registered at exit, so a CLI run that ends without closing its recorder leaves a complete recording."""
+    with _REGISTRY_GUARD:
+        recs = list(_REGISTRY.values())
+    for rec in recs:
+        rec.close()
+
+
+atexit.register(close_all)
+
+
+def recording_stale(session: Session) -> bool:
+    """True when ``recording.rrd`` is missing or older than a session file it is built from (manifest,
+    samples.csv, selection.json, results/*.json) — e.g. a run saved while another process held the recorder."""
+    try:
+        t_rec = session.recording_path.stat().st_mtime_ns
+    except FileNotFoundError:
+        return True
+    sources = [session.manifest_path, session.samples_path, session.selection_path]
+    sources += [store.result_path(session, run) for run in store.list_runs(session)]
+    for src in sources:
+        with contextlib.suppress(OSError):
+            if src.stat().st_mtime_ns > t_rec:
+                return True
+    return False
 
 
 def rebuild_recording(session: Session) -> Path:
