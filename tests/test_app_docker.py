@@ -74,8 +74,12 @@ def test_dockerfile_instructions() -> None:
     assert len(frm) == 1 and frm[0].startswith("python:3.11") and frm[0].endswith("-slim")
     env = " ".join(a for k, a in ins if k == "ENV")
     assert "ROBOCAL_DATA=/data" in env and "OPENBLAS_NUM_THREADS=1" in env
+    # the Rerun viewer binds all addresses inside the container (127.0.0.1 there is unreachable from the host) on
+    # fixed ports that are published like 8501
+    assert "ROBOCAL_VIEWER_BIND=0.0.0.0" in env
+    assert "ROBOCAL_VIEWER_PORT=9090" in env and "ROBOCAL_VIEWER_GRPC_PORT=9876" in env
     assert [a for k, a in ins if k == "VOLUME"] == ['["/data"]']
-    assert [a for k, a in ins if k == "EXPOSE"] == ["8501"]
+    assert [a for k, a in ins if k == "EXPOSE"] == ["8501 9090 9876"]
     users = [a for k, a in ins if k == "USER"]
     assert users == ["robocal"] and kinds.index("USER") > max(i for i, (k, a) in enumerate(ins) if "pip install" in a)
     run_all = " ".join(a for k, a in ins if k == "RUN")
@@ -86,6 +90,7 @@ def test_dockerfile_instructions() -> None:
     assert cmd == ["python", "-m", "app.launch", "--server.address", "0.0.0.0", "--server.port", "8501"]
     text = (REPO / "Dockerfile").read_text(encoding="utf-8")
     assert "--device /dev/ttyUSB0" in text and "-p 127.0.0.1:8501:8501" in text and "-v robocal-data:/data" in text
+    assert "-p 127.0.0.1:9090:9090 -p 127.0.0.1:9876:9876" in text
 
 
 def test_dockerignore_keeps_the_sources_and_drops_the_rest() -> None:

@@ -20,6 +20,9 @@ from robocal.sim import tcp_distance_error
 from sessions import store
 
 REPO = Path(__file__).resolve().parents[1]
+# seeds of the hidden true robot and of the pose plan (vary them to repeat the test: it must hold on every seed)
+RIG_SEED = int(os.environ.get("ROBOCAL_TEST_RIG_SEED", "7"))
+POSE_SEED = int(os.environ.get("ROBOCAL_TEST_POSE_SEED", "0"))
 
 
 def robocal(*args: str, **kw) -> subprocess.Popen[str]:
@@ -29,13 +32,14 @@ def robocal(*args: str, **kw) -> subprocess.Popen[str]:
 
 @pytest.fixture()
 def server(tmp_path: Path):
-    with SimulatedRigServer(seed=7, faults=0.0, dir=tmp_path / "rig", move_time_s=0.01) as srv:
+    with SimulatedRigServer(seed=RIG_SEED, faults=0.0, dir=tmp_path / "rig", move_time_s=0.01) as srv:
         yield srv
 
 
 def plan(server, tmp_path: Path, n: int) -> Path:
     poses = tmp_path / "poses.csv"
-    p = robocal("rig", "poses", "--config", str(server.config_path), "--n", str(n), "--out", str(poses))
+    p = robocal("rig", "poses", "--config", str(server.config_path), "--n", str(n), "--out", str(poses), "--seed",
+                str(POSE_SEED))
     out, err = p.communicate(timeout=120)
     assert p.returncode == 0, err
     return poses

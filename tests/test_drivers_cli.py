@@ -148,11 +148,11 @@ def test_devices_list_runs() -> None:
                                                "planes, simulation)"),  # fmt: skip
     ],
 )
-def test_config_errors_exit_1_with_message(tmp_path: Path, toml: str, msg: str) -> None:
+def test_config_errors_exit_2_with_message(tmp_path: Path, toml: str, msg: str) -> None:
     cfg = tmp_path / "RIG.toml"
     cfg.write_text(toml)
     r = cli("devices", "read", "--rig", str(cfg))
-    assert r.returncode == 1
+    assert r.returncode == 2
     assert r.stderr.strip() == f"error: {cfg}: {msg}"
 
 
@@ -161,7 +161,7 @@ def test_capture_rejects_poses_on_unknown_planes(tmp_path: Path) -> None:
         poses = tmp_path / "POSES.csv"
         poses.write_text("q1,q2,q3,q4,q5,q6,plane,pose_id\n1,-50,177,0,52,20,P7,x\n")
         r = cli("capture", "--rig", str(srv.config_path), "--poses", str(poses), "--session-dir", str(tmp_path / "s"))
-    assert r.returncode == 1
+    assert r.returncode == 2
     assert f"error: {poses}: plane(s) P7 not in {srv.config_path} (P1, P2, P3)" in r.stderr
 
 
