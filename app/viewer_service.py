@@ -1,4 +1,5 @@
-"""The Rerun web viewer for the archive step: rebuild a session's recording.rrd, serve it on 127.0.0.1.
+"""The Rerun web viewer for the archive step: rebuild a session's recording.rrd, serve it on 127.0.0.1
+(``$ROBOCAL_VIEWER_BIND`` and fixed ports in Docker: see :mod:`sessions.viewer`).
 
 One viewer process per app process (opening another session stops the previous one); it is stopped at exit.
 Uploaded data sets are not in samples.csv, so their samples are logged on top of the store's replay.

@@ -437,30 +437,33 @@ def export_zip(session: Session, out: str | Path | None = None) -> Path:
         out_path = session.exports_dir / f"{session.id}-{_dt.datetime.now(_dt.UTC):%Y%m%d-%H%M%S}.zip"
     else:
         out_path = Path(out).expanduser().resolve()
+    tmp = out_path.with_name(f".{out_path.name}.{uuid.uuid4().hex[:8]}.tmp")
     try:
         out_path.parent.mkdir(parents=True, exist_ok=True)
+        zf = zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED)
     except OSError as exc:
-        raise OSError(f"cannot write the export to {out_path.parent} ({exc.strerror or exc}); choose --out") from None
-    tmp = out_path.with_name(f".{out_path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    with session_read_lock(session):
-        try:
-            with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-                for dirpath, dirnames, filenames in os.walk(session.path):
-                    rel_dir = Path(dirpath).relative_to(session.path)
-                    if rel_dir == Path("."):
-                        dirnames[:] = [d for d in dirnames if d != "exports"]
-                    dirnames[:] = sorted(d for d in dirnames if not (Path(dirpath) / d).is_symlink())
-                    for fname in sorted(filenames):
-                        full = Path(dirpath) / fname
-                        if (fname in _EXPORT_SKIP or fname.endswith(".tmp") or full == out_path or full == tmp
-                                or full.is_symlink()):  # fmt: skip
-                            continue
-                        zf.write(full, arcname=f"{session.id}/{(rel_dir / fname).as_posix()}")
-            with open(tmp, "rb") as fh:
-                os.fsync(fh.fileno())
-            os.replace(tmp, out_path)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
+        hint = "; choose another --out" if out is not None else " (a read-only archive?): give --out"
+        raise OSError(f"cannot write the export to {out_path.parent} ({exc.strerror or exc}){hint}") from None
+    try:
+        with session_read_lock(session), zf:
+            for dirpath, dirnames, filenames in os.walk(session.path):
+                rel_dir = Path(dirpath).relative_to(session.path)
+                if rel_dir == Path("."):
+                    dirnames[:] = [d for d in dirnames if d != "exports"]
+                dirnames[:] = sorted(d for d in dirnames if not (Path(dirpath) / d).is_symlink())
+                for fname in sorted(filenames):
+                    full = Path(dirpath) / fname
+                    if (fname in _EXPORT_SKIP or fname.endswith(".tmp") or full == out_path or full == tmp
+                            or full.is_symlink()):  # fmt: skip
+                        continue
+                    zf.write(full, arcname=f"{session.id}/{(rel_dir / fname).as_posix()}")
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, out_path)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            zf.close()
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
     return out_path

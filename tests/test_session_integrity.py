@@ -210,6 +210,12 @@ def test_archive_page_shows_a_truncated_result_as_damaged(tmp_path: Path, monkey
     assert any(t.startswith("Run cut: the result file is damaged") and "not valid JSON" in t for t in warnings)
     assert len(at.dataframe) == 2  # the sessions table and the runs table (the good run)
     assert at.get("plotly_chart")  # the good run's residual figure is still drawn
+    # the Results step opens the newest run: one whose metrics are not an object is named, the page does not crash
+    (s.results_dir / "shape.json").write_text('{"method": "lm", "metrics": "x"}')
+    at.switch_page("steps/results.py")
+    at.run()
+    assert not at.exception, [e.value for e in at.exception]
+    assert any("shape.json" in t and "'metrics' is str" in t for t in (str(e.value) for e in at.error))
 
 
 # ---------------------------------------------------------------- item 18: empty or torn samples.csv is repaired
