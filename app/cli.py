@@ -12,10 +12,13 @@ limit_blas_threads()  # before numpy: small dense problems run several times fas
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import os  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 from robocal.jsonutil import json_default as _json_default  # noqa: E402
 
