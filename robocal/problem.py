@@ -330,6 +330,10 @@ class CalibrationProblem:
         dn2 = (self.e2 - n * np.sum(n * self.e2, axis=1, keepdims=True)) / nv * DEG
         return n, t[:, 2], dn1, dn2
 
+    def plane_normals(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Plane normals (P,3), offsets (P,) mm, and dn/dt1, dn/dt2 (P,3) per degree of the tilt chart at ``x``."""
+        return self._normals(x)
+
     def setup_of(self, x: FloatArray) -> SetupState:
         """Anchors, planes and drift in the RESULT.json layout."""
         anchors = []

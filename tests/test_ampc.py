@@ -1,13 +1,15 @@
-"""M8 AMPC (robocal.solvers.ampc) against the reference LM on the simulated rig and on HSR-P.
+"""M8 AMPC (robocal.solvers.ampc): its equations one by one, and the solver against the reference LM on the
+simulated rig and on HSR-P.
 
-Everything goes through the pipeline of robocal.calibrate.fit: set-up-only LM, identifiability, then the solver
-from the set-up solution. On the simulated rig the sensor noise is known, so the weights are fixed to it
-(``auto_weights=False``) and each fit is one solve.
+The contract every solver shares (result fields, history, callback stop, max_iter, options) is tested once for
+all of them in tests/test_solvers.py; this file holds what is particular to AMPC. Fits go through the pipeline of
+robocal.calibrate.fit: set-up-only LM, identifiability, then the solver from the set-up solution. On the simulated
+rig the sensor noise is known, so the weights are fixed to it (``auto_weights=False``) and each fit is one solve.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -16,13 +18,12 @@ import pytest
 
 from robocal.calibrate import Fit, fit, split_indices
 from robocal.data import Dataset, concat
-from robocal.kinematics import PRESETS
+from robocal.kinematics import PRESETS, fk_batch
 from robocal.problem import CalibrationProblem, ProblemConfig
 from robocal.sim import SimRig, make_rig, tcp_distance_error
-from robocal.solvers import get_solver
-from robocal.solvers.ampc import solve_ampc
-from robocal.solvers.base import IterationRecord
+from robocal.solvers.ampc import AMPCOptions, AMPCState, solve_ampc
 from robocal.solvers.common import ScaledView
+from robocal.solvers.loop import start_point
 
 EXTRA_KEYS = {"constraint_rms", "constraint_mean", "multiplier_norm", "lagrangian", "at_bound", "lam"}
 
@@ -71,41 +72,116 @@ def sim() -> SimCase:
 
 
 @pytest.fixture(scope="module")
-def sim_problem(sim: SimCase) -> tuple[CalibrationProblem, np.ndarray]:
+def sim_lm(sim: SimCase) -> Fit:
+    return sim.fit("lm")
+
+
+@pytest.fixture(scope="module")
+def sim_problem(sim_lm: Fit) -> tuple[CalibrationProblem, np.ndarray]:
     """The kinematic problem of the pipeline and its start point (the set-up-only solution)."""
-    f = sim.fit("lm")
-    return f.problem, f.setup_result.x
+    return sim_lm.problem, sim_lm.setup_result.x
 
 
-# --------------------------------------------------------------------------- registry and options
-def test_registered_under_its_names() -> None:
-    assert get_solver("ampc") is solve_ampc
-    assert get_solver("M8") is solve_ampc
-    assert get_solver("M9") is solve_ampc  # MCS + AMPC: the pipeline selects, AMPC solves
+# --------------------------------------------------------------------------- the equations, one method each
+def _state(prob: CalibrationProblem, x0: np.ndarray, **kw: Any) -> AMPCState:
+    opts = AMPCOptions(**kw)
+    view = ScaledView(prob, start_point(prob, x0), loss=opts.loss, f_scale=opts.f_scale)
+    return AMPCState.start(view, opts)
 
 
-@pytest.mark.parametrize(("kw", "message"), [
-    ({"max_iter": 0}, "max_iter must be at least 1, got 0"),
-    ({"rho": -1.0}, "rho must be a positive number, got -1.0"),
-    ({"lam": 0.0}, "lam must be a positive number, got 0.0"),
-    ({"eta": 2.0}, "eta must be below 2 (the multiplier update diverges otherwise), got 2.0"),
-    ({"tol": float("nan")}, "tol must be a positive number, got nan"),
-    ({"sweep": "jacobi"}, "sweep must be one of joint, gauss-seidel, got 'jacobi'"),
-    ({"loss": "cauchy"}, "loss must be one of linear, huber, soft_l1, got 'cauchy'"),
-])
-def test_invalid_options_raise(sim_problem: tuple[CalibrationProblem, np.ndarray], kw: dict[str, Any],
-                               message: str) -> None:
+def _plane_moved(prob: CalibrationProblem, x0: np.ndarray, offset_mm: float, tilt_deg: float) -> np.ndarray:
+    """x0 with every plane shifted along its normal and tilted (the set-up solution has them fitted)."""
+    x = x0.copy()
+    ip = prob.i_plane + 3 * np.arange(len(prob.plane_labels))
+    x[ip] += tilt_deg
+    x[ip + 2] += offset_mm
+    return x
+
+
+def _plane_sq(st: AMPCState, x: np.ndarray) -> np.ndarray:
+    """Σ φ² per plane at x."""
+    phi = st.plane_terms(st.lay.evaluate(x))[0]
+    return np.bincount(st.lay.pj, weights=phi**2)
+
+
+def test_start_state(sim_problem: tuple[CalibrationProblem, np.ndarray]) -> None:
     prob, x0 = sim_problem
-    with pytest.raises(ValueError) as exc:
-        solve_ampc(prob, x0, **kw)
-    assert str(exc.value) == message
+    st = _state(prob, x0)
+    np.testing.assert_array_equal(st.point.x, x0)  # composing the start state gives the start back
+    assert np.all(st.Gam == 0) and st.lam == 1e-9
+    np.testing.assert_allclose(np.linalg.norm(st.gamma, axis=1), 1.0)
+    n, c, _, _ = prob.plane_normals(x0)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", n, st.W), c, atol=1e-9)  # W_j lies on plane j
 
 
-def test_unknown_options_are_ignored(sim_problem: tuple[CalibrationProblem, np.ndarray]) -> None:
+def test_w_update_eq10_zeroes_the_mean_plane_residual(sim_problem: tuple[CalibrationProblem, np.ndarray]) -> None:
+    """(10) with Γ = 0 and no damping: W_j moves along γ_j until the weighted mean of φ on plane j is 0; only the
+    plane offsets change."""
     prob, x0 = sim_problem
-    ref = solve_ampc(prob, x0)
-    res = solve_ampc(prob, x0, ftol=1e-3, xtol=1.0, mu0=5.0)  # LM options: no effect
-    assert res.nit == ref.nit and res.cost == ref.cost
+    x0 = _plane_moved(prob, x0, 0.05, 0.0)
+    st = _state(prob, x0)
+    assert np.min(np.abs(st.plane_terms(st.point)[2])) > 5.0  # mean φ in σ_D units
+    s = st.w_update(st.point, 0.0)
+    x = st.lay.compose(st.u, st.t, st.W + s[:, None] * st.gamma)
+    np.testing.assert_allclose(st.plane_terms(st.lay.evaluate(x))[2], 0.0, atol=1e-9)
+    changed = np.flatnonzero(x != x0)
+    np.testing.assert_array_equal(changed, st.lay.ip + 2)
+
+
+def test_gamma_update_eq11_is_a_gauss_newton_step_on_the_tilts(sim_lm: Fit) -> None:
+    """(11) after (10), from the optimum with the planes moved: the tilt step takes Σφ² of every plane back to
+    the dial noise (φ is nearly linear in small tilts), and turns γ without moving W_j off the plane."""
+    prob, x_opt = sim_lm.problem, sim_lm.result.x
+    st = _state(prob, _plane_moved(prob, x_opt, 0.05, 0.01))
+    s = st.w_update(st.point, 0.0)
+    W1 = st.W + s[:, None] * st.gamma
+    x1 = st.lay.compose(st.u, st.t, W1)
+    d = st.gamma_update(st.point, s, 0.0)
+    assert np.all(np.abs(d) > 0)
+    x2 = st.lay.compose(st.u, st.t + d, W1)
+    before, after, optimum = _plane_sq(st, x1), _plane_sq(st, x2), _plane_sq(st, x_opt)
+    assert np.all(before > 10 * optimum) and np.all(after < 1.01 * optimum)
+    n2, c2, _, _ = prob.plane_normals(x2)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", n2, W1), c2, atol=1e-9)
+
+
+def test_u_system_eq12_is_the_problem_normal_equations(sim_problem: tuple[CalibrationProblem, np.ndarray]) -> None:
+    """(12) at Γ = 0, ρ = 1: the Hessian and gradient in u are the Gauss–Newton normal equations of the problem's
+    own weighted least squares (what LM solves), restricted to the kinematic and sensor block."""
+    prob, x0 = sim_problem
+    st = _state(prob, x0)
+    view = st.lay.view
+    _, r, J = view.linearize(np.zeros(view.n))
+    kin = np.isin(view.idx, st.lay.uidx)
+    H, g, _ = st.u_system(st.point)
+    np.testing.assert_allclose(g, (J.T @ r)[kin], rtol=1e-9, atol=1e-9 * np.abs(g).max())
+    np.testing.assert_allclose(H, (J.T @ J)[np.ix_(kin, kin)], rtol=1e-9, atol=1e-12)
+    assert not np.allclose(st.u_system(st.point)[1], _state(prob, x0, rho=2.0).u_system(st.point)[1])
+
+
+def test_multiplier_update_eq13(sim_problem: tuple[CalibrationProblem, np.ndarray]) -> None:
+    """(13): Γ_j ← Γ_j + η ρ mean_ω φ_ij, twice from the same point adds the same increment."""
+    prob, x0 = sim_problem
+    st = _state(prob, x0, eta=0.5, rho=2.0)
+    phi, om, _ = st.plane_terms(st.point)
+    pj = st.lay.pj
+    expected = 0.5 * 2.0 * np.bincount(pj, weights=om * phi) / np.bincount(pj, weights=om)
+    st.multiplier_update(st.point)
+    np.testing.assert_allclose(st.Gam, expected, rtol=1e-12)
+    st.multiplier_update(st.point)
+    np.testing.assert_allclose(st.Gam, 2 * expected, rtol=1e-12)
+
+
+def test_history_extras(sim_problem: tuple[CalibrationProblem, np.ndarray]) -> None:
+    prob, x0 = sim_problem
+    res = solve_ampc(prob, x0)
+    assert res.method == "ampc" and res.success
+    for h in res.history:
+        assert set(h.extra) == EXTRA_KEYS
+    last = res.history[-1]
+    assert last.extra["constraint_rms"] == pytest.approx(last.block_rms["plane"], rel=1e-9)
+    assert res.history[0].extra["multiplier_norm"] == 0.0 and res.history[0].extra["lam"] == 1e-9
+    assert res.cost < 1e-3 * res.history[0].cost
 
 
 # --------------------------------------------------------------------------- accuracy and speed vs LM
@@ -136,59 +212,6 @@ def test_needs_no_more_iterations_than_lm(fits: tuple[Fit, Fit]) -> None:
     fl, fa = fits
     assert fl.result.success
     assert fa.result.nit <= fl.result.nit
-
-
-# --------------------------------------------------------------------------- result, history, callback
-def test_history_one_record_per_iteration(sim_problem: tuple[CalibrationProblem, np.ndarray]) -> None:
-    prob, x0 = sim_problem
-    res = solve_ampc(prob, x0)
-    assert res.method == "ampc"
-    assert len(res.history) == res.nit + 1
-    assert [h.nit for h in res.history] == list(range(res.nit + 1))
-    assert res.nfev >= res.nit + 1
-    for h in res.history:
-        assert set(h.extra) == EXTRA_KEYS
-        assert np.isfinite(h.cost) and set(h.block_rms) == {"cable", "plane"}
-    times = [h.time_s for h in res.history]
-    assert times == sorted(times) and res.time_s >= times[-1]
-    assert res.history[0].cost == pytest.approx(0.5 * float(np.sum(prob.residual(x0) ** 2)), rel=1e-9)
-    # the returned x is the problem's full vector and its residual is the one AMPC reported
-    assert res.x.shape == (prob.n_params,)
-    assert res.cost == res.history[-1].cost == pytest.approx(0.5 * float(np.sum(prob.residual(res.x) ** 2)), rel=1e-9)
-    assert res.history[-1].block_rms == prob.block_rms(res.x)
-    assert res.cost < 1e-3 * res.history[0].cost
-    # fixed parameters stay where they were
-    assert np.array_equal(res.x[~prob.free], x0[~prob.free])
-
-
-def test_callback_stops(sim_problem: tuple[CalibrationProblem, np.ndarray]) -> None:
-    prob, x0 = sim_problem
-    seen: list[IterationRecord] = []
-
-    def stop_at_two(rec: IterationRecord) -> bool:
-        seen.append(rec)
-        return rec.nit == 2
-
-    res = solve_ampc(prob, x0, callback=stop_at_two)
-    assert res.status == -1 and not res.success
-    assert res.message == "stopped by callback"
-    assert res.nit == 2 and len(res.history) == 3
-    assert [r.nit for r in seen] == [0, 1, 2]
-    assert seen[-1] is res.history[-1]
-    assert res.cost == res.history[-1].cost
-
-
-def test_callback_can_stop_at_the_start(sim_problem: tuple[CalibrationProblem, np.ndarray]) -> None:
-    prob, x0 = sim_problem
-    res = solve_ampc(prob, x0, callback=lambda rec: True)
-    assert res.status == -1 and res.nit == 0 and len(res.history) == 1
-    assert np.array_equal(res.x, x0)
-
-
-def test_max_iter_is_a_status_not_an_exception(sim_problem: tuple[CalibrationProblem, np.ndarray]) -> None:
-    prob, x0 = sim_problem
-    res = solve_ampc(prob, x0, max_iter=2)
-    assert res.status == 0 and res.nit == 2 and res.message == "reached max_iter=2"
 
 
 # --------------------------------------------------------------------------- bounds, loss, variants
@@ -249,6 +272,22 @@ def test_without_plane_block_is_gauss_newton(sim: SimCase) -> None:
     assert fa.result.success
     assert fa.result.cost == pytest.approx(fl.result.cost, rel=1e-7)
     assert all(h.extra["multiplier_norm"] == 0.0 and h.extra["constraint_rms"] == 0.0 for h in fa.result.history)
+
+
+def test_point_rows_are_fitted_like_the_cable_rows(sim: SimCase) -> None:
+    """3D tracker points: AMPC fits their rows with the cable rows and reaches LM's optimum (it used to leave
+    them out of its model while reporting a cost that included them)."""
+    ds = sim.data.subset(np.arange(0, len(sim.data), 4))
+    p, _ = fk_batch(sim.rig.true.params[None], ds.q_deg)
+    pts = p[0] + np.random.default_rng(0).normal(0.0, 0.01, p[0].shape)
+    pts[1::2] = np.nan  # every other sample measured
+    ds = replace(ds, extra=dict(ds.extra, x=pts[:, 0], y=pts[:, 1], z=pts[:, 2]))
+    fl, fa = fit(ds, sim.rig.nominal, sim.config, "identifiable", "lm"), fit(ds, sim.rig.nominal, sim.config,
+                                                                              "identifiable", "ampc")
+    assert fa.problem.n_points > 0 and fa.result.success
+    assert fa.result.cost == pytest.approx(fl.result.cost, rel=1e-7)
+    assert fa.result.history[-1].block_rms["point"] == pytest.approx(fl.result.history[-1].block_rms["point"],
+                                                                     rel=1e-5)
 
 
 def test_fixed_lambda_as_in_the_paper(sim_problem: tuple[CalibrationProblem, np.ndarray]) -> None:

@@ -8,7 +8,11 @@ from that start) on 60 samples per plane. Criteria:
   calibrated kinematics must be well below that of the nominal kinematics (every method), and cut at least
   5-fold by the gradient-based methods; the held-out cable error must drop below the start's (nominal kinematics
   with the set-up fitted on the same data);
-- interface: result fields, history = nit + 1 records, callback stop, box bounds, seeded reproducibility.
+- interface: result fields, history = nit + 1 records, callback stop, box bounds, seeded reproducibility;
+- options: one frozen dataclass per solver; an unknown key or an invalid value is rejected with an exact message;
+  ``loss``/``f_scale`` are accepted by every solver and change its result on glitchy data (closer to the truth for
+  the gradient-based methods and the filters);
+- the registry knows M1..M9; M9 (MCS + AMPC) is resolved, not silently aliased to a solver.
 
 Also checks the vectorised evaluation the population solvers rely on (fk_batch, residual_batch, sample_subset,
 ScaledView.cost_batch) against the reference per-vector path.
@@ -16,6 +20,7 @@ ScaledView.cost_batch) against the reference per-vector path.
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 from typing import Any
 
@@ -27,7 +32,7 @@ from robocal.data import Dataset
 from robocal.kinematics import fk_batch, fk_jacobian
 from robocal.problem import CalibrationProblem, ProblemConfig
 from robocal.sim import SimRig, make_rig, tcp_distance_error
-from robocal.solvers import available, get_solver
+from robocal.solvers import PAPER_IDS, SOLVERS, available, get_solver, resolve_method
 from robocal.solvers.base import IterationRecord, SolverResult
 from robocal.solvers.common import ScaledView
 
@@ -35,15 +40,30 @@ METHODS = available()
 GRADIENT = ("lm", "ls", "ekf", "ukf", "ampc")
 STOCHASTIC = ("pso", "sa", "pf")
 CFG = ProblemConfig(anchor="shared", sigma_L_mm=0.02, sigma_D_mm=0.005, auto_weights=False)
+COMMON = ("f_scale", "loss", "max_iter", "seed")
+# the options each solver takes (user-facing: solver_options of the CLI / RESULT.json)
+OPTIONS: dict[str, tuple[str, ...]] = {
+    "lm": ("ftol", "gtol", "mu0", "xtol"),
+    "ls": ("ftol", "gtol", "max_halvings", "xtol"),
+    "ampc": ("adapt", "eta", "lam", "max_retries", "rho", "sweep", "tol"),
+    "pso": ("cognitive", "ftol", "inertia", "n_particles", "patience", "radius", "setup_ang_deg", "setup_len_mm",
+            "social", "v_max"),
+    "sa": ("adapt", "cooling", "ftol", "n_chains", "patience", "setup_ang_deg", "setup_len_mm", "step0",
+           "steps_per_level", "t0", "target_accept"),
+    "ekf": ("batch_size", "ftol", "max_retries", "process_noise", "setup_ang_deg", "setup_len_mm"),
+    "ukf": ("alpha", "batch_size", "beta", "ftol", "kappa", "max_retries", "process_noise", "setup_ang_deg",
+            "setup_len_mm"),
+    "pf": ("batch_size", "ess_target", "ftol", "inflation", "init_spread", "n_particles", "patience", "roughening",
+           "setup_ang_deg", "setup_len_mm"),
+}
 
 
-def _accepts_seed(method: str) -> bool:
-    params = inspect.signature(get_solver(method)).parameters
-    return "seed" in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+def _valid(method: str) -> str:
+    return ", ".join(sorted(OPTIONS[method] + COMMON))
 
 
 def _seed_opts(method: str, seed: int) -> dict[str, Any]:
-    return {"seed": seed} if _accepts_seed(method) else {}
+    return {"seed": seed}  # every solver takes one (the deterministic ones ignore it)
 
 
 def _rms(v: np.ndarray) -> float:
@@ -188,6 +208,173 @@ def test_max_iter_limit_is_status_zero(method: str, fits: dict[str, Fit], rig: S
         assert "max_iter" in res.message and not res.success
     with pytest.raises(ValueError, match="max_iter"):
         get_solver(method)(f.problem, f.setup_result.x, max_iter=0)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_stop_requested_by_the_callback_wins_over_convergence(method: str, fits: dict[str, Fit], rig: SimRig,
+                                                             data: Dataset) -> None:
+    """A callback that asks to stop on the last iteration a run would take anyway: status -1, not converged."""
+    f = _fit(fits, rig, data, method)
+    last = f.result.nit
+    res = get_solver(method)(f.problem, f.setup_result.x, callback=lambda rec: rec.nit >= last, seed=0)
+    assert res.status == -1 and res.nit == last and res.cost == f.result.cost
+
+
+def test_lm_numbers_its_history_consecutively_across_rejected_steps(rig: SimRig) -> None:
+    """A rejected LM step is not an iteration of the history (nit = record index, as for every solver)."""
+    prob = CalibrationProblem(rig.dataset(20, seed=1)[0], rig.nominal, CFG)
+    res = get_solver("lm")(prob)
+    assert res.nfev > res.nit + 1  # at least one step was rejected
+    assert [h.nit for h in res.history] == list(range(res.nit + 1))
+
+
+# --------------------------------------------------------------------------- options
+def test_registry_has_the_paper_methods() -> None:
+    assert METHODS == sorted(OPTIONS)
+    assert {k: PAPER_IDS[k] for k in ("M1", "M2", "M3", "M4", "M5", "M6", "M7", "M8")} == {
+        "M1": "pso", "M2": "ekf", "M3": "lm", "M4": "sa", "M5": "ukf", "M6": "ls", "M7": "pf", "M8": "ampc"}
+    for mid, name in PAPER_IDS.items():
+        if mid != "M9":
+            assert get_solver(mid) is get_solver(name) is SOLVERS[name]
+            assert get_solver(mid.lower()) is SOLVERS[name]
+
+
+@pytest.mark.parametrize(("name", "expected"), [
+    ("M9", ("ampc", True)), ("m9", ("ampc", True)), ("mcs-ampc", ("ampc", True)), ("M8", ("ampc", False)),
+    ("ampc", ("ampc", False)), ("M3", ("lm", False)), ("LM", ("lm", False)), (" pso ", ("pso", False)),
+])
+def test_resolve_method(name: str, expected: tuple[str, bool]) -> None:
+    assert resolve_method(name) == expected
+
+
+def test_m9_is_not_silently_a_solver() -> None:
+    """M9 = MCS + AMPC needs the pose selection: get_solver refuses it instead of returning AMPC (M8)."""
+    for name in ("M9", "mcs-ampc"):
+        with pytest.raises(ValueError) as exc:
+            get_solver(name)
+        assert str(exc.value) == (f"method {name!r} is MCS + AMPC (pose selection, then the 'ampc' solver), not a "
+                                  f"solver; resolve_method({name!r}) gives ('ampc', True)")
+
+
+@pytest.mark.parametrize("name", ["M10", "foo", "", "M0"])
+def test_unknown_method(name: str) -> None:
+    message = (f"unknown method {name!r}; choose one of ampc, ekf, lm, ls, pf, pso, sa, ukf, mcs-ampc or M1..M9")
+    for fn in (resolve_method, get_solver):
+        with pytest.raises(ValueError) as exc:
+            fn(name)
+        assert str(exc.value) == message
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_options_are_one_frozen_dataclass(method: str) -> None:
+    solver = SOLVERS[method]
+    opts = solver.options()
+    assert dataclasses.is_dataclass(opts)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        opts.max_iter = 3  # type: ignore[misc]
+    assert solver.options.names() == tuple(sorted(OPTIONS[method] + COMMON))
+    # the signature documents the options with their defaults (the benchmark looks for "seed" in it)
+    params = inspect.signature(solver).parameters
+    assert list(params)[:3] == ["problem", "x0", "callback"]
+    assert {k: p.default for k, p in list(params.items())[3:]} == dataclasses.asdict(opts)
+    assert opts.loss == "linear" and opts.f_scale == 3.0
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_unknown_option_rejected_with_exact_message(method: str, rig: SimRig, data: Dataset) -> None:
+    prob = CalibrationProblem(data, rig.nominal, CFG)
+    with pytest.raises(ValueError) as exc:
+        get_solver(method)(prob, foo=1)
+    assert str(exc.value) == f"{method}: unknown option 'foo' (valid: {_valid(method)})"
+    with pytest.raises(ValueError) as exc:
+        get_solver(method)(prob, max_iters=5, tolerance=1e-3)
+    assert str(exc.value) == f"{method}: unknown options 'max_iters', 'tolerance' (valid: {_valid(method)})"
+
+
+@pytest.mark.parametrize(("method", "kw", "message"), [
+    ("lm", {"max_iter": 0}, "lm: max_iter must be an integer of at least 1, got 0"),
+    ("lm", {"max_iter": 2.5}, "lm: max_iter must be an integer of at least 1, got 2.5"),
+    ("lm", {"max_iter": "10"}, "lm: max_iter must be an integer of at least 1, got '10'"),
+    ("lm", {"loss": "cauchy"}, "lm: loss must be one of linear, huber, soft_l1, got 'cauchy'"),
+    ("lm", {"f_scale": 0.0}, "lm: f_scale must be a positive number, got 0.0"),
+    ("lm", {"ftol": -1.0}, "lm: ftol must be a non-negative number, got -1.0"),
+    ("lm", {"mu0": float("inf")}, "lm: mu0 must be a positive number, got inf"),
+    ("ls", {"max_halvings": -1}, "ls: max_halvings must be an integer of at least 0, got -1"),
+    ("ls", {"seed": -3}, "ls: seed must be an integer of at least 0, got -3"),
+    ("ampc", {"rho": -1.0}, "ampc: rho must be a positive number, got -1.0"),
+    ("ampc", {"lam": 0.0}, "ampc: lam must be a positive number, got 0.0"),
+    ("ampc", {"eta": 2.0}, "ampc: eta must be below 2 (the multiplier update diverges otherwise), got 2.0"),
+    ("ampc", {"tol": float("nan")}, "ampc: tol must be a positive number, got nan"),
+    ("ampc", {"sweep": "jacobi"}, "ampc: sweep must be one of joint, gauss-seidel, got 'jacobi'"),
+    ("ampc", {"adapt": "yes"}, "ampc: adapt must be True or False, got 'yes'"),
+    ("ampc", {"max_retries": -1}, "ampc: max_retries must be an integer of at least 0, got -1"),
+    ("pso", {"n_particles": 1}, "pso: n_particles must be an integer of at least 2, got 1"),
+    ("pso", {"inertia": 0.5}, "pso: inertia must be two numbers (start, end), got 0.5"),
+    ("pso", {"v_max": True}, "pso: v_max must be a positive number, got True"),
+    ("sa", {"cooling": 1.0}, "sa: cooling must be between 0 and 1 (exclusive), got 1.0"),
+    ("sa", {"target_accept": 0}, "sa: target_accept must be between 0 and 1 (exclusive), got 0"),
+    ("ekf", {"process_noise": -1e-9}, "ekf: process_noise must be a non-negative number, got -1e-09"),
+    ("ekf", {"batch_size": 0}, "ekf: batch_size must be an integer of at least 1, got 0"),
+    ("ukf", {"alpha": 0.0}, "ukf: alpha must be a positive number, got 0.0"),
+    ("ukf", {"beta": float("nan")}, "ukf: beta must be a finite number, got nan"),
+    ("pf", {"inflation": 0.9}, "pf: inflation must be a number of at least 1, got 0.9"),
+    ("pf", {"ess_target": 1.5}, "pf: ess_target must be between 0 and 1 (exclusive), got 1.5"),
+])
+def test_invalid_option_values_rejected_with_exact_message(method: str, kw: dict[str, Any], message: str,
+                                                           rig: SimRig, data: Dataset) -> None:
+    prob = CalibrationProblem(data, rig.nominal, CFG)
+    with pytest.raises(ValueError) as exc:
+        get_solver(method)(prob, **kw)
+    assert str(exc.value) == message
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_start_point_checked_and_projected_onto_the_box(method: str, rig: SimRig, data: Dataset) -> None:
+    prob = CalibrationProblem(data, rig.nominal, CFG)
+    with pytest.raises(ValueError) as exc:
+        get_solver(method)(prob, prob.x0[:-1])
+    assert str(exc.value) == f"{method}: x0 must have shape ({prob.n_params},), got ({prob.n_params - 1},)"
+    x0 = prob.x0.copy()
+    x0[1] = prob.upper[1] + 5.0  # a DH length far outside its plausibility box
+    res = get_solver(method)(prob, x0, callback=lambda rec: True)
+    assert res.nit == 0 and np.all(res.x >= prob.lower) and np.all(res.x <= prob.upper)
+    if method not in STOCHASTIC:  # the start itself (a population method returns its best initial member)
+        assert res.x[1] == prob.upper[1]
+
+
+def test_integral_floats_are_integers() -> None:
+    """Options from JSON may carry 50.0 for 50."""
+    opts = SOLVERS["pso"].options.parse("pso", {"max_iter": 50.0, "inertia": [0.8, 0.3]})
+    assert opts.max_iter == 50 and isinstance(opts.max_iter, int) and opts.inertia == (0.8, 0.3)
+
+
+# --------------------------------------------------------------------------- robust loss
+@pytest.fixture(scope="module")
+def glitchy() -> tuple[SimRig, Dataset, ProblemConfig, np.ndarray]:
+    """3 % of the cable readings off by 3–6 mm (150–300 σ)."""
+    rig = make_rig(5, glitch_rate=0.03)
+    data = rig.dataset(60, seed=15)[0]
+    cfg = ProblemConfig(anchor="shared", sigma_L_mm=rig.sigma_L_mm, sigma_D_mm=rig.sigma_D_mm, auto_weights=False)
+    return rig, data, cfg, rig.plan_poses(30, np.random.default_rng(105))[0]
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_robust_loss_handled_by_every_solver(method: str,
+                                             glitchy: tuple[SimRig, Dataset, ProblemConfig, np.ndarray]) -> None:
+    rig, data, cfg, q = glitchy
+    err: dict[str, float] = {}
+    for loss in ("linear", "soft_l1"):
+        f = fit(data, rig.nominal, cfg, "identifiable", method, loss=loss, f_scale=3.0, solver_options={"seed": 0})
+        res = f.result
+        # the cost the solver reports is the problem's cost under the loss it was given
+        view = ScaledView(f.problem, res.x, loss=loss, f_scale=3.0)
+        assert res.cost == pytest.approx(float(np.sum(view.robust(f.problem.residual(res.x))[0])), rel=1e-9)
+        err[loss] = _rms(tcp_distance_error(f.problem.robot_of(res.x), rig.true, q))
+    assert err["linear"] > 0.3  # the glitches spoil least squares
+    if method in GRADIENT:  # the gradient solvers and the filters down-weight the glitches: back to the noise floor
+        assert err["soft_l1"] < 0.1 * err["linear"], err
+    else:
+        assert err["soft_l1"] != err["linear"]
 
 
 # --------------------------------------------------------------------------- vectorised evaluation

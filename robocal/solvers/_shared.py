@@ -1,8 +1,5 @@
-"""Helpers shared by the baseline solvers (M1 PSO, M2 EKF, M4 SA, M5 UKF, M6 LS, M7 PF).
-
-Parameter spreads in natural units, the patience rule of the stochastic methods, option validation and the
-result builder — so every baseline reports the same way as the reference LM (robocal.solvers.lm).
-"""
+"""Helpers shared by the baseline solvers (M1 PSO, M2 EKF, M4 SA, M5 UKF, M7 PF): parameter spreads in natural
+units, the patience rule of the stochastic methods, mini-batches of the sequential ones."""
 
 from __future__ import annotations
 
@@ -10,8 +7,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..problem import CalibrationProblem
-from .base import IterationRecord, SolverResult
-from .common import ScaledView
 
 FloatArray = NDArray[np.float64]
 
@@ -29,18 +24,6 @@ def parameter_sigma(problem: CalibrationProblem, idx: NDArray[np.int64], setup_l
     return sig
 
 
-def check_positive(**values: float) -> None:
-    """Raise ValueError naming the first option that is not a positive finite number."""
-    for name, v in values.items():
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be a positive number, got {v!r}")
-
-
-def check_int(name: str, value: int, minimum: int) -> None:
-    if int(value) != value or value < minimum:
-        raise ValueError(f"{name} must be an integer of at least {minimum}, got {value!r}")
-
-
 class Patience:
     """Stop rule of the stochastic methods: the best cost fell by at most ``ftol`` (relative) in each of
     ``patience`` consecutive iterations."""
@@ -51,13 +34,6 @@ class Patience:
     def update(self, best_old: float, best_new: float) -> bool:
         self.count = self.count + 1 if best_old - best_new <= self.ftol * max(best_old, 1e-300) else 0
         return self.count >= self.patience
-
-
-def result(view: ScaledView, u: FloatArray, status: int, message: str, cost: float,
-           history: list[IterationRecord], t: float, method: str) -> SolverResult:
-    """SolverResult with ``nit = len(history) − 1`` (history[0] is the start point)."""
-    return SolverResult(x=view.full(u), status=status, message=message, nit=len(history) - 1, nfev=view.nfev,
-                        cost=cost, history=tuple(history), time_s=t, method=method)
 
 
 def batches(n_samples: int, batch_size: int, order: NDArray[np.int64] | None = None) -> list[NDArray[np.int64]]:

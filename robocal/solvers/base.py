@@ -1,8 +1,11 @@
 """The one interface every solver shares, and its SciPy-style result.
 
-A solver is a callable ``solve(problem, x0=None, *, callback=None, options...) -> SolverResult``.
-``problem`` is a :class:`robocal.problem.CalibrationProblem`; solvers work on its free, scaled parameter
-vector and never see units. Non-convergence is a status, never an exception.
+A solver is a callable ``solve(problem, x0=None, *, callback=None, **options) -> SolverResult``
+(:class:`robocal.solvers.loop.Solver`: the options become the solver's frozen dataclass, see
+robocal.solvers.options; the body runs in the shared :class:`robocal.solvers.loop.IterationLoop`, which also
+builds the result). ``problem`` is a :class:`robocal.problem.CalibrationProblem`; solvers work on its free,
+scaled parameter vector and never see units. Non-convergence is a status, never an exception; invalid options
+are a ValueError.
 
 History: one :class:`IterationRecord` per iteration (iteration 0 = the start point), so a live plot, the
 Rerun recorder and the benchmark all read the same thing.

@@ -7,11 +7,30 @@ from numpy.typing import NDArray
 from scipy.optimize import lsq_linear
 
 from ..problem import CalibrationProblem
-from .base import IterationRecord
+from .base import STATUS_CONVERGED_COST, STATUS_CONVERGED_STEP
+from .options import LOSSES, check_loss
 
 FloatArray = NDArray[np.float64]
 
-LOSSES = ("linear", "huber", "soft_l1")
+__all__ = ["LOSSES", "ScaledView", "box_qp", "converged", "robust_rows"]
+
+
+def robust_rows(r: FloatArray, loss: str, f_scale: float) -> tuple[FloatArray, FloatArray]:
+    """Per-row cost ½c²ρ((r/c)²) and IRLS weight √ρ' of data residual rows r (..., m), c = ``f_scale``.
+
+    ``linear`` is ½r² with weight 1; ``huber`` and ``soft_l1`` as in scipy.optimize.least_squares. Weighting a
+    row's residual and Jacobian by √ρ' makes a Gauss–Newton (or Kalman) step on the weighted rows an IRLS step
+    on the robust cost."""
+    if loss == "linear":
+        return 0.5 * r**2, np.ones_like(r)
+    z = (r / f_scale) ** 2
+    if loss == "huber":
+        rho = np.where(z <= 1, z, 2 * np.sqrt(z) - 1)
+        d1 = np.where(z <= 1, 1.0, 1.0 / np.sqrt(np.maximum(z, 1e-300)))
+    else:  # soft_l1
+        rho = 2 * (np.sqrt(1 + z) - 1)
+        d1 = 1.0 / np.sqrt(1 + z)
+    return 0.5 * f_scale**2 * rho, np.sqrt(d1)
 
 
 class ScaledView:
@@ -22,10 +41,7 @@ class ScaledView:
     """
 
     def __init__(self, problem: CalibrationProblem, x_ref: FloatArray, loss: str = "linear", f_scale: float = 3.0):
-        if loss not in LOSSES:
-            raise ValueError(f"loss must be one of {', '.join(LOSSES)}, got {loss!r}")
-        if not (np.isfinite(f_scale) and f_scale > 0):
-            raise ValueError(f"f_scale must be a positive number, got {f_scale!r}")
+        check_loss(loss, f_scale)
         self.problem = problem
         self.x_ref = np.asarray(x_ref, dtype=float).copy()
         self.idx = np.flatnonzero(problem.free)
@@ -54,29 +70,21 @@ class ScaledView:
         X[:, self.idx] += self.scale * U
         return X
 
-    def _robust(self, r: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Per-row ρ-cost and sqrt(ρ') weights (data rows only; priors stay quadratic); r (m,) or (M, m)."""
+    def robust(self, r: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Per-row cost and IRLS weights of a full residual r (n_rows,) or (M, n_rows): the loss on the data rows,
+        the prior rows quadratic with weight 1 (see :func:`robust_rows`)."""
         m = self.data_rows
         cost = 0.5 * r**2
         w = np.ones_like(r)
         if self.loss == "linear":
             return cost, w
-        c = self.f_scale
-        z = (r[..., :m] / c) ** 2
-        if self.loss == "huber":
-            rho = np.where(z <= 1, z, 2 * np.sqrt(z) - 1)
-            d1 = np.where(z <= 1, 1.0, 1.0 / np.sqrt(np.maximum(z, 1e-300)))
-        else:  # soft_l1
-            rho = 2 * (np.sqrt(1 + z) - 1)
-            d1 = 1.0 / np.sqrt(1 + z)
-        cost[..., :m] = 0.5 * c**2 * rho
-        w[..., :m] = np.sqrt(d1)
+        cost[..., :m], w[..., :m] = robust_rows(r[..., :m], self.loss, self.f_scale)
         return cost, w
 
     def cost(self, u: FloatArray) -> float:
         self.nfev += 1
         r = self.problem.residual(self.full(u))
-        return float(np.sum(self._robust(r)[0]))
+        return float(np.sum(self.robust(r)[0]))
 
     def cost_batch(self, U: FloatArray) -> FloatArray:
         """Costs (M,) for a population U (M, n) — population methods use it; one vectorised residual evaluation
@@ -84,30 +92,26 @@ class ScaledView:
         U = np.atleast_2d(np.asarray(U, dtype=float))
         self.nfev += U.shape[0]
         R = self.problem.residual_batch(self.full_batch(U))
-        return np.asarray(np.sum(self._robust(R)[0], axis=1), dtype=float)
+        return np.asarray(np.sum(self.robust(R)[0], axis=1), dtype=float)
 
     def linearize(self, u: FloatArray) -> tuple[float, FloatArray, FloatArray]:
         """(cost, weighted residual (m,), weighted scaled Jacobian (m, n)) at u."""
         self.nfev += 1
         r, J = self.problem.residual_and_jacobian(self.full(u))
-        c, w = self._robust(r)
+        c, w = self.robust(r)
         Js = J[:, self.idx] * self.scale
         return float(np.sum(c)), w * r, w[:, None] * Js
 
-    def record(self, nit: int, u: FloatArray, cost: float, step: float, t: float, **extra: float) -> IterationRecord:
-        return IterationRecord(
-            nit=nit, cost=cost, block_rms=self.problem.block_rms(self.full(u)), step=step, time_s=t,
-            extra={k: float(v) for k, v in extra.items()},
-        )
 
-
-def converged(cost_old: float, cost_new: float, step: float, u: FloatArray, ftol: float, xtol: float) -> int:
-    """0 if not converged; else the status code (1 cost, 2 step)."""
+def converged(cost_old: float, cost_new: float, step: float, u: FloatArray, ftol: float,
+              xtol: float) -> tuple[int, str] | None:
+    """None if not converged; else (status, message) of the test that passed (relative cost decrease ≤ ``ftol``,
+    status 1; scaled step ≤ ``xtol`` relative, status 2)."""
     if cost_old - cost_new <= ftol * max(cost_old, 1e-300):
-        return 1
+        return STATUS_CONVERGED_COST, "relative cost reduction below ftol"
     if step <= xtol * (xtol + float(np.linalg.norm(u))):
-        return 2
-    return 0
+        return STATUS_CONVERGED_STEP, "step below xtol"
+    return None
 
 
 def box_qp(M: FloatArray, g: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:

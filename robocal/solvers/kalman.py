@@ -21,77 +21,111 @@ linearisation holds), at most ``max_retries`` times; the reduced P0 is kept for 
 the linearised solution would move a1 by 50 mm) a pass with the prior P0 overshoots along a curved valley; halving
 the pass's change does not help there (the chord leaves the valley), shrinking P0 does. A relative cost decrease
 below ``ftol`` also ends the run. ``extra["p0_scale"]`` records the factor on P0 a pass used.
+
+Robust loss (``loss``, ``f_scale``): each update weights the mini-batch's rows by the IRLS weight √ρ'(r) of the
+loss at the running estimate (EKF: at the linearisation point; UKF: at the predicted mean measurement), i.e. a
+per-row measurement noise σ²/ρ'(r): a gross glitch gets a large noise and barely moves the state. The pass
+safeguard and the recorded cost use the problem's cost under the same loss.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..problem import CalibrationProblem
-from ._shared import batches, check_int, check_positive, parameter_sigma, result
-from .base import (
-    STATUS_CONVERGED_COST,
-    STATUS_MAX_ITER,
-    STATUS_STOPPED,
-    Callback,
-    IterationRecord,
-    SolverResult,
-    StopWatch,
-)
-from .common import ScaledView
+from ._shared import batches, parameter_sigma
+from .base import STATUS_CONVERGED_COST
+from .common import ScaledView, robust_rows
+from .loop import IterationLoop, Solver
+from .options import SolverOptions, check_int, check_non_negative, check_number, check_positive
 
 FloatArray = NDArray[np.float64]
 
-# one filter pass over all mini-batches: (start estimate u, factor on P0) -> estimate after the pass
-Pass = Callable[[FloatArray, float], FloatArray]
+# one measurement update: (estimate u, covariance P, mini-batch problem) -> updated (u, P)
+Update = Callable[[FloatArray, FloatArray, CalibrationProblem], tuple[FloatArray, FloatArray]]
 
 
-def _initial_covariance(view: ScaledView, problem: CalibrationProblem, setup_len_mm: float,
-                        setup_ang_deg: float) -> FloatArray:
-    sig_u = parameter_sigma(problem, view.idx, setup_len_mm, setup_ang_deg) / view.scale
-    return np.diag(sig_u**2)
+@dataclass(frozen=True)
+class EKFOptions(SolverOptions):
+    """Extended Kalman filter (M2). ``batch_size`` (32 samples, 64 rows with plane constraints; 1 is the
+    per-sample EKF), P0 from the prior σ and broad set-up σ (``setup_len_mm`` 10 mm, ``setup_ang_deg`` 1°),
+    ``process_noise`` (1e-8 of P0 per update), ``max_iter`` (20) passes, ``ftol`` (1e-6) relative cost decrease
+    per pass, ``max_retries`` (10) of the pass safeguard. ``loss``/``f_scale``: per-row IRLS measurement weights.
+    Deterministic (``seed`` unused)."""
+
+    max_iter: int = 20
+    batch_size: int = 32
+    setup_len_mm: float = 10.0
+    setup_ang_deg: float = 1.0
+    process_noise: float = 1e-8
+    ftol: float = 1e-6
+    max_retries: int = 10
+
+    def validate(self) -> None:
+        super().validate()
+        check_int("batch_size", self.batch_size, 1)
+        check_int("max_retries", self.max_retries, 0)
+        for name in ("setup_len_mm", "setup_ang_deg", "ftol"):
+            check_positive(name, getattr(self, name))
+        check_non_negative("process_noise", self.process_noise)
 
 
-def _run_epochs(problem: CalibrationProblem, x0: FloatArray | None, callback: Callback | None, max_iter: int,
-                ftol: float, max_retries: int, method: str, make_pass: Callable[[ScaledView], Pass]) -> SolverResult:
-    """Shared epoch loop of EKF and UKF."""
-    watch = StopWatch()
-    view = ScaledView(problem, problem.x0 if x0 is None else x0)
-    one_pass = make_pass(view)
+@dataclass(frozen=True)
+class UKFOptions(EKFOptions):
+    """Unscented Kalman filter (M5): scaled unscented transform with ``alpha`` (1.0), ``beta`` (2.0, Gaussian
+    prior), ``kappa`` (0.0); the other options as the EKF. No Jacobian is used."""
+
+    alpha: float = 1.0
+    beta: float = 2.0
+    kappa: float = 0.0
+
+    def validate(self) -> None:
+        super().validate()
+        check_positive("alpha", self.alpha)
+        check_number("beta", self.beta)
+        check_number("kappa", self.kappa)
+
+
+def _run_filter(view: ScaledView, opts: EKFOptions, loop: IterationLoop, update: Update) -> None:
+    """The epoch loop of EKF and UKF: passes of ``update`` over the mini-batches (process noise Q after each),
+    restarted from P0 = diag((σ/scale)²) every pass, with the P0-shrinking safeguard."""
+    subs = [view.problem.sample_subset(b) for b in batches(view.problem.n_samples, opts.batch_size)]
+    sig_u = parameter_sigma(view.problem, view.idx, opts.setup_len_mm, opts.setup_ang_deg) / view.scale
+    P0 = np.diag(sig_u**2)
+    Q = opts.process_noise * np.diag(np.diag(P0))
+
+    def one_pass(u: FloatArray, p0_scale: float) -> FloatArray:
+        P = p0_scale * P0
+        for sub in subs:
+            u, P = update(u, P, sub)
+            P = P + Q
+        return u
+
     u = view.clip(np.zeros(view.n))
     cost = view.cost(u)
-    history: list[IterationRecord] = [view.record(0, u, cost, 0.0, watch())]
-    if callback is not None and callback(history[0]):
-        return result(view, u, STATUS_STOPPED, "stopped by callback", cost, history, watch(), method)
-    status, message = STATUS_MAX_ITER, f"reached max_iter={max_iter}"
+    loop.push(view.full(u), cost)
     p0_scale = 1.0
-    for nit in range(1, max_iter + 1):
-        for retry in range(max_retries + 1):
+    for _ in loop.iterations():
+        for retry in range(opts.max_retries + 1):
             u_new = one_pass(u, p0_scale)
             cost_new = view.cost(u_new)
             if np.isfinite(cost_new) and cost_new < cost:
                 break
-            if retry < max_retries:
+            if retry < opts.max_retries:
                 p0_scale *= 0.25
         else:
-            status, message = STATUS_CONVERGED_COST, "a further pass over the data did not lower the cost"
-            break
+            loop.stop(STATUS_CONVERGED_COST, "a further pass over the data did not lower the cost")
+            return
         decrease = cost - cost_new
         snorm = float(np.linalg.norm(u_new - u))
         u, cost = u_new, cost_new
-        rec = view.record(nit, u, cost, snorm, watch(), p0_scale=p0_scale)
-        history.append(rec)
-        if callback is not None and callback(rec):
-            status, message = STATUS_STOPPED, "stopped by callback"
-            break
-        if decrease <= ftol * (cost + decrease):
-            status, message = STATUS_CONVERGED_COST, "relative cost reduction below ftol"
-            break
-    return result(view, u, status, message, cost, history, watch(), method)
+        loop.push(view.full(u), cost, snorm, p0_scale=p0_scale)
+        if decrease <= opts.ftol * (cost + decrease):
+            loop.stop(STATUS_CONVERGED_COST, "relative cost reduction below ftol")
 
 
 def _kalman_update(u: FloatArray, P: FloatArray, innov: FloatArray, Pxy: FloatArray, S: FloatArray,
@@ -103,127 +137,66 @@ def _kalman_update(u: FloatArray, P: FloatArray, innov: FloatArray, Pxy: FloatAr
     return view.clip(u + Kt.T @ innov), 0.5 * (P_new + P_new.T)
 
 
-def solve_ekf(
-    problem: CalibrationProblem,
-    x0: FloatArray | None = None,
-    *,
-    callback: Callback | None = None,
-    seed: int = 0,
-    max_iter: int = 20,
-    batch_size: int = 32,
-    setup_len_mm: float = 10.0,
-    setup_ang_deg: float = 1.0,
-    process_noise: float = 1e-8,
-    ftol: float = 1e-6,
-    max_retries: int = 10,
-    **ignored: Any,
-) -> SolverResult:
-    """Extended Kalman filter (M2).
-
-    Each update linearises the mini-batch's residual rows at the running estimate (analytic Jacobian H) and applies
-    S = H P Hᵀ + I, K = P Hᵀ S⁻¹, u ← u − K r, P ← P − K S Kᵀ. Hyper-parameters: ``batch_size`` (32 samples, 64
-    rows with plane constraints; 1 is the per-sample EKF), P0 from the prior σ and broad set-up σ
-    (``setup_len_mm`` 10 mm, ``setup_ang_deg`` 1°), ``process_noise`` (1e-8 of P0 per update), ``max_iter`` (20)
-    passes, ``ftol`` (1e-6) relative cost decrease per pass, ``max_retries`` (10) of the pass safeguard.
-    ``seed``, ``loss`` and ``f_scale`` are accepted and unused (deterministic, Gaussian measurement model).
-    """
-    check_int("max_iter", max_iter, 1)
-    check_int("batch_size", batch_size, 1)
-    check_int("max_retries", max_retries, 0)
-    check_positive(setup_len_mm=setup_len_mm, setup_ang_deg=setup_ang_deg, ftol=ftol)
-    if not (np.isfinite(process_noise) and process_noise >= 0):
-        raise ValueError(f"process_noise must be a non-negative number, got {process_noise!r}")
-    subs = [problem.sample_subset(b) for b in batches(problem.n_samples, batch_size)]
-
-    def make_pass(view: ScaledView) -> Pass:
-        P0 = _initial_covariance(view, problem, setup_len_mm, setup_ang_deg)
-        Q = process_noise * np.diag(np.diag(P0))
-
-        def one_pass(u: FloatArray, p0_scale: float) -> FloatArray:
-            P = p0_scale * P0
-            for sub in subs:
-                view.nfev += 1
-                r, J = sub.residual_and_jacobian(view.full(u))
-                m = sub.data_rows
-                H = J[:m, view.idx] * view.scale
-                Pxy = P @ H.T
-                u, P = _kalman_update(u, P, -r[:m], Pxy, H @ Pxy + np.eye(m), view)
-                P = P + Q
-            return u
-
-        return one_pass
-
-    return _run_epochs(problem, x0, callback, max_iter, ftol, max_retries, "ekf", make_pass)
+def _row_weights(view: ScaledView, r: FloatArray) -> FloatArray | None:
+    """IRLS weights √ρ'(r) of measurement rows r (m,) under the view's loss; None for the linear loss."""
+    return None if view.loss == "linear" else robust_rows(r, view.loss, view.f_scale)[1]
 
 
-def solve_ukf(
-    problem: CalibrationProblem,
-    x0: FloatArray | None = None,
-    *,
-    callback: Callback | None = None,
-    seed: int = 0,
-    max_iter: int = 20,
-    batch_size: int = 32,
-    alpha: float = 1.0,
-    beta: float = 2.0,
-    kappa: float = 0.0,
-    setup_len_mm: float = 10.0,
-    setup_ang_deg: float = 1.0,
-    process_noise: float = 1e-8,
-    ftol: float = 1e-6,
-    max_retries: int = 10,
-    **ignored: Any,
-) -> SolverResult:
-    """Unscented Kalman filter (M5): scaled unscented transform (Wan & van der Merwe).
+def _ekf(view: ScaledView, opts: EKFOptions, loop: IterationLoop) -> None:
+    """Each update linearises the mini-batch's residual rows at the running estimate (analytic Jacobian H) and
+    applies S = H P Hᵀ + I, K = P Hᵀ S⁻¹, u ← u − K r, P ← P − K S Kᵀ."""
 
-    Per update: 2n+1 sigma points u ± √(n+λ)·columns of chol(P), λ = α²(n+κ) − n, weights W0m = λ/(n+λ),
+    def update(u: FloatArray, P: FloatArray, sub: CalibrationProblem) -> tuple[FloatArray, FloatArray]:
+        view.nfev += 1
+        r, J = sub.residual_and_jacobian(view.full(u))
+        m = sub.data_rows
+        r, H = r[:m], J[:m, view.idx] * view.scale
+        w = _row_weights(view, r)
+        if w is not None:
+            r, H = w * r, w[:, None] * H
+        Pxy = P @ H.T
+        return _kalman_update(u, P, -r, Pxy, H @ Pxy + np.eye(m), view)
+
+    _run_filter(view, opts, loop, update)
+
+
+def _ukf(view: ScaledView, opts: UKFOptions, loop: IterationLoop) -> None:
+    """Per update: 2n+1 sigma points u ± √(n+λ)·columns of chol(P), λ = α²(n+κ) − n, weights W0m = λ/(n+λ),
     W0c = W0m + 1 − α² + β, Wi = 1/(2(n+λ)); the mini-batch's residual rows of all sigma points are evaluated in
     one vectorised call (CalibrationProblem.residual_batch), then ŷ = Σ Wm y, S = Σ Wc (y−ŷ)(y−ŷ)ᵀ + I,
-    Pxy = Σ Wc (χ−u)(y−ŷ)ᵀ, u ← u − K ŷ, P ← P − K S Kᵀ. Hyper-parameters: ``alpha`` (1.0), ``beta`` (2.0, Gaussian
-    prior), ``kappa`` (0.0), ``batch_size`` (32), P0, ``process_noise`` and ``max_retries`` as the EKF,
-    ``max_iter`` (20) passes, ``ftol`` (1e-6). No Jacobian is used. ``seed``, ``loss``, ``f_scale`` are accepted
-    and unused.
-    """
-    check_int("max_iter", max_iter, 1)
-    check_int("batch_size", batch_size, 1)
-    check_positive(alpha=alpha, setup_len_mm=setup_len_mm, setup_ang_deg=setup_ang_deg, ftol=ftol)
-    if not (np.isfinite(process_noise) and process_noise >= 0):
-        raise ValueError(f"process_noise must be a non-negative number, got {process_noise!r}")
-    subs = [problem.sample_subset(b) for b in batches(problem.n_samples, batch_size)]
+    Pxy = Σ Wc (χ−u)(y−ŷ)ᵀ, u ← u − K ŷ, P ← P − K S Kᵀ."""
+    n = view.n
+    lam = opts.alpha**2 * (n + opts.kappa) - n
+    if n + lam <= 0:
+        raise ValueError(f"ukf: alpha²·(n + kappa) must be positive, got alpha={opts.alpha!r}, "
+                         f"kappa={opts.kappa!r}, n={n}")
+    wm = np.full(2 * n + 1, 0.5 / (n + lam))
+    wc = wm.copy()
+    wm[0] = lam / (n + lam)
+    wc[0] = wm[0] + 1.0 - opts.alpha**2 + opts.beta
 
-    def make_pass(view: ScaledView) -> Pass:
-        n = view.n
-        lam = alpha**2 * (n + kappa) - n
-        if n + lam <= 0:
-            raise ValueError(f"alpha²·(n + kappa) must be positive, got alpha={alpha!r}, kappa={kappa!r}, n={n}")
-        wm = np.full(2 * n + 1, 0.5 / (n + lam))
-        wc = wm.copy()
-        wm[0] = lam / (n + lam)
-        wc[0] = wm[0] + 1.0 - alpha**2 + beta
-        P0 = _initial_covariance(view, problem, setup_len_mm, setup_ang_deg)
-        Q = process_noise * np.diag(np.diag(P0))
+    def update(u: FloatArray, P: FloatArray, sub: CalibrationProblem) -> tuple[FloatArray, FloatArray]:
+        try:
+            L = np.linalg.cholesky(P)
+        except np.linalg.LinAlgError:  # lost definiteness to round-off: symmetric eigen square root
+            ev, vec = np.linalg.eigh(P)
+            L = vec * np.sqrt(np.maximum(ev, 0.0))
+        d = np.sqrt(n + lam) * L.T  # rows: sigma offsets
+        chi = np.concatenate([u[None], u + d, u - d])  # (2n+1, n)
+        view.nfev += chi.shape[0]
+        m = sub.data_rows
+        Y = sub.residual_batch(view.full_batch(chi))[:, :m]  # (2n+1, m)
+        y_hat = wm @ Y
+        w = _row_weights(view, y_hat)
+        if w is not None:
+            Y, y_hat = Y * w, y_hat * w
+        dY = Y - y_hat
+        S = (wc[:, None] * dY).T @ dY + np.eye(m)
+        Pxy = (wc[:, None] * (chi - u)).T @ dY
+        return _kalman_update(u, P, -y_hat, Pxy, S, view)
 
-        def one_pass(u: FloatArray, p0_scale: float) -> FloatArray:
-            P = p0_scale * P0
-            for sub in subs:
-                try:
-                    L = np.linalg.cholesky(P)
-                except np.linalg.LinAlgError:  # lost definiteness to round-off: symmetric eigen square root
-                    ev, vec = np.linalg.eigh(P)
-                    L = vec * np.sqrt(np.maximum(ev, 0.0))
-                d = np.sqrt(n + lam) * L.T  # rows: sigma offsets
-                chi = np.concatenate([u[None], u + d, u - d])  # (2n+1, n)
-                view.nfev += chi.shape[0]
-                m = sub.data_rows
-                Y = sub.residual_batch(view.full_batch(chi))[:, :m]  # (2n+1, m)
-                y_hat = wm @ Y
-                dY = Y - y_hat
-                S = (wc[:, None] * dY).T @ dY + np.eye(m)
-                Pxy = (wc[:, None] * (chi - u)).T @ dY
-                u, P = _kalman_update(u, P, -y_hat, Pxy, S, view)
-                P = P + Q
-            return u
+    _run_filter(view, opts, loop, update)
 
-        return one_pass
 
-    return _run_epochs(problem, x0, callback, max_iter, ftol, max_retries, "ukf", make_pass)
+solve_ekf = Solver("ekf", EKFOptions, _ekf)
+solve_ukf = Solver("ukf", UKFOptions, _ukf)

@@ -6,62 +6,43 @@ projected onto the plausibility box. The reference every other solver is compare
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
-from numpy.typing import NDArray
 
-from ..problem import CalibrationProblem
-from .base import (
-    STATUS_CONVERGED_GRAD,
-    STATUS_MAX_ITER,
-    STATUS_STOPPED,
-    Callback,
-    IterationRecord,
-    SolverResult,
-    StopWatch,
-)
+from .base import STATUS_CONVERGED_GRAD, STATUS_CONVERGED_STEP
 from .common import ScaledView, box_qp, converged
+from .loop import IterationLoop, Solver
+from .options import ToleranceOptions, check_positive
 
-FloatArray = NDArray[np.float64]
+
+@dataclass(frozen=True)
+class LMOptions(ToleranceOptions):
+    """Levenberg–Marquardt (M3). ``max_iter`` (100) counts accepted and rejected steps alike; stop when the
+    relative cost decrease of a step is at most ``ftol`` (1e-9), the scaled step is below ``xtol`` (1e-9,
+    relative) or the projected gradient is below ``gtol`` (1e-10); ``mu0`` (1e-4) initial damping relative to
+    diag(JᵀJ). ``loss``/``f_scale``: robust loss through iteratively reweighted rows. Deterministic (``seed``
+    unused)."""
+
+    seed: int | None = None
+    mu0: float = 1e-4
+
+    def validate(self) -> None:
+        super().validate()
+        check_positive("mu0", self.mu0)
 
 
-def solve_lm(
-    problem: CalibrationProblem,
-    x0: FloatArray | None = None,
-    *,
-    callback: Callback | None = None,
-    max_iter: int = 100,
-    ftol: float = 1e-9,
-    xtol: float = 1e-9,
-    gtol: float = 1e-10,
-    loss: str = "linear",
-    f_scale: float = 3.0,
-    mu0: float = 1e-4,
-    seed: int | None = None,
-) -> SolverResult:
-    """Levenberg–Marquardt. ``max_iter`` counts accepted and rejected steps alike; ftol/xtol relative.
-
-    Deterministic: ``seed`` is accepted for interface symmetry with the stochastic solvers and unused.
-    """
-    del seed
-    if max_iter < 1:
-        raise ValueError(f"max_iter must be at least 1, got {max_iter}")
-    watch = StopWatch()
-    view = ScaledView(problem, problem.x0 if x0 is None else x0, loss=loss, f_scale=f_scale)
+def _lm(view: ScaledView, opts: LMOptions, loop: IterationLoop) -> None:
     u = np.zeros(view.n)
     cost, r, J = view.linearize(u)
-    history: list[IterationRecord] = [view.record(0, u, cost, 0.0, watch())]
-    if callback is not None and callback(history[0]):
-        return _result(view, u, STATUS_STOPPED, "stopped by callback", 0, cost, history, watch())
-    mu, nu = mu0, 2.0
-    status, message = STATUS_MAX_ITER, f"reached max_iter={max_iter}"
-    nit = 0
-    for nit in range(1, max_iter + 1):
+    loop.push(view.full(u), cost)
+    mu, nu = opts.mu0, 2.0
+    for _ in loop.iterations():
         g = J.T @ r
         gp = np.where(((u <= view.lower + 1e-12) & (g > 0)) | ((u >= view.upper - 1e-12) & (g < 0)), 0.0, g)
-        if np.max(np.abs(gp)) <= gtol:
-            status, message = STATUS_CONVERGED_GRAD, "gradient below gtol"
-            nit -= 1
-            break
+        if np.max(np.abs(gp)) <= opts.gtol:
+            loop.stop(STATUS_CONVERGED_GRAD, "gradient below gtol")
+            return
         H = J.T @ J
         d = np.maximum(np.diag(H), 1e-12)
         # the damped step is the exact minimiser of the quadratic model inside the plausibility box
@@ -74,29 +55,18 @@ def solve_lm(
         rho = float((cost - cost_new) / predicted) if predicted > 0 else -1.0
         snorm = float(np.linalg.norm(step))
         if rho > 0 and cost_new < cost:
-            code = converged(cost, cost_new, snorm, u_new, ftol, xtol)
+            conv = converged(cost, cost_new, snorm, u_new, opts.ftol, opts.xtol)
             u, cost, r, J = u_new, cost_new, r_new, J_new
             mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
             nu = 2.0
-            rec = view.record(nit, u, cost, snorm, watch(), mu=mu)
-            history.append(rec)
-            if callback is not None and callback(rec):
-                status, message = STATUS_STOPPED, "stopped by callback"
-                break
-            if code:
-                status = code
-                message = "relative cost reduction below ftol" if code == 1 else "step below xtol"
-                break
+            loop.push(view.full(u), cost, snorm, mu=mu)
+            if conv:
+                loop.stop(*conv)
         else:
             mu *= nu
             nu *= 2.0
-            if snorm <= xtol * (xtol + float(np.linalg.norm(u))) or mu > 1e12:
-                status, message = 2, "no further decrease possible (step below xtol)"
-                break
-    return _result(view, u, status, message, nit, cost, history, watch())
+            if snorm <= opts.xtol * (opts.xtol + float(np.linalg.norm(u))) or mu > 1e12:
+                loop.stop(STATUS_CONVERGED_STEP, "no further decrease possible (step below xtol)")
 
 
-def _result(view: ScaledView, u: FloatArray, status: int, message: str, nit: int, cost: float,
-            history: list[IterationRecord], t: float) -> SolverResult:
-    return SolverResult(x=view.full(u), status=status, message=message, nit=len(history) - 1, nfev=view.nfev,
-                        cost=cost, history=tuple(history), time_s=t, method="lm")
+solve_lm = Solver("lm", LMOptions, _lm)

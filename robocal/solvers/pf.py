@@ -18,29 +18,58 @@ mini-batches of ``batch_size`` (a fresh seeded random order per epoch); per mini
 
 The estimate is the weighted particle mean after the epoch's last reweighting; its problem cost (prior rows
 included) is what the history records.
+
+Robust loss (``loss``, ``f_scale``): the likelihood becomes ℓ_i = −Σ ρ(r) with the loss's per-row cost (a heavy-tailed
+measurement model, so a glitch does not dominate the weights); the recorded cost is the problem's under that loss.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..problem import CalibrationProblem
-from ._shared import Patience, batches, check_int, check_positive, parameter_sigma, result
-from .base import (
-    STATUS_CONVERGED_COST,
-    STATUS_MAX_ITER,
-    STATUS_STOPPED,
-    Callback,
-    IterationRecord,
-    SolverResult,
-    StopWatch,
-)
-from .common import ScaledView
+from ._shared import Patience, batches, parameter_sigma
+from .base import STATUS_CONVERGED_COST
+from .common import ScaledView, robust_rows
+from .loop import IterationLoop, Solver
+from .options import SolverOptions, check_at_least, check_int, check_open_interval, check_positive
 
 FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PFOptions(SolverOptions):
+    """Particle filter (M7), seeded. ``n_particles`` (256); ``batch_size`` (32 samples per reweighting);
+    ``ess_target`` (0.5 of N) for the adaptive tempering; ``roughening`` h (0.5) of the Liu–West kernel and
+    covariance ``inflation`` γ (1.3) per reweighting; initial cloud ``init_spread`` (0.3) × (prior σ for DH,
+    ``setup_len_mm`` 2 mm / ``setup_ang_deg`` 0.2° for set-up). Stop: ``max_iter`` (15) epochs (status 0), or the
+    estimate's cost did not improve on the best so far by more than ``ftol`` (1e-4, relative) for ``patience``
+    (3) epochs (status 1). ``loss``/``f_scale``: robust likelihood."""
+
+    max_iter: int = 15
+    n_particles: int = 256
+    batch_size: int = 32
+    ess_target: float = 0.5
+    roughening: float = 0.5
+    inflation: float = 1.3
+    init_spread: float = 0.3
+    setup_len_mm: float = 2.0
+    setup_ang_deg: float = 0.2
+    ftol: float = 1e-4
+    patience: int = 3
+
+    def validate(self) -> None:
+        super().validate()
+        check_int("n_particles", self.n_particles, 2)
+        check_int("batch_size", self.batch_size, 1)
+        check_int("patience", self.patience, 1)
+        for name in ("setup_len_mm", "setup_ang_deg", "ftol", "init_spread"):
+            check_positive(name, getattr(self, name))
+        check_at_least("inflation", self.inflation, 1.0)
+        check_open_interval("ess_target", self.ess_target, 0.0, 1.0)
+        check_open_interval("roughening", self.roughening, 0.0, 1.0)
 
 
 def _ess(logw: FloatArray) -> float:
@@ -78,67 +107,33 @@ def _systematic(w: FloatArray, rng: np.random.Generator) -> NDArray[np.int64]:
     return np.searchsorted(c, (rng.random() + np.arange(n)) / n).astype(np.int64)
 
 
-def solve_pf(
-    problem: CalibrationProblem,
-    x0: FloatArray | None = None,
-    *,
-    callback: Callback | None = None,
-    seed: int = 0,
-    max_iter: int = 15,
-    n_particles: int = 256,
-    batch_size: int = 32,
-    ess_target: float = 0.5,
-    roughening: float = 0.5,
-    inflation: float = 1.3,
-    init_spread: float = 0.3,
-    setup_len_mm: float = 2.0,
-    setup_ang_deg: float = 0.2,
-    ftol: float = 1e-4,
-    patience: int = 3,
-    **ignored: Any,
-) -> SolverResult:
-    """Particle filter (M7), seeded.
+def _log_likelihood(view: ScaledView, r: FloatArray) -> FloatArray:
+    """ℓ (M,) of data rows r (M, m): −½Σr² (Gaussian, unit noise), −Σρ(r) under a robust loss."""
+    if view.loss == "linear":
+        return np.asarray(-0.5 * np.sum(r**2, axis=1), dtype=float)
+    return np.asarray(-np.sum(robust_rows(r, view.loss, view.f_scale)[0], axis=1), dtype=float)
 
-    Hyper-parameters: ``n_particles`` (256); ``batch_size`` (32 samples per reweighting); ``ess_target`` (0.5 of
-    N) for the adaptive tempering; ``roughening`` h (0.5) of the Liu–West kernel and covariance ``inflation`` γ
-    (1.3) per reweighting; initial cloud ``init_spread`` (0.3) × (prior σ for DH, ``setup_len_mm`` 2 mm /
-    ``setup_ang_deg`` 0.2° for set-up). Stop: ``max_iter`` (15) epochs (status 0), or the estimate's
-    cost did not improve on the best so far by more than ``ftol`` (1e-4, relative) for ``patience`` (3) epochs
-    (status 1). ``loss``/``f_scale`` are accepted and unused (Gaussian likelihood).
-    """
-    check_int("max_iter", max_iter, 1)
-    check_int("n_particles", n_particles, 2)
-    check_int("batch_size", batch_size, 1)
-    check_int("patience", patience, 1)
-    check_positive(setup_len_mm=setup_len_mm, setup_ang_deg=setup_ang_deg, ftol=ftol, init_spread=init_spread)
-    if not (np.isfinite(inflation) and inflation >= 1.0):
-        raise ValueError(f"inflation must be a number of at least 1, got {inflation!r}")
-    for name, v in (("ess_target", ess_target), ("roughening", roughening)):
-        if not 0.0 < v < 1.0:
-            raise ValueError(f"{name} must be between 0 and 1 (exclusive), got {v!r}")
-    watch = StopWatch()
-    rng = np.random.default_rng(seed)
-    view = ScaledView(problem, problem.x0 if x0 is None else x0)
-    sig = parameter_sigma(problem, view.idx, setup_len_mm, setup_ang_deg) / view.scale
-    U = view.clip(rng.standard_normal((n_particles, view.n)) * (init_spread * sig))
+
+def _pf(view: ScaledView, opts: PFOptions, loop: IterationLoop) -> None:
+    problem = view.problem
+    rng = np.random.default_rng(opts.seed)
+    n_particles, roughening = opts.n_particles, opts.roughening
+    sig = parameter_sigma(problem, view.idx, opts.setup_len_mm, opts.setup_ang_deg) / view.scale
+    U = view.clip(rng.standard_normal((n_particles, view.n)) * (opts.init_spread * sig))
     logw = np.zeros(n_particles)
     u = view.clip(np.zeros(view.n))
     cost = view.cost(u)
-    history: list[IterationRecord] = [view.record(0, u, cost, 0.0, watch())]
-    if callback is not None and callback(history[0]):
-        return result(view, u, STATUS_STOPPED, "stopped by callback", cost, history, watch(), "pf")
-    status, message = STATUS_MAX_ITER, f"reached max_iter={max_iter}"
-    stop = Patience(ftol, patience)
+    loop.push(view.full(u), cost)
+    stop = Patience(opts.ftol, opts.patience)
     best_f = cost
     a = np.sqrt(1.0 - roughening**2)
-    target = ess_target * n_particles
-    for nit in range(1, max_iter + 1):
+    target = opts.ess_target * n_particles
+    for _ in loop.iterations():
         beta_min = 1.0
-        for idx in batches(problem.n_samples, batch_size, rng.permutation(problem.n_samples)):
+        for idx in batches(problem.n_samples, opts.batch_size, rng.permutation(problem.n_samples)):
             sub = problem.sample_subset(idx)
             view.nfev += n_particles
-            r = sub.residual_batch(view.full_batch(U))[:, : sub.data_rows]
-            ll = -0.5 * np.sum(r**2, axis=1)
+            ll = _log_likelihood(view, sub.residual_batch(view.full_batch(U))[:, : sub.data_rows])
             beta = _temper(logw, ll, target)
             beta_min = min(beta_min, beta)
             logw = logw + beta * ll
@@ -149,22 +144,19 @@ def solve_pf(
             C = (w[:, None] * dev).T @ dev
             est = mean
             U = U[_systematic(w, rng)]
-            kernel = _sqrt_psd((roughening**2 + inflation - 1.0) * C + 1e-12 * np.diag(sig**2))
+            kernel = _sqrt_psd((roughening**2 + opts.inflation - 1.0) * C + 1e-12 * np.diag(sig**2))
             jitter = rng.standard_normal(U.shape) @ kernel.T
             U = view.clip(a * U + (1.0 - a) * mean + jitter)
             logw = np.zeros(n_particles)
         u_new = view.clip(est)
         cost_new = view.cost(u_new)
-        rec = view.record(nit, u_new, cost_new, float(np.linalg.norm(u_new - u)), watch(), beta_min=beta_min,
-                          spread=float(np.sqrt(np.trace(C))))
+        loop.push(view.full(u_new), cost_new, float(np.linalg.norm(u_new - u)), beta_min=beta_min,
+                  spread=float(np.sqrt(np.trace(C))))
         u, cost = u_new, cost_new
-        history.append(rec)
-        if callback is not None and callback(rec):
-            status, message = STATUS_STOPPED, "stopped by callback"
-            break
         improved_to = min(best_f, cost)
         if stop.update(best_f, improved_to):
-            status, message = STATUS_CONVERGED_COST, f"estimate did not improve by more than ftol for {patience} epochs"
-            break
+            loop.stop(STATUS_CONVERGED_COST, f"estimate did not improve by more than ftol for {opts.patience} epochs")
         best_f = improved_to
-    return result(view, u, status, message, cost, history, watch(), "pf")
+
+
+solve_pf = Solver("pf", PFOptions, _pf)

@@ -14,68 +14,59 @@ per coordinate. Positions are clipped to the plausibility box. The whole swarm i
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
-from ..problem import CalibrationProblem
-from ._shared import Patience, check_int, check_positive, parameter_sigma, result
-from .base import (
-    STATUS_CONVERGED_COST,
-    STATUS_MAX_ITER,
-    STATUS_STOPPED,
-    Callback,
-    IterationRecord,
-    SolverResult,
-    StopWatch,
-)
+from ._shared import Patience, parameter_sigma
+from .base import STATUS_CONVERGED_COST
 from .common import ScaledView
+from .loop import IterationLoop, Solver
+from .options import SolverOptions, check_int, check_non_negative, check_number, check_positive
 
-FloatArray = NDArray[np.float64]
+
+@dataclass(frozen=True)
+class PSOOptions(SolverOptions):
+    """Particle swarm (M1), seeded. ``n_particles`` (32); ``inertia`` ω from 0.9 to 0.4 (linear over
+    ``max_iter``); ``cognitive`` c1 = 1.5 (pull to the particle's own best), ``social`` c2 = 1.5 (pull to the
+    swarm's best); ``radius`` (0.3) of the initial box in parameter spreads (prior σ: 0.5 mm / 0.05° by default;
+    set-up: ``setup_len_mm`` 2 mm, ``setup_ang_deg`` 0.2°); ``v_max`` (1.0) velocity clamp in the same units per
+    iteration. Stop: ``max_iter`` (120) iterations (status 0), or the global best improved by at most ``ftol``
+    (1e-6, relative) in each of ``patience`` (50) consecutive iterations (status 1). One iteration = one swarm
+    update (``n_particles`` evaluations). ``loss``/``f_scale`` act through the robust cost."""
+
+    max_iter: int = 120
+    n_particles: int = 32
+    inertia: tuple[float, float] = (0.9, 0.4)
+    cognitive: float = 1.5
+    social: float = 1.5
+    radius: float = 0.3
+    v_max: float = 1.0
+    setup_len_mm: float = 2.0
+    setup_ang_deg: float = 0.2
+    ftol: float = 1e-6
+    patience: int = 50
+
+    def validate(self) -> None:
+        super().validate()
+        check_int("n_particles", self.n_particles, 2)
+        check_int("patience", self.patience, 1)
+        for name in ("cognitive", "social", "radius", "v_max", "setup_len_mm", "setup_ang_deg"):
+            check_positive(name, getattr(self, name))
+        check_non_negative("ftol", self.ftol)
+        w = self.inertia
+        if isinstance(w, str) or not hasattr(w, "__len__") or len(w) != 2:
+            raise ValueError(f"inertia must be two numbers (start, end), got {w!r}")
+        for v in w:
+            check_number("inertia", v)
+        object.__setattr__(self, "inertia", (float(w[0]), float(w[1])))
 
 
-def solve_pso(
-    problem: CalibrationProblem,
-    x0: FloatArray | None = None,
-    *,
-    callback: Callback | None = None,
-    seed: int = 0,
-    max_iter: int = 120,
-    n_particles: int = 32,
-    inertia: tuple[float, float] = (0.9, 0.4),
-    cognitive: float = 1.5,
-    social: float = 1.5,
-    radius: float = 0.3,
-    v_max: float = 1.0,
-    setup_len_mm: float = 2.0,
-    setup_ang_deg: float = 0.2,
-    ftol: float = 1e-6,
-    patience: int = 50,
-    loss: str = "linear",
-    f_scale: float = 3.0,
-    **ignored: Any,
-) -> SolverResult:
-    """Particle swarm (M1), seeded.
-
-    Hyper-parameters: ``n_particles`` (32); ``inertia`` ω from 0.9 to 0.4 (linear over ``max_iter``); ``cognitive``
-    c1 = 1.5 (pull to the particle's own best), ``social`` c2 = 1.5 (pull to the swarm's best); ``radius`` (0.3) of
-    the initial box in parameter spreads (prior σ: 0.5 mm / 0.05° by default; set-up: ``setup_len_mm`` 2 mm,
-    ``setup_ang_deg`` 0.2°); ``v_max`` (1.0) velocity clamp in the same units per iteration. Stop: ``max_iter``
-    (120) iterations (status 0), or the global best improved by at most ``ftol`` (1e-6, relative) in each of
-    ``patience`` (50) consecutive iterations (status 1). One iteration = one swarm update (``n_particles``
-    evaluations). ``loss``/``f_scale`` act through the robust cost.
-    """
-    check_int("max_iter", max_iter, 1)
-    check_int("n_particles", n_particles, 2)
-    check_int("patience", patience, 1)
-    check_positive(cognitive=cognitive, social=social, radius=radius, v_max=v_max, setup_len_mm=setup_len_mm,
-                   setup_ang_deg=setup_ang_deg)
-    w_start, w_end = (float(v) for v in inertia)
-    watch = StopWatch()
-    rng = np.random.default_rng(seed)
-    view = ScaledView(problem, problem.x0 if x0 is None else x0, loss=loss, f_scale=f_scale)
-    R = radius * parameter_sigma(problem, view.idx, setup_len_mm, setup_ang_deg) / view.scale
+def _pso(view: ScaledView, opts: PSOOptions, loop: IterationLoop) -> None:
+    problem = view.problem
+    rng = np.random.default_rng(opts.seed)
+    n_particles, (w_start, w_end), max_iter = opts.n_particles, opts.inertia, opts.max_iter
+    R = opts.radius * parameter_sigma(problem, view.idx, opts.setup_len_mm, opts.setup_ang_deg) / view.scale
     lo, hi = view.lower / R, view.upper / R
     W = np.clip(rng.uniform(-1.0, 1.0, (n_particles, view.n)), lo, hi)
     W[0] = np.clip(0.0, lo, hi)
@@ -84,16 +75,13 @@ def solve_pso(
     P, pf = W.copy(), f.copy()
     g = int(np.argmin(pf))
     best, best_f = P[g].copy(), float(pf[g])
-    history: list[IterationRecord] = [view.record(0, best * R, best_f, 0.0, watch(), swarm_mean_cost=float(f.mean()))]
-    if callback is not None and callback(history[0]):
-        return result(view, best * R, STATUS_STOPPED, "stopped by callback", best_f, history, watch(), "pso")
-    status, message = STATUS_MAX_ITER, f"reached max_iter={max_iter}"
-    stop = Patience(ftol, patience)
-    for nit in range(1, max_iter + 1):
+    loop.push(view.full(best * R), best_f, swarm_mean_cost=float(f.mean()))
+    stop = Patience(opts.ftol, opts.patience)
+    for nit in loop.iterations():
         omega = w_start + (w_end - w_start) * (nit - 1) / max(max_iter - 1, 1)
         r1 = rng.random((n_particles, view.n))
         r2 = rng.random((n_particles, view.n))
-        V = np.clip(omega * V + cognitive * r1 * (P - W) + social * r2 * (best - W), -v_max, v_max)
+        V = np.clip(omega * V + opts.cognitive * r1 * (P - W) + opts.social * r2 * (best - W), -opts.v_max, opts.v_max)
         W = np.clip(W + V, lo, hi)
         f = view.cost_batch(W * R)
         better = f < pf
@@ -102,13 +90,10 @@ def solve_pso(
         old_best, old_f = best, best_f
         if pf[g] < best_f:
             best, best_f = P[g].copy(), float(pf[g])
-        rec = view.record(nit, best * R, best_f, float(np.linalg.norm((best - old_best) * R)), watch(),
-                          swarm_mean_cost=float(f.mean()), inertia=omega)
-        history.append(rec)
-        if callback is not None and callback(rec):
-            status, message = STATUS_STOPPED, "stopped by callback"
-            break
+        loop.push(view.full(best * R), best_f, float(np.linalg.norm((best - old_best) * R)),
+                  swarm_mean_cost=float(f.mean()), inertia=omega)
         if stop.update(old_f, best_f):
-            status, message = STATUS_CONVERGED_COST, f"best cost improved by less than ftol for {patience} iterations"
-            break
-    return result(view, best * R, status, message, best_f, history, watch(), "pso")
+            loop.stop(STATUS_CONVERGED_COST, f"best cost improved by less than ftol for {opts.patience} iterations")
+
+
+solve_pso = Solver("pso", PSOOptions, _pso)

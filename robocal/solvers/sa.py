@@ -22,87 +22,70 @@ lets the chains wander off). The result is the best point visited by any chain.
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
-from ..problem import CalibrationProblem
-from ._shared import Patience, check_int, check_positive, parameter_sigma, result
-from .base import (
-    STATUS_CONVERGED_COST,
-    STATUS_MAX_ITER,
-    STATUS_STOPPED,
-    Callback,
-    IterationRecord,
-    SolverResult,
-    StopWatch,
-)
+from ._shared import Patience, parameter_sigma
+from .base import STATUS_CONVERGED_COST
 from .common import ScaledView
+from .loop import IterationLoop, Solver
+from .options import SolverOptions, check_int, check_non_negative, check_open_interval, check_positive
 
-FloatArray = NDArray[np.float64]
+
+@dataclass(frozen=True)
+class SAOptions(SolverOptions):
+    """Simulated annealing (M4), seeded. ``n_chains`` (8) parallel chains; ``steps_per_level`` (8) Metropolis
+    steps per chain and temperature level; ``cooling`` (0.9) geometric factor per level; ``t0`` (0.05) sets
+    T0 = t0·2·f(x0)/n; ``step0`` (0.3) initial step per coordinate in parameter spreads (prior σ for DH,
+    ``setup_len_mm`` 2 mm / ``setup_ang_deg`` 0.2° for set-up); steps adapt towards ``target_accept`` (0.44)
+    acceptance with gain ``adapt`` (1.0). Stop: ``max_iter`` (80) levels (status 0), or the best cost improved by
+    at most ``ftol`` (1e-6, relative) in each of ``patience`` (15) consecutive levels (status 1). One iteration =
+    one temperature level (``n_chains``·``steps_per_level`` evaluations). ``loss``/``f_scale`` act through the
+    robust cost."""
+
+    max_iter: int = 80
+    n_chains: int = 8
+    steps_per_level: int = 8
+    cooling: float = 0.9
+    t0: float = 0.05
+    step0: float = 0.3
+    target_accept: float = 0.44
+    adapt: float = 1.0
+    setup_len_mm: float = 2.0
+    setup_ang_deg: float = 0.2
+    ftol: float = 1e-6
+    patience: int = 15
+
+    def validate(self) -> None:
+        super().validate()
+        check_int("n_chains", self.n_chains, 1)
+        check_int("steps_per_level", self.steps_per_level, 1)
+        check_int("patience", self.patience, 1)
+        for name in ("t0", "step0", "adapt", "setup_len_mm", "setup_ang_deg"):
+            check_positive(name, getattr(self, name))
+        check_non_negative("ftol", self.ftol)
+        check_open_interval("cooling", self.cooling, 0.0, 1.0)
+        check_open_interval("target_accept", self.target_accept, 0.0, 1.0)
 
 
-def solve_sa(
-    problem: CalibrationProblem,
-    x0: FloatArray | None = None,
-    *,
-    callback: Callback | None = None,
-    seed: int = 0,
-    max_iter: int = 80,
-    n_chains: int = 8,
-    steps_per_level: int = 8,
-    cooling: float = 0.9,
-    t0: float = 0.05,
-    step0: float = 0.3,
-    target_accept: float = 0.44,
-    adapt: float = 1.0,
-    setup_len_mm: float = 2.0,
-    setup_ang_deg: float = 0.2,
-    ftol: float = 1e-6,
-    patience: int = 15,
-    loss: str = "linear",
-    f_scale: float = 3.0,
-    **ignored: Any,
-) -> SolverResult:
-    """Simulated annealing (M4), seeded.
-
-    Hyper-parameters: ``n_chains`` (8) parallel chains; ``steps_per_level`` (8) Metropolis steps per chain and
-    temperature level; ``cooling`` (0.9) geometric factor per level; ``t0`` (0.05) sets T0 = t0·2·f(x0)/n;
-    ``step0`` (0.3) initial step per coordinate in parameter spreads (prior σ for DH, ``setup_len_mm`` 2 mm /
-    ``setup_ang_deg`` 0.2° for set-up); steps adapt towards ``target_accept`` (0.44) acceptance with gain ``adapt``
-    (1.0). Stop: ``max_iter`` (80) levels (status 0), or the best cost improved by at most ``ftol`` (1e-6,
-    relative) in each of ``patience`` (15) consecutive levels (status 1). One iteration = one temperature level
-    (``n_chains``·``steps_per_level`` evaluations). ``loss``/``f_scale`` act through the robust cost.
-    """
-    check_int("max_iter", max_iter, 1)
-    check_int("n_chains", n_chains, 1)
-    check_int("steps_per_level", steps_per_level, 1)
-    check_int("patience", patience, 1)
-    check_positive(t0=t0, step0=step0, adapt=adapt, setup_len_mm=setup_len_mm, setup_ang_deg=setup_ang_deg)
-    for name, v in (("cooling", cooling), ("target_accept", target_accept)):
-        if not 0.0 < v < 1.0:
-            raise ValueError(f"{name} must be between 0 and 1 (exclusive), got {v!r}")
-    watch = StopWatch()
-    rng = np.random.default_rng(seed)
-    view = ScaledView(problem, problem.x0 if x0 is None else x0, loss=loss, f_scale=f_scale)
-    R = parameter_sigma(problem, view.idx, setup_len_mm, setup_ang_deg) / view.scale
+def _sa(view: ScaledView, opts: SAOptions, loop: IterationLoop) -> None:
+    rng = np.random.default_rng(opts.seed)
+    n_chains = opts.n_chains
+    R = parameter_sigma(view.problem, view.idx, opts.setup_len_mm, opts.setup_ang_deg) / view.scale
     lo, hi = view.lower / R, view.upper / R
     W = np.tile(np.clip(0.0, lo, hi), (n_chains, 1))
     f = view.cost_batch(W * R)
     best, best_f = W[0].copy(), float(f[0])
-    s = np.full(view.n, step0)
-    T = t0 * 2.0 * max(best_f, 1e-300) / max(view.n, 1)
-    history: list[IterationRecord] = [view.record(0, best * R, best_f, 0.0, watch(), temperature=T)]
-    if callback is not None and callback(history[0]):
-        return result(view, best * R, STATUS_STOPPED, "stopped by callback", best_f, history, watch(), "sa")
-    status, message = STATUS_MAX_ITER, f"reached max_iter={max_iter}"
-    stop = Patience(ftol, patience)
+    s = np.full(view.n, opts.step0)
+    T = opts.t0 * 2.0 * max(best_f, 1e-300) / max(view.n, 1)
+    loop.push(view.full(best * R), best_f, temperature=T)
+    stop = Patience(opts.ftol, opts.patience)
     chains = np.arange(n_chains)
-    for nit in range(1, max_iter + 1):
+    for _ in loop.iterations():
         tries, accepted = np.zeros(view.n), np.zeros(view.n)
         old_best, old_f = best, best_f
-        for _ in range(steps_per_level):
+        for _ in range(opts.steps_per_level):
             k = rng.integers(0, view.n, n_chains)
             prop = W.copy()
             prop[chains, k] = np.clip(W[chains, k] + s[k] * rng.uniform(-1.0, 1.0, n_chains), lo[k], hi[k])
@@ -115,15 +98,12 @@ def solve_sa(
             if f[j] < best_f:
                 best, best_f = W[j].copy(), float(f[j])
         tried = tries > 0
-        s[tried] *= np.exp(adapt * (accepted[tried] / tries[tried] - target_accept))
-        rec = view.record(nit, best * R, best_f, float(np.linalg.norm((best - old_best) * R)), watch(),
-                          temperature=T, acceptance=float(accepted.sum() / tries.sum()), step_size=float(np.median(s)))
-        history.append(rec)
-        T *= cooling
-        if callback is not None and callback(rec):
-            status, message = STATUS_STOPPED, "stopped by callback"
-            break
+        s[tried] *= np.exp(opts.adapt * (accepted[tried] / tries[tried] - opts.target_accept))
+        loop.push(view.full(best * R), best_f, float(np.linalg.norm((best - old_best) * R)), temperature=T,
+                  acceptance=float(accepted.sum() / tries.sum()), step_size=float(np.median(s)))
+        T *= opts.cooling
         if stop.update(old_f, best_f):
-            status, message = STATUS_CONVERGED_COST, f"best cost improved by less than ftol for {patience} levels"
-            break
-    return result(view, best * R, status, message, best_f, history, watch(), "sa")
+            loop.stop(STATUS_CONVERGED_COST, f"best cost improved by less than ftol for {opts.patience} levels")
+
+
+solve_sa = Solver("sa", SAOptions, _sa)
