@@ -19,38 +19,45 @@ import numpy as np
 LOSSES = ("linear", "huber", "soft_l1")
 
 
-def _is_number(v: object) -> bool:
-    return isinstance(v, Real) and not isinstance(v, bool)
+def _real(v: object) -> float | None:
+    """v as a float if it is a real number (not a bool), else None."""
+    return float(v) if isinstance(v, Real) and not isinstance(v, bool) else None
 
 
 def check_positive(name: str, v: object) -> None:
-    if not (_is_number(v) and np.isfinite(float(v)) and float(v) > 0):  # type: ignore[arg-type]
+    f = _real(v)
+    if f is None or not (np.isfinite(f) and f > 0):
         raise ValueError(f"{name} must be a positive number, got {v!r}")
 
 
 def check_non_negative(name: str, v: object) -> None:
-    if not (_is_number(v) and np.isfinite(float(v)) and float(v) >= 0):  # type: ignore[arg-type]
+    f = _real(v)
+    if f is None or not (np.isfinite(f) and f >= 0):
         raise ValueError(f"{name} must be a non-negative number, got {v!r}")
 
 
 def check_number(name: str, v: object) -> None:
-    if not (_is_number(v) and np.isfinite(float(v))):  # type: ignore[arg-type]
+    f = _real(v)
+    if f is None or not np.isfinite(f):
         raise ValueError(f"{name} must be a finite number, got {v!r}")
 
 
 def check_at_least(name: str, v: object, minimum: float) -> None:
-    if not (_is_number(v) and np.isfinite(float(v)) and float(v) >= minimum):  # type: ignore[arg-type]
+    f = _real(v)
+    if f is None or not (np.isfinite(f) and f >= minimum):
         raise ValueError(f"{name} must be a number of at least {minimum:g}, got {v!r}")
 
 
 def check_open_interval(name: str, v: object, lo: float, hi: float) -> None:
-    if not (_is_number(v) and lo < float(v) < hi):  # type: ignore[arg-type]
+    f = _real(v)
+    if f is None or not lo < f < hi:
         raise ValueError(f"{name} must be between {lo:g} and {hi:g} (exclusive), got {v!r}")
 
 
 def check_int(name: str, v: object, minimum: int) -> None:
-    ok = isinstance(v, Integral) and not isinstance(v, bool) or (isinstance(v, float) and v.is_integer())
-    if not (ok and v >= minimum):  # type: ignore[operator]
+    """An integer (or an integral float, as JSON may give) of at least ``minimum``."""
+    f = _real(v)
+    if f is None or not (f.is_integer() and f >= minimum) or (not isinstance(v, Integral | float)):
         raise ValueError(f"{name} must be an integer of at least {minimum}, got {v!r}")
 
 
