@@ -32,7 +32,7 @@ from .modelchoice import ModelChoice, band95, better, kfold, significant  # noqa
 from .modelchoice import choose_model as _choose_model
 from .noise import VCE_METHODS, levels_of
 from .problem import CalibrationProblem, ProblemConfig
-from .solvers import get_solver
+from .solvers import resolve_method  # noqa: F401 - re-exported (M9 = MCS + AMPC)
 from .solvers.base import Callback
 
 FloatArray = NDArray[np.float64]
@@ -110,15 +110,6 @@ def parse_drift(spec: str) -> int | None:
         if 1 <= k <= 8:
             return k
     raise ValueError(f"--drift must be none, auto or poly:K with K in 1..8, got {spec!r}")
-
-
-def resolve_method(name: str) -> tuple[str, bool]:
-    """(solver name, needs pose selection) for a method name or paper id; M9 = MCS + AMPC needs ``--select``."""
-    key = name.strip()
-    if key.upper() == "M9" or key.lower() == "mcs-ampc":
-        return "ampc", True
-    get_solver(key)  # raises for an unknown name
-    return key, False
 
 
 # --------------------------------------------------------------------------- screening and splitting

@@ -81,7 +81,7 @@ def linear_cv(prob: CalibrationProblem, x: FloatArray, folds: list[tuple[IntArra
     """Held-out cable RMSE (mm, trimmed) per fold, by one Gauss–Newton step from the full solution ``x``."""
     r, J = prob.residual_and_jacobian(x)
     view = ScaledView(prob, x, loss=loss, f_scale=f_scale)
-    _, w = view._robust(r)
+    _, w = view.robust(r)
     free = prob.free
     Jw = w[:, None] * J[:, free]
     rw = w * r
