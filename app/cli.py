@@ -23,6 +23,7 @@ import numpy as np  # noqa: E402
 from robocal.jsonutil import json_default as _json_default  # noqa: E402
 
 EXIT_BAD_INPUT = 2
+DEFAULT_ROBOT = "HSR-JR680"  # robocal.kinematics.DEFAULT_ROBOT, without importing numpy to build the parser
 
 
 class CliError(Exception):
@@ -274,17 +275,51 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
     _check_out(args.out, [args.result, args.data])
     res = _read_json(args.result)
-    ds = _load(args.data, False)
-    try:
-        table = predict_rows(res, ds, where=args.result)
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
-    text = table.to_csv(index=False)
+    if args.tcp:
+        text = _predict_tcp(res, args)
+    else:
+        ds = _load(args.data, False)
+        try:
+            table = predict_rows(res, ds, where=args.result)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        text = table.to_csv(index=False)
     if args.out:
         _write_out(args.out, text)
     else:
         sys.stdout.write(text)
     return 0
+
+
+def _predict_tcp(res: Any, args: argparse.Namespace) -> str:
+    """POSES.csv (q1..q6, deg) → CSV of the calibrated TCP (x_mm, y_mm, z_mm, base frame) and its 1σ (sx_mm...)."""
+    from robocal.accuracy import predict_tcp
+    from robocal.io import load_candidates
+    from robocal.predict import check_result
+
+    try:
+        check_result(res, args.result)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    p = Path(args.data)
+    if not p.exists():
+        raise CliError(f"{args.data}: file not found")
+    poses = load_candidates(p)
+    try:
+        xyz, sig = predict_tcp(res, poses.q_deg, where=args.result)
+    except (ValueError, KeyError) as exc:
+        raise CliError(f"{args.result}: {exc}") from None
+    if sig is None:
+        reason = ((res.get("accuracy") or {}).get("reason") or "the result carries no covariance")
+        print(f"robocal predict: warning: no 1σ: {reason}", file=sys.stderr)
+    cols = ["line", "row"] + [f"q{i}" for i in range(1, 7)] + ["x_mm", "y_mm", "z_mm", "sx_mm", "sy_mm", "sz_mm"]
+    out = [",".join(cols)]
+    for i in range(len(poses)):
+        vals = [str(int(poses.line[i])), str(int(poses.row[i]))] + [f"{v:.9g}" for v in poses.q_deg[i]]
+        vals += [f"{v:.6f}" for v in xyz[i]]
+        vals += [f"{v:.6f}" for v in sig[i]] if sig is not None else ["", "", ""]
+        out.append(",".join(vals))
+    return "\n".join(out) + "\n"
 
 
 def _read_json(path: str) -> Any:
@@ -307,13 +342,25 @@ def _read_json(path: str) -> Any:
         raise CliError(f"{path}: not valid JSON (nested too deeply)") from None
 
 
-def build_parser() -> argparse.ArgumentParser:
+CORE_COMMANDS = ("calibrate", "select", "predict")
+
+
+def _sink_factory(*args: Any, **kwargs: Any) -> Any:
+    """The session sink of ``capture`` (imported when a capture runs: it pulls in the Rerun recorder)."""
+    from sessions.capture_sink import session_sink_factory
+
+    return session_sink_factory(*args, **kwargs)
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser; for one of the core commands the hardware, session and benchmark commands (and their
+    imports) are left out, which keeps ``robocal calibrate`` quick to start."""
     ap = argparse.ArgumentParser(prog="robocal", description="Robot calibration workbench")
     sub = ap.add_subparsers(dest="command", required=True)
 
     c = sub.add_parser("calibrate", help="calibrate from a CSV/XLSX recording")
     c.add_argument("data")
-    c.add_argument("--robot", default="HSR-JR680", help="preset name or robot JSON file")
+    c.add_argument("--robot", default=DEFAULT_ROBOT, help="preset name or robot JSON file")
     c.add_argument("--method", default="lm", help="lm, ampc, pso, ekf, sa, ukf, ls, pf or M1..M9")
     c.add_argument("--test-fraction", type=float, default=0.2)
     c.add_argument("--seed", type=int, default=0)
@@ -349,7 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("candidates")
     s.add_argument("--k", type=int, required=True)
     s.add_argument("--index", default="O6")
-    s.add_argument("--robot", default="HSR-JR680")
+    s.add_argument("--robot", default=DEFAULT_ROBOT, help="preset name or robot JSON file")
     s.add_argument("--selector", default="exchange", choices=["exchange", "de"])
     s.add_argument("--pooled", action="store_true", help="select K in total instead of K per plane")
     s.add_argument("--seed", type=int, default=0)
@@ -357,13 +404,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_select)
 
-    p = sub.add_parser("predict", help="predicted L and D per row of a data file for a RESULT.json")
+    p = sub.add_parser("predict", help="predicted L and D per row of a data file for a RESULT.json; with --tcp the "
+                                          "calibrated TCP position and its 1σ per pose")
     p.add_argument("result")
-    p.add_argument("data")
+    p.add_argument("data", help="DATA.csv (q1..q6, L, D, plane) or, with --tcp, POSES.csv (q1..q6)")
+    p.add_argument("--tcp", action="store_true",
+                   help="write x_mm, y_mm, z_mm (robot base frame) and sx_mm, sy_mm, sz_mm (1σ) per pose")
     p.add_argument("--out")
     p.set_defaults(func=cmd_predict)
 
-    for modname in ("app.benchmark_cli", "drivers.cli", "sessions.cli", "app.cli_export"):
+    for modname in (() if command in CORE_COMMANDS else ("app.benchmark_cli", "drivers.cli", "sessions.cli",
+                                                          "app.cli_export")):
         try:
             mod = __import__(modname, fromlist=["add_subparsers"])
         except ImportError:
@@ -375,14 +426,14 @@ def build_parser() -> argparse.ArgumentParser:
             if parser.get_default("func") is None and hasattr(mod, "run"):
                 parser.set_defaults(func=mod.run)
     if "capture" in sub.choices:
-        from sessions.capture_sink import session_sink_factory
-
-        sub.choices["capture"].set_defaults(sink_factory=session_sink_factory)
+        sub.choices["capture"].set_defaults(sink_factory=_sink_factory)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = build_parser()
+    words = sys.argv[1:] if argv is None else argv
+    first = next((w for w in words if not w.startswith("-")), None)
+    ap = build_parser(first if first in CORE_COMMANDS and "-h" not in words and "--help" not in words else None)
     args = ap.parse_args(argv)
     try:
         func = args.func

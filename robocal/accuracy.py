@@ -134,3 +134,31 @@ def predicted_accuracy(prob: CalibrationProblem, x: FloatArray, cov: ParameterCo
         out["note"] = ("the prediction for " + ", ".join(by_prior) + " rests mainly on the prior (the data determine "
                        "them weakly): measuring with more varied tool orientations would tighten it")
     return out
+
+
+def predict_tcp(result: dict[str, Any], q_deg: FloatArray, where: str = "RESULT.json") -> tuple[FloatArray, FloatArray | None]:
+    """Calibrated TCP positions (N, 3) mm in the robot base frame for joint angles q (N, 6) deg, and their 1σ
+    (N, 3) mm from the result's covariance in the result's gauge (None when no kinematic parameter was
+    estimated). Uses RESULT.json ``dh`` (and the robot's tool), ``covariance`` and ``accuracy.gauge``."""
+    q = np.asarray(q_deg, dtype=float)
+    robot = RobotModel.from_dict({"name": str(result.get("robot", "robot")), "dh": result["dh"],
+                                  **({"tool": result["tool"]} if "tool" in result else {})}, where=where)
+    acc = result.get("accuracy") or {}
+    gauge = acc.get("gauge")
+    cov = result.get("covariance")
+    p = fk_jacobian(robot, q)[0]
+    if not gauge or not cov:
+        return p, None
+    names = [str(n) for n in gauge["dh_names"]]
+    cov_names = [str(n) for n in cov["names"]]
+    missing = [n for n in names if n not in cov_names]
+    if missing:
+        raise ValueError(f"{where}: covariance has no entry for {', '.join(missing)}")
+    sel = [cov_names.index(n) for n in names]
+    C_all = np.asarray(cov["matrix"], dtype=float)
+    cov_dh = C_all[np.ix_(sel, sel)]
+    dh_index = [DH_NAMES.index(n) for n in names]
+    C = np.asarray(gauge["rigid_from_params"], dtype=float)
+    centre = np.asarray(gauge["centre_mm"], dtype=float)
+    _, S = pose_covariance(robot, q, dh_index, cov_dh, C, centre)
+    return p, np.sqrt(np.maximum(np.einsum("nii->ni", S), 0.0))

@@ -40,6 +40,7 @@ KINEMATIC_MODES = ("nominal", "strong", "identifiable")
 PRIOR_MODES = ("fixed", "auto")
 LOSSES = ("linear", "huber", "soft_l1", "tukey")
 TUKEY_C = 4.685  # Tukey's biweight constant in σ units: 95 % efficiency for Gaussian rows
+HARD_CUTOFF = 4.0  # then least squares on the rows within this many σ (a Gaussian row is beyond it 6e-5 of the time)
 # empirical-Bayes prior spread stays within these multiples of the stated one
 PRIOR_RANGE = (0.05, 2.0)
 SETTLE = 0.02  # relative change of every σ below which the noise model has settled
@@ -166,9 +167,11 @@ def tukey_weights(z: FloatArray, c: float = TUKEY_C) -> FloatArray:
 
 
 def redescend(prob: CalibrationProblem, res: SolverResult, solve: Callable[..., SolverResult],
-              max_rounds: int = 10) -> tuple[CalibrationProblem, SolverResult]:
+              max_rounds: int = 10, cutoff: float | None = HARD_CUTOFF) -> tuple[CalibrationProblem, SolverResult]:
     """IRLS with Tukey's biweight on the standardised data rows, from a (soft-L1) solution: a gross glitch ends with
-    weight 0 instead of the bounded pull a convex loss leaves; the clean rows keep ≈ full weight."""
+    weight 0 instead of the bounded pull a convex loss leaves. Then, with ``cutoff``, least squares on the rows
+    within ``cutoff`` σ (weight 1) and none beyond (weight 0), redone until that set is stable: the biweight finds
+    the outliers, and the clean rows get full weight back (the biweight alone keeps only 95 % efficiency)."""
     for _ in range(max_rounds):
         r = prob.with_row_weights(np.ones(prob.data_rows)).residual(res.x)[: prob.data_rows]
         w = tukey_weights(r)
@@ -176,6 +179,15 @@ def redescend(prob: CalibrationProblem, res: SolverResult, solve: Callable[..., 
         prob = prob.with_row_weights(w)
         if change < 0.01:
             break
+        res = chain(res, solve(prob, res.x))
+    if cutoff is None:
+        return prob, res
+    for _ in range(3):
+        r = prob.with_row_weights(np.ones(prob.data_rows)).residual(res.x)[: prob.data_rows]
+        w = (np.abs(r) <= cutoff).astype(float)
+        if np.array_equal(w, prob.row_weight):
+            break
+        prob = prob.with_row_weights(w)
         res = chain(res, solve(prob, res.x))
     return prob, res
 

@@ -301,30 +301,32 @@ def _check_q(q_deg: Any) -> FloatArray:
 
 
 def frames(model: RobotModel, q_deg: Any) -> FloatArray:
-    """Cumulative frames T_0..T_6 (N, 7, 4, 4) for joint angles q_deg (N, 6) in degrees; T_0 = I."""
+    """Cumulative frames T_0..T_6 (N, 7, 4, 4) for joint angles q_deg (N, 6) in degrees; T_0 = I.
+
+    T_i = T_{i-1}·A_i with A_i of eq. (1), composed column by column: with c0, c1, c2 the axes of T_{i-1},
+    x_i = cθ c0 + sθ c1, y_i = cα(−sθ c0 + cθ c1) + sα c2, z_i = sα(sθ c0 − cθ c1) + cα c2, o_i = o_{i-1} + a x_i
+    + d c2 — the same numbers as the 4×4 products, without the batched small-matrix multiplies.
+    """
     q = _check_q(q_deg)
     n = q.shape[0]
     th = (q + model.theta_offset_deg) * DEG
     al = model.alpha_deg * DEG
-    ct, st = np.cos(th), np.sin(th)
-    ca, sa = np.cos(al), np.sin(al)
-    A = np.zeros((n, N_JOINTS, 4, 4))
-    A[..., 0, 0] = ct
-    A[..., 0, 1] = -st * ca
-    A[..., 0, 2] = st * sa
-    A[..., 0, 3] = model.a_mm * ct
-    A[..., 1, 0] = st
-    A[..., 1, 1] = ct * ca
-    A[..., 1, 2] = -ct * sa
-    A[..., 1, 3] = model.a_mm * st
-    A[..., 2, 1] = sa
-    A[..., 2, 2] = ca
-    A[..., 2, 3] = model.d_mm
-    A[..., 3, 3] = 1.0
-    T = np.empty((n, N_JOINTS + 1, 4, 4))
-    T[:, 0] = np.eye(4)
+    ct, st = np.cos(th), np.sin(th)  # (N, 6)
+    ca, sa = np.cos(al), np.sin(al)  # (6,)
+    T = np.zeros((n, N_JOINTS + 1, 4, 4))
+    T[:, :, 3, 3] = 1.0
+    T[:, 0, :3, :3] = np.eye(3)
     for i in range(N_JOINTS):  # loop over joints, not samples
-        T[:, i + 1] = T[:, i] @ A[:, i]
+        prev = T[:, i]
+        c0, c1, c2, o = prev[:, :3, 0], prev[:, :3, 1], prev[:, :3, 2], prev[:, :3, 3]
+        cti, sti = ct[:, i, None], st[:, i, None]
+        x = cti * c0 + sti * c1
+        w = sti * c0 - cti * c1  # −(y direction before the twist)
+        cur = T[:, i + 1]
+        cur[:, :3, 0] = x
+        cur[:, :3, 1] = ca[i] * (-w) + sa[i] * c2
+        cur[:, :3, 2] = sa[i] * w + ca[i] * c2
+        cur[:, :3, 3] = o + model.a_mm[i] * x + model.d_mm[i] * c2
     return T
 
 

@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .data import Dataset
-from .estimate import KINEMATIC_MODES, Fit, fit
+from .estimate import Fit, fit
 from .kinematics import RobotModel
 from .metrics import robust_sigma
 from .noise import NoiseLevels, levels_of
@@ -177,8 +177,9 @@ def choose_model(train: Dataset, robot: RobotModel, *, anchor: str = "auto", dri
     # 1. the noise model (and prior spread), once, on the most flexible structure
     pre_anchor = ("per-plane" if n_planes > 1 else "shared") if anchor == "auto" else anchor
     pre_cfg = replace(cfg, anchor=pre_anchor, drift_order=drift or 0)
+    # two rounds: the candidates need the levels roughly (the final fit settles them to their fixed point)
     pre = fit(train, robot, pre_cfg, kin_for_structure, "lm", loss=loss, f_scale=f_scale, vce=vce, prior=prior,
-              report=kin_for_structure != "nominal")
+              report=kin_for_structure != "nominal", max_rounds=2)
     noise = levels_of(pre.problem)
     cfg = replace(cfg, prior_len_mm=pre.problem.config.prior_len_mm, prior_ang_deg=pre.problem.config.prior_ang_deg)
     evidence["noise"] = {"sigma_L_mm": noise.sigma_L_mm, "sigma_D_mm": noise.sigma_D_mm,
@@ -190,6 +191,7 @@ def choose_model(train: Dataset, robot: RobotModel, *, anchor: str = "auto", dri
     tick("noise model")
     cache: dict[tuple[str, int, str], FloatArray] = {}
     fits: dict[tuple[str, int, str], tuple[CalibrationProblem, FloatArray]] = {}
+    weak_of: dict[tuple[str, int], Any] = {}  # the weakly determined parameters of each structure
 
     def score(anc: str, order: int, kin: str) -> FloatArray:
         key = (anc, order, kin)
@@ -198,6 +200,8 @@ def choose_model(train: Dataset, robot: RobotModel, *, anchor: str = "auto", dri
                           start_from=(pre.problem, pre.result.x))
             cache[key] = linear_cv(f.problem, f.result.x, fold_list, loss, f_scale) if fold_list else np.zeros(0)
             fits[key] = (f.problem, f.result.x)
+            if f.report is not None:
+                weak_of[(anc, order)] = f.report.weak
             tick(f"anchor {anc}, drift {order}, kinematics {kin}")
         return cache[key]
 
@@ -239,7 +243,14 @@ def choose_model(train: Dataset, robot: RobotModel, *, anchor: str = "auto", dri
     else:
         evidence["drift"] = {"choice": drift, "reason": "set by the user"}
     if kinematics == "auto":
-        scores_k = {m: score(chosen_anchor, order, m) for m in KINEMATIC_MODES}
+        scores_k = {m: score(chosen_anchor, order, m) for m in ("nominal", "identifiable")}
+        # "strong" is "identifiable" without the weakly determined parameters: the same model when there are none
+        f_id = fits[(chosen_anchor, order, "identifiable")]
+        if not any(v.status == "weak" for v in weak_of.get((chosen_anchor, order), ())):
+            scores_k["strong"] = scores_k["identifiable"]
+            fits[(chosen_anchor, order, "strong")] = f_id
+        else:
+            scores_k["strong"] = score(chosen_anchor, order, "strong")
         # with the prior holding the weakly determined parameters, "identifiable" is the default correction;
         # "strong" (those fixed at nominal) only where CV clearly prefers it — fixing them hides their error
         # from the covariance and the predicted accuracy

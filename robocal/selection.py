@@ -47,7 +47,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import OptimizeResult, differential_evolution
 
 from .observability import check_index_name, from_singular_values
 from .observability import index as _index
@@ -384,9 +383,6 @@ class _ChunkedPoolMap:
         self.pool.join()
 
 
-_DE_HAS_RNG = "rng" in inspect.signature(differential_evolution).parameters
-
-
 def select_de(
     J: ArrayLike,
     k: int,
@@ -449,11 +445,14 @@ def _de(
     obj = _KeyObjective(prep)
     history: list[float] = []
 
-    def callback(intermediate_result: OptimizeResult) -> None:
+    def callback(intermediate_result: Any) -> None:
         history.append(-float(intermediate_result.fun))
 
     n_workers = (multiprocessing.cpu_count() if workers == -1 else int(workers)) if workers != 1 else 1
-    rng_kw: dict[str, Any] = {"rng" if _DE_HAS_RNG else "seed": np.random.default_rng(seed)}
+    from scipy.optimize import differential_evolution  # imported when DE runs: keeps scipy.optimize off start-up
+
+    has_rng = "rng" in inspect.signature(differential_evolution).parameters
+    rng_kw: dict[str, Any] = {"rng" if has_rng else "seed": np.random.default_rng(seed)}
     common: dict[str, Any] = {
         "bounds": [(0.0, 1.0)] * n,
         "maxiter": int(maxiter),

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import lsq_linear
 
 from ..problem import CalibrationProblem
 from .base import STATUS_CONVERGED_COST, STATUS_CONVERGED_STEP
@@ -128,6 +127,8 @@ def box_qp(M: FloatArray, g: FloatArray, lo: FloatArray, hi: FloatArray) -> Floa
     s = np.asarray(np.linalg.solve(L.T, y), dtype=float)
     if np.all(s >= lo) and np.all(s <= hi):
         return s
+    from scipy.optimize import lsq_linear  # rarely needed (a bound is hit): keep scipy.optimize off the start-up path
+
     sol = lsq_linear(L.T, y, bounds=(lo, hi), method="bvls")
     out: FloatArray = np.clip(np.asarray(sol.x, dtype=float), lo, hi)
     return out
