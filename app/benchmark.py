@@ -171,7 +171,7 @@ def resolve_methods(names: Sequence[str], select_k: int = 100) -> tuple[list[Met
     """Method specs for ``names`` (M1..M9 or registry names) and notes on those skipped.
 
     A paper id whose solver is not registered (yet) is skipped with a note; a name that is neither a paper id nor
-    a registered solver raises ValueError. M9 also needs :mod:`robocal.selection_bridge`.
+    a registered solver raises ValueError. M9 also needs :mod:`robocal.mcs`.
     """
     import importlib.util
 
@@ -202,8 +202,8 @@ def resolve_methods(names: Sequence[str], select_k: int = 100) -> tuple[list[Met
             if "ampc" not in reg:
                 skipped.append("M9 (mcs-ampc): solver 'ampc' is not registered; skipped")
                 continue
-            if importlib.util.find_spec("robocal.selection_bridge") is None:
-                skipped.append("M9 (mcs-ampc): robocal.selection_bridge is missing; skipped")
+            if importlib.util.find_spec("robocal.mcs") is None:
+                skipped.append("M9 (mcs-ampc): robocal.mcs is missing; skipped")
                 continue
             specs.append(MethodSpec("M9", "ampc", select_k))
             continue
@@ -322,7 +322,7 @@ def _task_fig2(plane: str, opts: BenchmarkOptions, ks: tuple[int, ...], de_maxit
 def _fig2_plane(plane: str, opts: BenchmarkOptions, ks: tuple[int, ...], de_maxiter: int) -> dict[str, Any]:
     """O6 vs number of configurations, and the DE convergence, on D'_j's training configurations (repeat 0).
 
-    The Jacobian is :func:`robocal.selection_bridge.configuration_jacobian` of the single-plane problem at its
+    The Jacobian is :func:`robocal.mcs.configuration_jacobian` of the single-plane problem at its
     set-up-only solution (nominal kinematics) for the identifiable parameters (DH and set-up), rows cable and
     plane, columns scaled to unit norm over the candidates.
     """
@@ -330,7 +330,7 @@ def _fig2_plane(plane: str, opts: BenchmarkOptions, ks: tuple[int, ...], de_maxi
     from robocal.observability import scale_columns
     from robocal.problem import ProblemConfig
     from robocal.selection import index_curve, select_de, select_exchange
-    from robocal.selection_bridge import configuration_jacobian
+    from robocal.mcs import configuration_jacobian
 
     full, robot = _STATE["full"], _STATE["robot"]
     ds = full.plane_subset([plane])

@@ -22,14 +22,11 @@ import numpy as np
 import pandas as pd
 
 import sessions as store
-from robocal.calibrate import CalibrationOptions, fit, split_indices
+from robocal.calibrate import CalibrationOptions, split_indices
 from robocal.data import DataIssue, Dataset
 from robocal.io import DataFormatError, load_dataset_bytes
 from robocal.kinematics import PRESETS, RobotModel, fk_jacobian
-from robocal.observability import all_indices
 from robocal.problem import ProblemConfig, fit_plane_svd
-from robocal.selection import index_curve, select_de, select_exchange
-from robocal.selection_bridge import configuration_jacobian
 from robocal.solvers import PAPER_IDS, available
 from sessions.store import jsonable
 
@@ -400,47 +397,29 @@ def run_name(method: str, state: WizardState) -> str:
 
 # ------------------------------------------------------------------------------------------------ selection
 def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_points: int = 8) -> dict[str, Any]:
-    """MCS preview on the training split, exactly as calibrate() will select: the same model choice (anchors,
-    kinematic subset; by cross-validation when set to auto), the same Jacobian and optimiser. Returns the selected
-    sample positions in ``ds``, their rows/keys, the index value, and the index-vs-k curve."""
+    """MCS preview on the training split: robocal.mcs.select with the model calibrate() will use (the same model
+    choice, noise levels and fit, so the same rows — glitches skipped alike). Returns the selected sample positions
+    in ``ds``, their rows/keys, the index value, and the index-vs-k curve."""
+    from robocal.mcs import select
+
     opts = build_options(state, "lm", select=True)
     train_idx, _ = split_indices(ds, opts.test_fraction, opts.seed)
     train = ds.subset(train_idx)
     choice = model_cache.get(ds, robot, opts)  # the model calibrate() will use (deterministic, same split)
-    cfg, kin, anchor = choice.config, choice.kinematics, choice.config.anchor
     k = int(state.select_k)
-    smallest = min(int(np.sum(train.plane == p)) for p in train.planes)
     if k < 1:
         raise ValueError(f"k must be at least 1, got {k}")
-    # The same steps as robocal.selection_bridge.select_configurations (which calibrate() calls), done here so the
-    # Jacobian is formed once for the selection and the curve (tests/test_app_services.py checks they agree).
-    f = fit(train, robot, cfg, "nominal")
-    J, names = configuration_jacobian(train, robot, cfg, kin, f.setup_result.x)
-    groups = train.plane.astype(str)
-    kpg = {pl: min(k, int(np.sum(groups == pl))) for pl in train.planes}
-    kk = sum(kpg.values())
-    if state.selector == "exchange":
-        res = select_exchange(J, kk, state.select_index, groups=groups, k_per_group=kpg)
-    elif state.selector == "de":
-        res = select_de(J, kk, state.select_index, seed=state.seed, groups=groups, k_per_group=kpg)
-    else:
-        raise ValueError(f"selector must be 'exchange' or 'de', got {state.selector!r}")
-    idx_train = np.asarray(res.indices, dtype=np.int64)
-    pos = train_idx[idx_train]
-    N, r, p = J.shape
+    smallest = min(int(np.sum(train.plane == p)) for p in train.planes)
     n_pl = len(train.planes)
-    kmin = max(1, int(np.ceil(p / (r * n_pl))))
-    kmax = max(kmin + 1, min(smallest, max(3 * k, kmin + 1)))
-    ks_per = sorted({int(round(v)) for v in np.geomspace(kmin, kmax, curve_points)} | {min(k, smallest)})
-    ks_per = [kp for kp in ks_per if kp * r * n_pl >= p]
-    ks_arr, vals = index_curve(J, [kp * n_pl for kp in ks_per], state.select_index, "exchange", groups=groups)
-    observability = {
-        "index": res.index, "value": float(res.value), "method": res.method, "time_s": float(res.time_s),
-        "history": [float(v) for v in res.history], "parameters": names,
-        "all_candidates": all_indices(J.reshape(N * r, p), N),
-        "selected": all_indices(J[idx_train].reshape(idx_train.size * r, p), int(idx_train.size)),
-    }
+    start = choice.starts.get("kinematic")
+    kmax = max(2, min(smallest, 3 * k))
+    ks_per = sorted({int(round(v)) for v in np.geomspace(2, kmax, curve_points)} | {min(k, smallest)})
+    sel = select(train, robot, choice.config, choice.kinematics, k, index=state.select_index, selector=state.selector,
+                 seed=state.seed, noise=choice.noise, start=start if start is not None and start[0].n_samples == len(train)
+                 else None, curve_k=ks_per)
+    pos = train_idx[sel.indices]
     keys = sample_keys(ds)
+    curve_k, curve_v = sel.curve or ([], [])
     return {
         "indices": [int(v) for v in ds.row[pos] - 1] if not ds.sheet.astype(bool).any() else [int(v) for v in pos],
         "positions": [int(v) for v in pos],
@@ -450,13 +429,17 @@ def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_
         "k_per_plane": k,
         "index": state.select_index,
         "selector": state.selector,
-        "value": float(res.value),
-        "observability": observability,
-        "parameters": names,
-        "k": [int(v) // n_pl for v in ks_arr],
-        "values": [float(v) for v in vals],
+        "value": float(sel.result.value),
+        "observability": sel.observability(),
+        "parameters": list(sel.names),
+        "k": [int(v) for v in curve_k],
+        "values": [float(v) for v in curve_v],
+        "curve_method": "round-robin greedy build (a lower bound of the exchange optimum; the chosen k is exchanged)",
+        "glitches_skipped": [int(v) for v in ds.row[train_idx[sel.glitches]]],
         "n_train": len(train),
-        "settings": {"anchor": anchor, "kinematics": kin, "seed": state.seed, "test_fraction": state.test_fraction},
+        "n_planes": n_pl,
+        "settings": {"anchor": choice.config.anchor, "kinematics": choice.kinematics, "seed": state.seed,
+                     "test_fraction": state.test_fraction},
     }
 
 

@@ -209,13 +209,15 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     selected_rows: list[int] | None = None
     observability: dict[str, Any] | None = None
     if opts.select_k is not None:
-        from .selection_bridge import select_configurations
+        from .mcs import select
 
-        sel = select_configurations(train, robot, cfg, choice.kinematics, opts.select_k, opts.index,
-                                    opts.selector, opts.seed)
-        fit_data = train.subset(sel["indices"])
-        selected_rows = [int(r) for r in train.row[sel["indices"]]]
-        observability = sel["observability"]
+        start = choice.starts.get("kinematic")
+        sel = select(train, robot, cfg, choice.kinematics, opts.select_k, index=opts.index, selector=opts.selector,
+                     seed=opts.seed, noise=choice.noise,
+                     start=start if start is not None and start[0].n_samples == len(train) else None)
+        fit_data = train.subset(sel.indices)
+        selected_rows = [int(r) for r in train.row[sel.indices]]
+        observability = sel.observability()
     t1 = time.perf_counter()
     prior_ref = (opts.config.prior_len_mm, opts.config.prior_ang_deg)
 

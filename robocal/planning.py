@@ -15,10 +15,9 @@ import numpy as np
 
 from .data import Dataset
 from .kinematics import RobotModel, fk_jacobian
-from .observability import all_indices
+from .mcs import select
 from .problem import CalibrationProblem, ProblemConfig
-from .selection import index_curve, predicted_parameter_std, select_de, select_exchange
-from .selection_bridge import configuration_jacobian
+from .selection import predicted_parameter_std
 
 MAX_BYTES = 20_000_000
 
@@ -47,39 +46,36 @@ def synthetic_readings(cands: Dataset, robot: RobotModel, anchor_drop_mm: float 
 
 
 def plan_selection(path: Path, robot: RobotModel, k: int, index: str = "O6", method: str = "exchange",
-                   seed: int = 0, per_plane: bool = True, config: ProblemConfig | None = None) -> dict[str, Any]:
+                   seed: int = 0, per_plane: bool = True, config: ProblemConfig | None = None,
+                   curve_points: int = 4) -> dict[str, Any]:
     """Which candidate rows to measure; ``k`` per plane (or in total with per_plane=False)."""
     cands = read_candidates(path)
     data = synthetic_readings(cands, robot)
     cfg = config or ProblemConfig(anchor="per-plane")
+    n_pl = len(data.planes) if per_plane else 1
+    smallest = min(int(np.sum(data.plane == p)) for p in data.planes) if per_plane else len(data)
+    ks = sorted({int(round(v)) for v in np.geomspace(max(2, k // 4), max(k, min(smallest, 2 * k)), curve_points)})
+    sel = select(data, robot, cfg, "identifiable", k, index=index, selector=method, seed=seed, per_plane=per_plane,
+                 at_initial_point=True, screen=False, curve_k=[kp for kp in ks if kp <= smallest])
+    idx = sel.indices
+    # parameter standard deviations in natural units from the noise-weighted (unscaled) rows of the chosen poses
+    names = sel.names
+    std = predicted_parameter_std(sel.J_raw, sel.chosen_in_pool, 1.0)
     pb = CalibrationProblem(data, robot, cfg)
-    J, names = configuration_jacobian(data, robot, cfg, "identifiable", pb.x0)
-    groups = data.plane.astype(str)
-    kpg = {pl: min(k, int(np.sum(groups == pl))) for pl in data.planes} if per_plane else None
-    kk = sum(kpg.values()) if kpg else k
-    g = groups if per_plane else None
-    if method == "exchange":
-        sel = select_exchange(J, kk, index, groups=g, k_per_group=kpg)
-    else:
-        sel = select_de(J, kk, index, seed=seed, groups=g, k_per_group=kpg)
-    idx = np.asarray(sel.indices)
-    # unscaled Jacobian of the same columns for standard deviations in natural units
-    Jraw = pb.sample_jacobian(pb.x0)[:, :, [pb.names.index(n) for n in names]]
-    std = predicted_parameter_std(Jraw, idx, 1.0)
-    ks = sorted({max(1, int(v)) for v in np.linspace(max(2, len(names) // J.shape[1] + 1), J.shape[0], 8)})
-    curve_k, curve_v = index_curve(J, ks, index, "exchange")
-    N, r, p = J.shape
+    curve_k, curve_v = sel.curve or ([], [])
     return {
-        "n_candidates": int(N),
+        "n_candidates": int(len(data)),
         "selected_rows": [int(v) for v in data.row[idx]],
         "selected_planes": [str(v) for v in data.plane[idx]],
-        "index": sel.index,
-        "method": sel.method,
-        "value": float(sel.value),
-        "observability": all_indices(J[idx].reshape(idx.size * r, p), int(idx.size)),
-        "predicted_std": {n: float(s) for n, s in zip(names, std, strict=True)},
+        "index": sel.result.index,
+        "method": sel.result.method,
+        "value": float(sel.result.value),
+        "observability": sel.observability()["selected"],
+        "predicted_std": {n: float(v) for n, v in zip(names, std, strict=True)},
         "predicted_std_units": {n: pb.units[pb.names.index(n)] for n in names},
-        "curve": {"k": [int(v) for v in curve_k], "value": [float(v) for v in curve_v]},
-        "assumptions": f"sensor noise σ_L={cfg.sigma_L_mm} mm, σ_D={cfg.sigma_D_mm} mm; anchor 600 mm below each "
-                       "plane's candidate TCPs; planes through the candidate TCPs",
+        "curve": {"k": [int(v) * n_pl for v in curve_k], "value": [float(v) for v in curve_v],
+                  "k_per_plane": [int(v) for v in curve_k]},
+        "assumptions": f"stated sensor noise: cable {cfg.sigma_L_mm} mm, dial {cfg.sigma_D_mm} mm, repeatability "
+                       f"{cfg.sigma_q_deg[0] if isinstance(cfg.sigma_q_deg, tuple) else cfg.sigma_q_deg}° per joint; "
+                       "anchor 600 mm below each plane's candidate TCPs; planes through the candidate TCPs",
     }

@@ -37,6 +37,7 @@ trace(M⁻¹). Mid-size matrix products are split into blocks below OpenBLAS's m
 
 from __future__ import annotations
 
+import functools
 import inspect
 import math
 import multiprocessing
@@ -177,11 +178,16 @@ def _plan(n: int, k: int, groups: ArrayLike | None, k_per_group: dict[Any, int] 
 @dataclass(frozen=True)
 class _Prepared:
     J: FloatArray  # (N, r, p)
-    A: FloatArray  # (N, p, p) per-configuration information J_iᵀJ_i
     k: int
     index: str
     V: float
     plan: list[_Group]
+
+    @functools.cached_property
+    def A(self) -> FloatArray:
+        """(N, p, p) per-configuration information J_iᵀJ_i — formed only where needed (DE, exact exchange): for
+        10⁴ candidates it is the largest array of a selection."""
+        return np.asarray(np.einsum("nri,nrj->nij", self.J, self.J), dtype=float)
 
 
 def _prepare(
@@ -204,8 +210,7 @@ def _prepare(
     else:
         for g in plan:
             _check_rows(g.k, r, p, f"group {g.label!r} (pooled=False): ")
-    A = np.einsum("nri,nrj->nij", a, a)
-    return _Prepared(a, A, k, index, v, plan)
+    return _Prepared(a, k, index, v, plan)
 
 
 # ------------------------------------------------------------------------------------------------ scoring
@@ -278,7 +283,7 @@ def _sub_prepared(prep: _Prepared, g: _Group) -> _Prepared:
     """The problem restricted to one group's members (renumbered 0..n_g-1)."""
     m = g.members
     return _Prepared(
-        prep.J[m], prep.A[m], g.k, prep.index, prep.V, [_Group(g.label, np.arange(m.size, dtype=np.intp), g.k)]
+        prep.J[m], g.k, prep.index, prep.V, [_Group(g.label, np.arange(m.size, dtype=np.intp), g.k)]
     )
 
 
@@ -580,40 +585,62 @@ def _t(a: FloatArray) -> FloatArray:
     return np.asarray(np.swapaxes(a, -1, -2), dtype=float)
 
 
+def _pair_dots(a: FloatArray, b: FloatArray) -> FloatArray:
+    """(N, r, r) of a_n b_nᵀ for a, b given row-major as (r, N, p): r² row-wise dot products (r is 1 or 2 here:
+    cheaper than N tiny matrix products)."""
+    r, n, _ = a.shape
+    out = np.empty((n, r, r))
+    for i in range(r):  # loop over residual rows (≤ 2), not configurations
+        for j in range(r):
+            out[:, i, j] = np.einsum("np,np->n", a[i], b[j])
+    return out
+
+
+def _add_gains(Xt: FloatArray, XBt: FloatArray, crit: str) -> tuple[FloatArray, FloatArray]:
+    """Criterion gain (N,) of adding each configuration, and G = I + X B Xᵀ (N, r, r); X and X·B given as
+    (r, N, p) (the residual row first, so each row block is contiguous)."""
+    r = Xt.shape[0]
+    G = np.eye(r) + _pair_dots(XBt, Xt)
+    if crit == "A":
+        gain = np.sum(_inv_small(G) * _pair_dots(XBt, XBt), axis=(1, 2))
+    else:
+        sign, gain = _logdet_small(G)
+        gain = np.where(sign > 0, gain, -np.inf)
+    return np.asarray(gain, dtype=float), G
+
+
 def _greedy(prep: _Prepared, crit: str, reg: float) -> tuple[IntArray, int]:
     """Forward greedy build of k configurations on M + reg·I, respecting the group plan.
 
     Adding configuration c (rows X_c, r×p) to M with B = M⁻¹ lowers trace(B) by tr((I + X_c B X_cᵀ)⁻¹ X_c B²X_cᵀ)
-    and raises log det M by log det(I + X_c B X_cᵀ) (rank-r Woodbury / determinant lemma).
+    and raises log det M by log det(I + X_c B X_cᵀ) (rank-r Woodbury / determinant lemma). X·B is updated by the
+    same rank-r formula after each addition (X·B' = X·B − (X·B X_cᵀ) G_c⁻¹ (X_c B)): O(N r² p) a step.
     """
     X = prep.J
     n, r, p = X.shape
-    Xt = X.transpose(0, 2, 1)
+    Xt = np.ascontiguousarray(X.transpose(1, 0, 2))  # (r, N, p)
     group_of = _group_of(prep)
     left = np.array([g.k for g in prep.plan], dtype=np.intp)
     avail = group_of >= 0
-    M = reg * np.eye(p)
+    XBt = Xt / reg  # B = I / reg
     chosen: list[int] = []
-    eye_r = np.eye(r)
     n_eval = 0
     for _ in range(prep.k):
-        B = np.linalg.inv(M)
-        XB = _gemm(X.reshape(n * r, p), 0.5 * (B + B.T)).reshape(n, r, p)
-        G = eye_r + XB @ Xt  # (N, r, r)
-        if crit == "A":
-            gain = np.sum(_inv_small(G) * (XB @ XB.transpose(0, 2, 1)), axis=(1, 2))
-        else:
-            sign, gain = _logdet_small(G)
-            gain = np.where(sign > 0, gain, -np.inf)
-        ok = avail.copy()
-        ok[avail] &= left[group_of[avail]] > 0
+        gain, G = _add_gains(Xt, XBt, crit)
+        ok = avail & (left[np.maximum(group_of, 0)] > 0)
         n_eval += int(ok.sum())
         gain = np.where(ok & np.isfinite(gain), gain, -np.inf)
         c = int(np.argmax(gain)) if np.isfinite(gain).any() else int(np.flatnonzero(ok)[0])
         chosen.append(c)
         avail[c] = False
         left[group_of[c]] -= 1
-        M = M + prep.A[c]
+        Gi = _inv_small(G[c])
+        if not np.all(np.isfinite(Gi)):
+            continue
+        V = Gi @ XBt[:, c, :]  # (r, p) = G_c⁻¹ X_c B
+        Xc = X[c]  # (r, p)
+        for i in range(r):  # loop over residual rows (≤ 2)
+            XBt[i] -= (XBt[i] @ Xc.T) @ V
     return np.asarray(chosen, dtype=np.intp), n_eval
 
 
@@ -666,17 +693,43 @@ def _swap_gains(X: FloatArray, B: FloatArray, S: IntArray, C: IntArray, crit: st
     return np.asarray(np.where(np.isfinite(gain), gain, -np.inf), dtype=float)
 
 
+SHORTLIST_MIN = 64  # candidates per group kept for the swap search (at least; 4·k_g when larger)
+SHORTLIST_PER_CHOSEN = 4
+
+
+def _shortlist(X: FloatArray, B: FloatArray, in_set: NDArray[np.bool_], group_of: IntArray, plan: list[_Group],
+               crit: str, base: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
+    """Per group, the unchosen candidates with the largest gain if added at M⁻¹ = B (the ones a swap can use)."""
+    n = X.shape[0]
+    XB = _gemm(X.reshape(-1, X.shape[2]), B).reshape(X.shape)
+    gain, _ = _add_gains(np.ascontiguousarray(X.transpose(1, 0, 2)), np.ascontiguousarray(XB.transpose(1, 0, 2)), crit)
+    keep = np.zeros(n, dtype=bool) if base is None else base.copy()
+    for gi, g in enumerate(plan):
+        cand = np.flatnonzero((group_of == gi) & ~in_set)
+        size = min(cand.size, max(SHORTLIST_MIN, SHORTLIST_PER_CHOSEN * g.k))
+        if size:
+            keep[cand[np.argsort(-gain[cand], kind="stable")[:size]]] = True
+    return keep & ~in_set
+
+
 def _exchange_fast(prep: _Prepared, crit: str, max_iter: int) -> tuple[IntArray, list[float], int]:
-    """Greedy + Fedorov exchange minimising trace(M⁻¹) ("A") or −log det M ("D")."""
+    """Greedy + Fedorov exchange minimising trace(M⁻¹) ("A") or −log det M ("D").
+
+    Swaps are scored within each group against a shortlist of the candidates that would add the most
+    (:func:`_shortlist`, ≥ 4·k_g each); when no shortlisted swap improves, the shortlist is rebuilt from the
+    whole pool at the new design and the search goes on until it finds nothing new — so a large pool (10⁴
+    candidates) costs a few shortlists, not all k·N pairs per swap.
+    """
     X = prep.J
     n, r, p = X.shape
-    scale = float(np.trace(prep.A.sum(axis=0))) / (n * p)
+    scale = float(np.einsum("nrp,nrp->", X, X)) / (n * p)
     reg0 = 1e-6 * scale if scale > 0 else 1.0
     chosen, n_eval = _greedy(prep, crit, reg0)
     in_set = np.zeros(n, dtype=bool)
     in_set[chosen] = True
     group_of = _group_of(prep)
-    M = prep.A[in_set].sum(axis=0)
+    Xs = X[in_set]
+    M = np.einsum("nri,nrj->ij", Xs, Xs)
     B = _inv_spd(M)
     if B is None:  # the candidates cannot determine all parameters: keep the regularisation (index stays 0)
         M = M + reg0 * np.eye(p)
@@ -687,35 +740,49 @@ def _exchange_fast(prep: _Prepared, crit: str, max_iter: int) -> tuple[IntArray,
     cur = _criterion_value(B, M, crit)
     k = prep.k
     history = [_crit_to_index(cur, crit, p, k) if exact else 0.0]
-    for _ in range(max_iter):
-        S = np.flatnonzero(in_set)
-        C = np.flatnonzero(~in_set & (group_of >= 0))
-        if C.size == 0:
-            break
-        gain = _swap_gains(X, 0.5 * (B + B.T), S, C, crit)
-        same = group_of[S][:, None] == group_of[C][None, :]
-        n_eval += int(same.sum())
-        gain = np.where(same, gain, -np.inf)
+    short = _shortlist(X, 0.5 * (B + B.T), in_set, group_of, prep.plan, crit)
+    swaps = 0
+    while swaps < max_iter:
         improved = False
+        best: tuple[float, int, int] | None = None
+        ranked: list[tuple[float, int, int]] = []
+        for gi in range(len(prep.plan)):  # loop over groups (planes), not configurations
+            S = np.flatnonzero(in_set & (group_of == gi))
+            C = np.flatnonzero(short & (group_of == gi))
+            if S.size == 0 or C.size == 0:
+                continue
+            gain = _swap_gains(X, 0.5 * (B + B.T), S, C, crit)
+            n_eval += int(gain.size)
+            for flat in np.argsort(gain, axis=None)[::-1][:8]:
+                j, c = np.unravel_index(flat, gain.shape)
+                ranked.append((float(gain[j, c]), int(S[j]), int(C[c])))
+        ranked.sort(key=lambda t: -t[0])
         tol = 1e-10 * max(abs(cur), 1.0)
-        for flat in np.argsort(gain, axis=None)[::-1][:8]:  # best swap that keeps M positive definite
-            j, c = np.unravel_index(flat, gain.shape)
-            if not gain[j, c] > tol:
+        for g_val, out, inn in ranked[:8]:  # best swap that keeps M positive definite
+            if not g_val > tol:
                 break
-            out, inn = int(S[j]), int(C[c])
-            M_new = M - prep.A[out] + prep.A[inn]
+            M_new = M - X[out].T @ X[out] + X[inn].T @ X[inn]
             B_new = _inv_spd(M_new)
             if B_new is None:
                 continue
             new = _criterion_value(B_new, M_new, crit)
             if new < cur - tol:
+                best = (g_val, out, inn)
                 in_set[out], in_set[inn] = False, True
+                short[inn], short[out] = False, True
                 M, B, cur = M_new, B_new, new
                 improved = True
                 break
-        if not improved:
+        if improved:
+            swaps += 1
+            history.append(_crit_to_index(cur, crit, p, k) if exact else 0.0)
+            continue
+        # nothing on the shortlist improves: rebuild it from the whole pool at this design; done if it is the same
+        fresh = _shortlist(X, 0.5 * (B + B.T), in_set, group_of, prep.plan, crit, base=short)
+        if np.array_equal(fresh, short):
             break
-        history.append(_crit_to_index(cur, crit, p, k) if exact else 0.0)
+        short = fresh
+    del best
     return np.flatnonzero(in_set).astype(np.intp), history, n_eval
 
 
@@ -840,3 +907,42 @@ def index_curve(
             idx = np.concatenate([rng.choice(g.members, size=g.k, replace=False) for g in plan])
             values[i] = subset_index(a, idx, index, V)
     return ks_arr, values
+
+
+def greedy_curve(J: ArrayLike, ks_per_group: Sequence[int], index: str = "O6", *,
+                 groups: ArrayLike | None = None) -> tuple[IntArray, FloatArray]:
+    """Index vs k per group along one round-robin greedy build (a fast lower bound of :func:`index_curve`'s
+    exchange optimum, paper Fig. 2a): each round adds to every group the configuration that lowers trace(M⁻¹)
+    most; the index is evaluated exactly (SVD) on the design after round k. Returns ``(ks (K,), values (K,))``."""
+    a = _check_J(J)
+    n, r, p = a.shape
+    check_index_name(index)
+    g = np.zeros(n, dtype=np.intp) if groups is None else np.unique(np.asarray(groups), return_inverse=True)[1]
+    n_g = int(g.max()) + 1
+    ks = np.asarray(sorted({int(v) for v in ks_per_group}), dtype=np.intp)
+    if ks.size == 0:
+        return ks, np.zeros(0)
+    sizes = np.bincount(g, minlength=n_g)
+    kmax = int(min(ks.max(), sizes.min()))
+    Xt = np.ascontiguousarray(a.transpose(1, 0, 2))
+    scale = float(np.einsum("nrp,nrp->", a, a)) / (n * p)
+    XBt = Xt / (1e-6 * scale if scale > 0 else 1.0)
+    avail = np.ones(n, dtype=bool)
+    chosen: list[int] = []
+    values = np.zeros(ks.size)
+    for kp in range(1, kmax + 1):
+        for grp in range(n_g):  # one configuration per group and round
+            gain, G = _add_gains(Xt, XBt, "A")
+            gain = np.where(avail & (g == grp) & np.isfinite(gain), gain, -np.inf)
+            c = int(np.argmax(gain))
+            chosen.append(c)
+            avail[c] = False
+            Gi = _inv_small(G[c])
+            if np.all(np.isfinite(Gi)):
+                V = Gi @ XBt[:, c, :]
+                for i in range(r):
+                    XBt[i] -= (XBt[i] @ a[c].T) @ V
+        hit = np.flatnonzero(ks == kp)
+        if hit.size and kp * n_g * r >= p:
+            values[hit] = subset_index(a, np.asarray(chosen), index)
+    return ks, values

@@ -21,6 +21,7 @@ from app.state import PlaneSpec, WizardState
 from drivers.joints import read_poses
 from robocal.io import DataFormatError, write_csv
 from robocal.kinematics import PRESETS, RobotModel
+from robocal.data import Dataset
 from robocal.sim import make_rig
 
 
@@ -190,6 +191,26 @@ def test_selection_preview_is_what_calibrate_uses(root: Path, sim_csv: bytes) ->
     assert len(poses) == 24 and np.allclose([p.q_deg for p in poses], loaded.ds.q_deg[np.sort(pos)])
 
 
+def test_selection_preview_skips_glitches_like_calibrate(root: Path, tmp_path: Path) -> None:
+    """Issue 12: the preview re-implemented the selection without the glitch screening and picked glitch rows that
+    calibrate() did not use (the poses an operator would export to measure). Both now call robocal.mcs.select."""
+    clean, _ = make_rig(4, glitch_rate=0.0).dataset(40, seed=3)
+    glitch = np.zeros(len(clean), dtype=bool)
+    glitch[np.random.default_rng(0).choice(len(clean), 8, replace=False)] = True
+    ds = Dataset.from_arrays(clean.q_deg, clean.L_mm + 25.0 * glitch, clean.D_mm, clean.plane, order=clean.order)
+    p = tmp_path / "glitchy.csv"
+    write_csv(ds, p)
+    s, st, loaded = upload_session(root, p.read_bytes(), select_enabled=True, select_k=10, method="lm")
+    sel = services.compute_selection(loaded.ds, st.robot_model(), st)
+    glitch_rows = set(ds.row[glitch].tolist())
+    assert len(glitch_rows) >= 4 and not glitch_rows & set(sel["rows"])
+    assert set(sel["glitches_skipped"]) & glitch_rows
+    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("lm-mcs", services.build_options(st, "lm"))])
+    w.join(120)
+    res = store.load_result(s, "lm-mcs")
+    assert sorted(res["selected_rows"]) == sorted(sel["rows"])
+
+
 def test_worker_live_records_stop_and_single_job(root: Path, sim_csv: bytes) -> None:
     s, st, loaded = upload_session(root, sim_csv)
     specs = [worker.RunSpec("sa", services.build_options(st, "sa")), worker.RunSpec("lm", services.build_options(st, "lm"))]
@@ -215,7 +236,7 @@ def test_worker_reports_bad_input_without_raising(root: Path, sim_csv: bytes) ->
     w = worker.start_worker(s, tiny, st.robot_model(), [worker.RunSpec("lm", services.build_options(st, "lm"))])
     w.join(60)
     snap = w.snapshot()
-    assert snap.state == "failed" and "training samples; at least 10 are needed" in snap.error
+    assert snap.state == "failed" and "each plane needs at least 10 distinct poses" in snap.error
 
 
 def test_exports_and_report(root: Path, sim_csv: bytes) -> None:
