@@ -50,18 +50,36 @@ class ParameterCovariance:
                 "units": "deg for angles, mm for lengths"}
 
 
-def parameter_covariance(prob: CalibrationProblem, x: FloatArray, clip: float = 5.0) -> ParameterCovariance:
-    """(J̃ᵀJ̃)⁻¹ over the free parameters, scaled by the variance factor of the rows within ``clip`` robust σ."""
+def parameter_covariance(prob: CalibrationProblem, x: FloatArray, clip: float = 5.0,
+                         scaled: bool = True) -> ParameterCovariance:
+    """(J̃ᵀJ̃)⁻¹ over the free parameters, scaled by the variance factor of the rows within ``clip`` robust σ
+    (``scaled=False``: not scaled — a planned measurement has no residuals yet)."""
     r, J = prob.residual_and_jacobian(x)
     idx = np.flatnonzero(prob.free)
     Jf = J[:, idx]
     Ninv = np.linalg.pinv(Jf.T @ Jf, hermitian=True)
+    if not scaled:
+        return ParameterCovariance(tuple(prob.names[i] for i in idx), np.asarray(Ninv, dtype=float), 1.0)
     m = prob.data_rows
     keep = robust_mask(prob, r[:m], clip)
     h = np.sum((Jf[:m] @ Ninv) * Jf[:m], axis=1)
     red = float(np.sum(1.0 - h[keep]))
     s0 = float(np.sum(r[:m][keep] ** 2) / red) if red > 1 else 1.0
     return ParameterCovariance(tuple(prob.names[i] for i in idx), np.asarray(Ninv * s0, dtype=float), s0)
+
+
+def with_prior_variance(cov: ParameterCovariance, names: list[str], prob: CalibrationProblem) -> ParameterCovariance:
+    """The covariance with parameters held at nominal added, each with its prior variance (they are not
+    estimated, so their error is what the prior says it is), uncorrelated with the rest."""
+    extra = [n for n in names if n not in cov.names]
+    if not extra:
+        return cov
+    k = len(cov.names)
+    M = np.zeros((k + len(extra), k + len(extra)))
+    M[:k, :k] = cov.matrix
+    for i, n in enumerate(extra):
+        M[k + i, k + i] = float(prob.prior_sigma[prob.names.index(n)]) ** 2
+    return ParameterCovariance(cov.names + tuple(extra), M, cov.variance_factor)
 
 
 def rigid_basis(p: FloatArray) -> FloatArray:

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .accuracy import parameter_covariance, predicted_accuracy
+from .accuracy import parameter_covariance, predicted_accuracy, with_prior_variance
 from .data import DataIssue, Dataset
 from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, free_mask, setup_only  # noqa: F401
 from .kinematics import DH_NAMES, RobotModel
@@ -255,8 +255,12 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     cov = parameter_covariance(prob, x)
     std = np.full(prob.n_params, np.inf)
     std[np.flatnonzero(prob.free)] = cov.std()
-    accuracy = predicted_accuracy(prob, x, cov, ds.q_deg)
     assert f.report is not None
+    # parameters the "strong" model holds at nominal although the data see them: their error is the prior's
+    held = [v.name for v in f.report.weak] if choice.kinematics == "strong" else []
+    accuracy = predicted_accuracy(prob, x, with_prior_variance(cov, held, prob), ds.q_deg)
+    if held:
+        accuracy["held_at_nominal"] = held
     fixed = [{"name": v.name, "reason": v.reason} for v in f.report.fixed]
     if choice.kinematics == "nominal":
         fixed_names = {d["name"] for d in fixed}

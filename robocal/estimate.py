@@ -66,6 +66,20 @@ def setup_only(problem: CalibrationProblem) -> CalibrationProblem:
     return problem.with_free(free)
 
 
+def twin_prior(problem: CalibrationProblem, report: IdentifiabilityReport, free: BoolArray) -> CalibrationProblem:
+    """The problem with the prior variance of each free DH parameter raised by that of the exactly dependent DH
+    parameters held at nominal whose effect it repeats (their error ends up in it)."""
+    mult = np.ones(24)
+    for v in report.fixed:
+        twin = v.twin
+        if twin is None or v.name not in problem.names[:24] or twin not in problem.names[:24]:
+            continue
+        i, j = problem.names.index(v.name), problem.names.index(twin)
+        if free[j]:
+            mult[j] += (problem.prior_sigma[i] / problem.prior_sigma[j]) ** 2
+    return problem if np.all(mult == 1.0) else problem.with_prior_multiples(mult)
+
+
 def free_mask(problem: CalibrationProblem, report: IdentifiabilityReport, kinematics: str) -> BoolArray:
     """Free parameters of a kinematic mode: ``nominal`` (set-up only), ``strong`` (identifiable minus the weakly
     determined) or ``identifiable`` (all the data can separate)."""
@@ -259,6 +273,8 @@ def fit(
     rep = analyse(base, x_ref) if (report or kinematics != "nominal") else None
     free = setup_only(base).free if rep is None else free_mask(base, rep, kinematics)
     prob = base.with_free(free)
+    if rep is not None:
+        prob = twin_prior(prob, rep, free)
     if x_kin is None or kinematics == "nominal" or sres is None:
         x_kin = x_ref
     else:

@@ -21,6 +21,7 @@ FloatArray = NDArray[np.float64]
 
 EXACT_TOL = 1e-6
 WEAK_TOL = 1e-3
+TWIN_COS = 0.999
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,13 @@ class ParameterVerdict:
     status: str  # "identifiable" | "weak" | "fixed"
     reason: str
     independence: float  # relative norm of the column part not spanned by higher-priority columns
+    partners: tuple[tuple[str, float], ...] = ()  # kept parameters with the most similar effect: (name, |cos|)
+
+    @property
+    def twin(self) -> str | None:
+        """The kept parameter whose effect this one's repeats exactly (|cos| ≥ 0.999), e.g. d2 for d3 when joints
+        2 and 3 are parallel: it absorbs this one's error."""
+        return next((n for n, c in self.partners if c >= TWIN_COS), None)
 
     def to_dict(self) -> dict[str, object]:
         return {"name": self.name, "status": self.status, "reason": self.reason, "independence": self.independence}
@@ -81,13 +89,13 @@ def _explain(name: str, partners: list[str], independence: float, zero: bool) ->
 
 
 def _partners(problem: CalibrationProblem, Jd: FloatArray, norms: FloatArray, kept: list[int],
-              col: FloatArray) -> list[str]:
+              col: FloatArray) -> list[tuple[str, float]]:
     """The kept parameters whose effect looks most like this column (largest |cosine|), at most three."""
     if not kept:
         return []
     cos = np.abs(col @ (Jd[:, kept] / norms[kept]))
     top = np.argsort(-cos)[:3]
-    return [problem.names[kept[t]] for t in top if cos[t] > 0.05]
+    return [(problem.names[kept[t]], float(cos[t])) for t in top if cos[t] > 0.05]
 
 
 def analyse(problem: CalibrationProblem, x: FloatArray, exact_tol: float = EXACT_TOL,
@@ -111,13 +119,15 @@ def analyse(problem: CalibrationProblem, x: FloatArray, exact_tol: float = EXACT
         ind = float(np.linalg.norm(resid))
         if ind < exact_tol or (fix_weak and ind < weak_tol):
             partners = _partners(problem, Jd, norms, kept, col)
-            verdict[i] = ParameterVerdict(name, "fixed", _explain(name, partners, ind, False), ind)
+            verdict[i] = ParameterVerdict(name, "fixed", _explain(name, [n for n, _ in partners], ind, False), ind,
+                                          tuple(partners))
             continue
         kept.append(i)
         Q = np.column_stack([Q, resid / ind])
         if ind < weak_tol:
             partners = _partners(problem, Jd, norms, kept[:-1], col)
-            verdict[i] = ParameterVerdict(name, "weak", _explain(name, partners, ind, False), ind)
+            verdict[i] = ParameterVerdict(name, "weak", _explain(name, [n for n, _ in partners], ind, False), ind,
+                                          tuple(partners))
         else:
             verdict[i] = ParameterVerdict(name, "identifiable", "", ind)
     free = np.zeros(problem.n_params, dtype=bool)

@@ -184,7 +184,7 @@ def component_step(problem: CalibrationProblem, raw_r: FloatArray, raw_J: FloatA
         sl_p = problem.blocks["prior"]
         rp, hp = r[sl_p], hdiag[sl_p]
         is_len = np.array([problem.units[i] == "mm" for i in dh], dtype=bool)
-        cur = [float(problem.prior_sigma[6]), float(problem.prior_sigma[0])]
+        cur = [float(problem.config.prior_len_mm), float(problem.config.prior_ang_deg)]  # the base spreads
         for g, (name, sel) in enumerate((("prior_length", is_len), ("prior_angle", ~is_len))):
             if not sel.any():
                 continue

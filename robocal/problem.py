@@ -259,6 +259,7 @@ class CalibrationProblem:
         upper[:24] = robot.params + bound
         self.lower: FloatArray = lower
         self.upper: FloatArray = upper
+        self.prior_mult: FloatArray = np.ones(24)  # prior variance multiples (a parameter absorbing a fixed twin)
         self.prior_sigma = np.where(np.array([u == "deg" for u in DH_UNITS]), cfg.prior_ang_deg, cfg.prior_len_mm)
 
         # row layout
@@ -359,7 +360,19 @@ class CalibrationProblem:
         other = CalibrationProblem.__new__(CalibrationProblem)
         other.__dict__.update(self.__dict__)
         other.config = replace(self.config, prior_len_mm=float(prior_len_mm), prior_ang_deg=float(prior_ang_deg))
-        other.prior_sigma = np.where(np.array([u == "deg" for u in DH_UNITS]), float(prior_ang_deg), float(prior_len_mm))
+        base = np.where(np.array([u == "deg" for u in DH_UNITS]), float(prior_ang_deg), float(prior_len_mm))
+        other.prior_sigma = base * np.sqrt(self.prior_mult)
+        return other
+
+    def with_prior_multiples(self, mult: FloatArray) -> CalibrationProblem:
+        """Same problem with the prior variance of each DH parameter multiplied by ``mult`` (24,): a parameter that
+        absorbs the error of an exactly dependent one held at nominal (d2 for d3 on parallel joints) carries the
+        spread of both."""
+        other = CalibrationProblem.__new__(CalibrationProblem)
+        other.__dict__.update(self.__dict__)
+        other.prior_mult = np.asarray(mult, dtype=float).copy()
+        base = np.where(np.array([u == "deg" for u in DH_UNITS]), self.config.prior_ang_deg, self.config.prior_len_mm)
+        other.prior_sigma = base * np.sqrt(other.prior_mult)
         return other
 
     def decorrelated(self) -> CalibrationProblem:
