@@ -19,9 +19,9 @@ import sessions as store
 from app import report, services, viewer_service, worker
 from app.state import PlaneSpec, WizardState
 from drivers.joints import read_poses
+from robocal.data import Dataset
 from robocal.io import DataFormatError, write_csv
 from robocal.kinematics import PRESETS, RobotModel
-from robocal.data import Dataset
 from robocal.sim import make_rig
 
 

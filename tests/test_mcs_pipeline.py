@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from robocal.calibrate import CalibrationOptions, calibrate
-from robocal.problem import ProblemConfig
 from robocal.mcs import configuration_jacobian
+from robocal.problem import ProblemConfig
 from robocal.sim import make_rig
 
 CFG = ProblemConfig(sigma_L_mm=0.02, sigma_D_mm=0.005)
