@@ -327,10 +327,10 @@ def _fig2_plane(plane: str, opts: BenchmarkOptions, ks: tuple[int, ...], de_maxi
     plane, columns scaled to unit norm over the candidates.
     """
     from robocal.calibrate import fit, split_indices
+    from robocal.mcs import configuration_jacobian
     from robocal.observability import scale_columns
     from robocal.problem import ProblemConfig
     from robocal.selection import index_curve, select_de, select_exchange
-    from robocal.mcs import configuration_jacobian
 
     full, robot = _STATE["full"], _STATE["robot"]
     ds = full.plane_subset([plane])
