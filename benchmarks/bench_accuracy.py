@@ -153,6 +153,51 @@ def exclusion_stats(res: dict, ds: Dataset, glitch: np.ndarray) -> tuple[float, 
     return got_g, got_c
 
 
+def plan_loop(seed: int) -> dict:
+    """Plan → capture → calibrate on the rig: a first measurement with small patches and the tool straight down,
+    the next one planned by robocal.nextplan (tool tilted up to 20°), measured on the rig, calibrated."""
+    from robocal.calibrate import CalibrationOptions, calibrate
+    from robocal.nextplan import plan_measurement
+
+    rig = make_rig(seed, dh_error_mm=1.0, dh_error_deg=0.15)
+    rng = np.random.default_rng(5000 + seed)
+    q, lab = rig.plan_poses(30, rng, patch_mm=60.0, tilt_deg=0.5)
+    order = np.concatenate([np.arange(30.0)] * 3)
+    L, D, _ = rig.measure(q, lab, rng, order=order)
+    first = json.loads(json.dumps(calibrate(Dataset.from_arrays(q, L, D, lab, order=order), rig.nominal,
+                                            CalibrationOptions()), default=float))
+    plan = plan_measurement(rig.nominal, first, Dataset.from_arrays(q, L, D, lab, order=order), n_per_plane=60,
+                            tilt_deg=20.0, seed=seed)
+    order2 = np.concatenate([np.arange(60.0)] * 3)
+    L2, D2, _ = rig.measure(plan.q_deg, plan.plane, rng, order=order2)
+    ok = (D2 > rig.stroke_mm[0]) & (D2 < rig.stroke_mm[1])  # a reading off the stroke fails, as on a rig
+    second = json.loads(json.dumps(calibrate(Dataset.from_arrays(plan.q_deg[ok], L2[ok], D2[ok], plan.plane[ok],
+                                                                 order=order2[ok]), rig.nominal,
+                                             CalibrationOptions(test_fraction=0.0)), default=float))
+    real = rigid_tcp_error(model_of(second, rig.nominal), rig.true, plan.q_deg)
+    return {"seed": seed, "first_kin": first["model_selection"]["kinematics"],
+            "first_real": rigid_tcp_error(model_of(first, rig.nominal), rig.true, plan.q_deg),
+            "planned": plan.accuracy["tcp_rms_mm"], "second_pred": (second.get("accuracy") or {}).get("tcp_rms_mm"),
+            "real": real, "captured": float(ok.mean())}
+
+
+def ml_vs_forstner(seeds: int) -> list[tuple[int, float, float, float]]:
+    """(seed, plain, Förstner, ML) distance ratios on the clean condition (in-process)."""
+    from robocal.calibrate import CalibrationOptions, calibrate
+
+    out = []
+    for seed in range(seeds):
+        rig = rig_for(seed, 0.0)
+        ds, _, q_hold = data_for(rig, seed)
+        m_plain, _ = plain_least_squares(ds, rig.nominal)
+        vals = [distance_ratio(m_plain, rig, q_hold)]
+        for vce in ("forstner", "ml"):
+            res = json.loads(json.dumps(calibrate(ds, rig.nominal, CalibrationOptions(vce=vce)), default=float))
+            vals.append(distance_ratio(model_of(res, rig.nominal), rig, q_hold))
+        out.append((seed, vals[0], vals[1], vals[2]))
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=10)
@@ -188,6 +233,41 @@ def main() -> int:
                   f"{g_ex:.0%} glitch {c_ex:.2%} clean | t plain {t_plain:.2f} cli {t_cli:.2f} (calibrate "
                   f"{row['t_calibrate']:.2f}, choice {row['t_choice']:.2f}) {row['kinematics']}", flush=True)
     md = report(rows, args)
+    loops = [plan_loop(seed) for seed in range(args.seeds)]
+    for lp in loops:
+        print(f"plan loop seed {lp['seed']}: first {lp['first_kin']} {lp['first_real']:.4f} mm, planned "
+              f"{lp['planned']:.4f}, realized {lp['real']:.4f} ({lp['captured']:.0%} captured)", flush=True)
+    pr = [lp["real"] / lp["planned"] for lp in loops]
+    md += "\n".join([
+        "",
+        "### The next measurement planned (robocal.nextplan): plan → capture → calibrate",
+        "",
+        "A first measurement with 60 mm patches and the tool straight down (30 poses per plane), then 60 poses per "
+        "plane planned from its result with the tool tilted up to 20°, measured on the rig (a pose whose dial "
+        "reading leaves the stroke fails), calibrated. Realized = TCP error of the second calibration at the planned "
+        "poses after the best rigid fit; planned = the accuracy predicted before measuring.",
+        "",
+        "| seed | first: kinematics, realized (mm) | planned (mm) | realized after the plan (mm) | realized / planned |"
+        " captured |",
+        "|---|---|---|---|---|---|",
+        *[f"| {lp['seed']} | {lp['first_kin']}, {lp['first_real']:.4f} | {lp['planned']:.4f} | {lp['real']:.4f} | "
+          f"{lp['real'] / lp['planned']:.2f} | {lp['captured']:.0%} |" for lp in loops],
+        "",
+        f"Realized / planned: median {statistics.median(pr):.2f}, range {min(pr):.2f}–{max(pr):.2f} (target 0.6–1.6).",
+        "",
+    ])
+    vc = ml_vs_forstner(min(args.seeds, 10))
+    md += "\n".join([
+        "### Variance components: Förstner (REML-like, the default) vs maximum likelihood",
+        "",
+        "Clean condition, in-process, default flags otherwise; distance-error ratio (lower is better).",
+        "",
+        "| estimator | mean ratio | mean / plain | worst seed / plain |",
+        "|---|---|---|---|",
+        *[f"| {name} | {np.mean([v[i] for v in vc]):.3f} | {np.mean([v[i] for v in vc]) / np.mean([v[1] for v in vc]):.2f} | "
+          f"{max(v[i] / v[1] for v in vc):.2f} |" for name, i in (("Förstner", 2), ("ML", 3))],
+        "",
+    ])
     print(md)
     if not args.no_write:
         OUT.write_text(md, encoding="utf-8")

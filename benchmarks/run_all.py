@@ -25,6 +25,7 @@ BENCHES = [
     ("bench_compensate.py", "benchmarks-compensate.md"),
     ("bench_io.py", "benchmarks-io.md"),
     ("bench_accuracy.py", "benchmarks-accuracy.md"),
+    ("bench_planning.py", "benchmarks-planning.md"),
 ]
 
 HEADER = """# Benchmarks
