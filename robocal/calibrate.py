@@ -26,8 +26,9 @@ from numpy.typing import NDArray
 from .accuracy import parameter_covariance, predicted_accuracy, with_prior_variance
 from .data import DataIssue, Dataset
 from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, free_mask, setup_only  # noqa: F401
+from .geometry import drift_basis
 from .kinematics import DH_NAMES, RobotModel
-from .metrics import cable_metrics, robust_sigma
+from .metrics import cable_metrics, robust_deviation, robust_sigma, within_robust
 from .modelchoice import ModelChoice, band95, better, kfold, significant  # noqa: F401 - re-exported
 from .modelchoice import choose_model as _choose_model
 from .noise import VCE_METHODS, levels_of
@@ -240,10 +241,11 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     model = prob.robot_of(x)
     # glitches of every sample (training rows left out included), on the final model
     z_fit = _cable_z(prob, x, fit_data)
-    scale = max(robust_sigma(z_fit[~excluded]), 1e-9)
+    ref = z_fit[~excluded]  # the scale of the samples the fit kept
+    scale = max(robust_sigma(ref), 1e-9)
     z_test = _cable_z(prob, x, test) if len(test) else np.zeros(0)
-    test_glitch = np.abs(z_test - np.median(z_fit)) > opts.glitch_sigma * scale
-    fit_glitch = np.abs(z_fit - np.median(z_fit)) > opts.glitch_sigma * scale
+    test_glitch = ~within_robust(z_test, opts.glitch_sigma, ref)
+    fit_glitch = ~within_robust(z_fit, opts.glitch_sigma, ref)
     # metrics on the held-out samples that are not gross glitches (those are data issues, listed and counted)
     scored = test.subset(~test_glitch) if len(test) else test
     evaluate = scored if len(scored) else fit_data.subset(~excluded & ~fit_glitch)
@@ -362,8 +364,7 @@ def _exclude_glitches(f: Fit, data: Dataset, opts: CalibrationOptions,
     capped = False
     for rounds in range(1, 11):  # noqa: B007 - the count is reported
         z = _cable_z(f.problem, f.result.x, data)
-        scale = max(robust_sigma(z[~excluded]), 1e-9)
-        dev = np.abs(z - np.median(z[~excluded])) / scale
+        dev = robust_deviation(z, z[~excluded])
         new = (dev > opts.glitch_sigma) & ~excluded
         if not new.any():
             break
@@ -422,10 +423,7 @@ def _drift_span(prob: CalibrationProblem, x: FloatArray) -> dict[str, float]:
     K = prob.config.drift_order
     if not K:
         return {}
-    from numpy.polynomial import legendre
-
-    s = np.linspace(-1, 1, 201)
-    V = legendre.legvander(s, K)[:, 1:]
+    V = drift_basis(np.linspace(-1, 1, 201), K)
     out = {}
     for j, pl in enumerate(prob.plane_labels):
         c = x[prob.i_drift + K * j: prob.i_drift + K * (j + 1)]

@@ -23,7 +23,7 @@ from .data import Dataset
 from .estimate import KINEMATIC_MODES, fit, free_mask
 from .identifiability import analyse
 from .kinematics import RobotModel
-from .metrics import robust_sigma
+from .metrics import within_robust
 from .noise import NoiseLevels
 from .observability import all_indices, scale_columns
 from .problem import CalibrationProblem, ProblemConfig
@@ -79,9 +79,7 @@ class Selection:
 
 def _screen(prob: CalibrationProblem, x: FloatArray) -> NDArray[np.bool_]:
     """Candidates whose standardised cable residual is within GLITCH_SIGMA robust σ of the median."""
-    z = prob.cable_z(x)
-    s = max(robust_sigma(z), 1e-9)
-    return np.asarray(np.abs(z - np.median(z)) <= GLITCH_SIGMA * s, dtype=bool)
+    return within_robust(prob.cable_z(x), GLITCH_SIGMA)
 
 
 def model_jacobian(

@@ -15,6 +15,18 @@ def robust_sigma(r: NDArray[np.float64]) -> float:
     return 1.4826 * float(np.median(np.abs(r - np.median(r))))
 
 
+def robust_deviation(z: NDArray[np.float64], ref: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """|z − median| in robust σ (1.4826·MAD) of ``ref`` (default: z itself) — the scale every outlier test uses."""
+    z = np.asarray(z, dtype=float)
+    r = z if ref is None else np.asarray(ref, dtype=float)
+    return np.asarray(np.abs(z - np.median(r)) / max(robust_sigma(r), 1e-12), dtype=float)
+
+
+def within_robust(z: NDArray[np.float64], k: float, ref: NDArray[np.float64] | None = None) -> NDArray[np.bool_]:
+    """The values within ``k`` robust σ of the median (of ``ref``, default z): what a screening keeps."""
+    return np.asarray(robust_deviation(z, ref) <= k, dtype=bool)
+
+
 def cable_metrics(residual_mm: NDArray[np.float64]) -> dict[str, float]:
     """{rmse_mm, mean_mm, max_mm} of a residual vector (N,); NaN for an empty set."""
     r = np.asarray(residual_mm, dtype=float)

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from .data import Dataset
 from .estimate import Fit, fit
 from .kinematics import RobotModel
-from .metrics import robust_sigma
+from .metrics import within_robust
 from .noise import NoiseLevels, levels_of
 from .problem import CalibrationProblem, ProblemConfig
 from .solvers.common import ScaledView
@@ -71,8 +71,7 @@ def kfold(ds: Dataset, k: int, seed: int) -> list[tuple[IntArray, IntArray]]:
 
 def trimmed_rms(r: FloatArray, k: float = 5.0) -> float:
     """RMS of the residuals within k robust σ of their median."""
-    s = robust_sigma(r)
-    keep = np.abs(r - np.median(r)) <= k * max(s, 1e-9)
+    keep = within_robust(r, k)
     return float(np.sqrt(np.mean(r[keep] ** 2)))
 
 

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from .accuracy import parameter_covariance, predicted_accuracy
 from .data import Dataset
 from .estimate import free_mask
+from .geometry import tangent_basis
 from .identifiability import analyse
 from .kinematics import DEG, RobotModel, fk_jacobian
 from .noise import NoiseLevels
@@ -53,13 +54,6 @@ class PlannedMeasurement:
         return "\n".join(lines) + "\n"
 
 
-def _axes(n: FloatArray) -> tuple[FloatArray, FloatArray]:
-    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(n, helper)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(n, e1)
-
-
 def plan_next(robot: RobotModel, result: dict[str, Any], measured: Dataset, *, n_per_plane: int = 40,
               tilt_deg: float = 20.0, patch_scale: float = 1.5, stroke_mm: tuple[float, float] = DEFAULT_STROKE_MM,
               margin_mm: float = 1.5, seed: int = 0) -> tuple[FloatArray, NDArray[np.str_], FloatArray]:
@@ -83,7 +77,7 @@ def plan_next(robot: RobotModel, result: dict[str, Any], measured: Dataset, *, n
         q_meas = measured.q_deg[sel]
         p, z, _, _ = fk_jacobian(robot, q_meas)
         contact = p - measured.D_mm[sel, None] * z
-        e1, e2 = _axes(n)
+        e1, e2 = tangent_basis(n)
         uv = np.stack([(contact - contact.mean(axis=0)) @ e1, (contact - contact.mean(axis=0)) @ e2], axis=1)
         half = np.maximum(np.percentile(np.abs(uv), 95, axis=0), 20.0) * patch_scale
         centre = contact.mean(axis=0)

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .metrics import robust_sigma
+from .metrics import within_robust
 from .problem import CalibrationProblem
 
 FloatArray = NDArray[np.float64]
@@ -97,9 +97,7 @@ def robust_mask(problem: CalibrationProblem, r_white: FloatArray, clip: float) -
         sl = problem.blocks.get(name)
         if sl is None:
             continue
-        z = r_white[sl]
-        s = max(robust_sigma(z), 1e-12)
-        keep[sl] = np.abs(z - np.median(z)) <= clip * s
+        keep[sl] = within_robust(r_white[sl], clip)
     return keep
 
 

@@ -10,10 +10,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.polynomial import legendre
 from numpy.typing import NDArray
 
 from .data import Dataset
+from .geometry import drift_basis, scaled_order
 from .kinematics import RobotModel, fk_jacobian
 
 FloatArray = NDArray[np.float64]
@@ -158,8 +158,7 @@ def predict_arrays(result: Any, ds: Dataset, where: str = "RESULT.json") -> tupl
         if not K or not sel.any():
             continue
         lo, hi = st.drift_span[pl]
-        s = 2.0 * (ds.order[sel] - lo) / max(hi - lo, 1e-12) - 1.0
-        drift[sel] = legendre.legvander(s, K)[:, 1:] @ coef
+        drift[sel] = drift_basis(scaled_order(ds.order[sel], lo, hi), K) @ coef
     L_pred = np.linalg.norm(p - a, axis=1) - off - drift
     D_pred = (np.einsum("ij,ij->i", n, p) - c) / np.einsum("ij,ij->i", n, z)
     return L_pred, D_pred

@@ -34,10 +34,10 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from numpy.polynomial import legendre
 from numpy.typing import NDArray
 
 from .data import Dataset
+from .geometry import drift_basis, scaled_order, tangent_basis
 from .kinematics import DEG, DH_NAMES, DH_UNITS, RobotModel, fk_batch, fk_jacobian
 
 FloatArray = NDArray[np.float64]
@@ -94,14 +94,6 @@ class SetupState:
     planes: tuple[dict[str, Any], ...]
     drift: dict[str, list[float]] = field(default_factory=dict)
     base: dict[str, Any] | None = None  # tracker-frame base transform when 3D points were measured
-
-
-def _tangent_basis(n0: FloatArray) -> tuple[FloatArray, FloatArray]:
-    helper = np.array([1.0, 0.0, 0.0]) if abs(n0[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(n0, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n0, e1)
-    return e1, e2
 
 
 def fit_anchor_linear(p: FloatArray, L: FloatArray) -> tuple[FloatArray, float]:
@@ -197,11 +189,9 @@ class CalibrationProblem:
             o = data.order[sel]
             lo, hi = order_span[pl] if order_span and pl in order_span else (float(o.min()), float(o.max()))
             self.order_span[pl] = (lo, hi)
-            s[sel] = 2.0 * (o - lo) / max(hi - lo, 1e-12) - 1.0
+            s[sel] = scaled_order(o, lo, hi)
         self.s = s
-        self.drift_basis = (
-            legendre.legvander(s, K)[:, 1:] if K > 0 else np.zeros((self.n_samples, 0))
-        )  # (N, K)
+        self.drift_basis = drift_basis(s, K)  # (N, K)
 
         # initial set-up from the nominal robot, linear fits
         p, z, _, _ = fk_jacobian(robot, data.q_deg)
@@ -229,7 +219,7 @@ class CalibrationProblem:
                     n0 = -z[sel].mean(axis=0)
                     n0 /= np.linalg.norm(n0)
             self.n0[j] = n0
-            self.e1[j], self.e2[j] = _tangent_basis(n0)
+            self.e1[j], self.e2[j] = tangent_basis(n0)
             x0[self.i_plane + 3 * j + 2] = float(np.mean(contact[sel] @ n0))
         self.R0 = np.eye(3)
         if self.n_points:

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .data import Dataset
+from .geometry import tangent_basis
 from .kinematics import DEFAULT_ROBOT, DEG, PRESETS, RobotModel, fk_batch, fk_jacobian, perturbed
 
 FloatArray = NDArray[np.float64]
@@ -221,7 +222,8 @@ class SimRig:
             seed = self.seed_q.get(pl.label)
             if seed is None:
                 seed = plane_seed(model, pl)
-            e1, e2 = _plane_axes(pl.normal)
+            e1, e2 = tangent_basis(pl.normal, np.array([0.0, 1.0, 0.0]) if abs(pl.normal[1]) < 0.9
+                                   else np.array([1.0, 0.0, 0.0]))
             tries = 0
             bias = 0.0  # how far the true dial reading sits from the nominal plan: aimed off, like a taught pose
             while sum(len(g) for g in got) < n_per_plane and tries < 20:
@@ -258,11 +260,6 @@ class SimRig:
         L, D, glitch = self.measure(q, lab, rng, order=order)
         ds = Dataset.from_arrays(q, L, D, lab, order=order, source="simulated rig")
         return ds, glitch
-
-
-def _plane_axes(normal: FloatArray) -> tuple[FloatArray, FloatArray]:
-    e1 = _unit(np.cross(normal, [0.0, 1.0, 0.0]) if abs(normal[1]) < 0.9 else np.cross(normal, [1.0, 0.0, 0.0]))
-    return e1, np.cross(normal, e1)
 
 
 def plane_seed(model: RobotModel, plane: SimPlane, samples: int = 20000, near: FloatArray | None = None) -> FloatArray:

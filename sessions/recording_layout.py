@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from robocal.geometry import tangent_basis
+
 try:
     import rerun.blueprint as rrb
 except ImportError:  # pragma: no cover - rerun-sdk is a dependency
@@ -45,13 +47,6 @@ def _unit(v: Any) -> np.ndarray:
     return a / n
 
 
-def _basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(n, helper)
-    u /= np.linalg.norm(u)
-    return u, np.cross(n, u)
-
-
 def plane_patch(
     plane: Mapping[str, Any],
     points: np.ndarray | None = None,
@@ -66,7 +61,7 @@ def plane_patch(
     raw_n = np.asarray(plane["normal"], dtype=float).reshape(3)
     n = _unit(raw_n)
     d = float(plane.get("offset_mm", 0.0)) / float(np.linalg.norm(raw_n))
-    u, v = _basis(n)
+    u, v = tangent_basis(n)
     if points is not None and len(points):
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         pu, pv = pts @ u, pts @ v
