@@ -1,5 +1,8 @@
 """The calibration problem: named, packed parameters and weighted residual blocks with an analytic Jacobian.
 
+(One module over 500 lines on purpose: it is one state object — the parameter layout, the residual rows, their
+Jacobian and their weighting share every index — and splitting it would scatter that layout over files.)
+
 Parameters (full vector ``x``, natural units deg / mm), in this order:
 
 - the 24 DH parameters (``alpha1`` … ``theta6``);

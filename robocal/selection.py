@@ -1,5 +1,8 @@
 """Measurement configuration selection (MCS, paper Sec. III.A): pick k of N candidate configurations.
 
+(Over 500 lines on purpose: the two optimisers share the validation, the group plan, the scoring and the rank-r
+update algebra below; apart they would each need all of it.)
+
 Input is a per-configuration Jacobian stack ``J`` (N, r, p): N candidate configurations, r residual rows per
 configuration (e.g. 2: cable length and plane constraint), p identifiable parameters, already column-scaled by
 the caller (:func:`robocal.observability.scale_columns`). A subset S is scored by an observability index
