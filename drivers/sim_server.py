@@ -39,7 +39,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from robocal.kinematics import fk_jacobian
 from robocal.sim import HSRP_SEED_Q, SimRig, make_rig
 
 from .config import (
@@ -75,9 +74,6 @@ SIM_CAPTURE = CaptureSettings(
     reach_tolerance_deg=0.01,
 )
 ASCII_DIAL_REGEX = r"A([-+]?\d+\.\d+)"
-PATCH_HALF_MM = 500.0
-MAX_CONTACT_ANGLE_DEG = 30.0
-MAX_CONTACT_COS = math.cos(math.radians(MAX_CONTACT_ANGLE_DEG))
 CABLE_RANGE_MM = (0.0, 2500.0)
 _TRANSPORT = {"modbus": ("timeout", "crc", "garbage", "unplug"), "line": ("timeout", "garbage", "unplug")}
 
@@ -181,36 +177,17 @@ class SimPhysics:
 
     def contact(self, q: np.ndarray) -> tuple[str | None, float, np.ndarray]:
         """(plane label or None, true D (0 if none), TCP position (3,)) for the true pose at q (6,) deg."""
-        p, z, _, _ = fk_jacobian(self.rig.true, q[None, :])
-        p, z = p[0], z[0]
-        best: tuple[str | None, float, float] = (None, 0.0, -1.0)
-        for pl in self.rig.planes:
-            nz = float(pl.normal @ z)
-            if -nz < MAX_CONTACT_COS:
-                continue  # the spindle must face the plate within MAX_CONTACT_ANGLE_DEG
-            d = (float(pl.normal @ p) - pl.offset_mm) / nz
-            if not 0.0 < d <= self.rig.stroke_mm[1]:
-                continue
-            c = p - d * z - pl.centre_mm
-            if np.max(np.abs(c - (c @ pl.normal) * pl.normal)) > PATCH_HALF_MM:
-                continue
-            if -nz > best[2]:
-                best = (pl.label, d, -nz)
-        return best[0], best[1], p
+        return self.rig.contact(q)
 
     def readings(self) -> tuple[float, float]:
-        """Noisy (L, D) in mm at the current true pose (D = 0 when the dial touches no plane)."""
+        """Noisy (L, D) in mm at the current pose (D = 0 when the dial touches no plane): robocal.sim's reading,
+        plus the device's unsettled wander after a move."""
         with self.lock:
             now = time.monotonic()
             q = self._q_at(now)
             wander = self._wander
-            noise = self.rng.normal(0.0, 1.0, 2)
             jitter = self.rng.uniform(-1.0, 1.0, 2)
-        label, D, p = self.contact(q)
-        anchor = self.rig.anchors[label or self.rig.planes[0].label]
-        L = float(np.linalg.norm(p - anchor)) - self.rig.cable_offset_mm + self.rig.sigma_L_mm * noise[0]
-        if label is not None:
-            D = D + self.rig.sigma_D_mm * noise[1]
+            label, L, D = self.rig.read(q, self.rng)
         if wander is not None and self.wander_s > 0:
             t = now - wander[0]
             if 0.0 <= t < self.wander_s:

@@ -26,6 +26,9 @@ from .kinematics import DEFAULT_ROBOT, DEG, PRESETS, RobotModel, fk_batch, fk_ja
 
 FloatArray = NDArray[np.float64]
 
+CONTACT_ANGLE_DEG = 30.0  # the dial's spindle must face the plate within this angle to read it
+PATCH_HALF_MM = 500.0  # half the side of a reference plate
+
 # The working zone of HSR-P (TCP about here, tool pointing down), from the recorded poses: where the simulated
 # devices start.
 HSRP_SEED_Q = np.array([1.0, -50.0, 177.0, 0.0, 52.0, 20.0])
@@ -194,6 +197,43 @@ class SimRig:
         glitch = np.asarray(rng.random(n) < self.glitch_rate, dtype=bool)
         L = L + glitch * rng.choice([-1.0, 1.0], n) * self.glitch_mm * (1.0 + 3.0 * rng.random(n))
         return L, D, glitch
+
+    def contact(self, q_deg: FloatArray) -> tuple[str | None, float, FloatArray]:
+        """Where the robot standing exactly at q (6,) deg touches: (plane label or None, true dial reading D (0
+        without contact), TCP position (3,)). The dial touches a plane when its spindle faces the plate within
+        ``CONTACT_ANGLE_DEG``, the reading is within the stroke and the contact point on the plate (within
+        ``PATCH_HALF_MM`` of its centre); of several, the one it faces most squarely."""
+        p, z, _, _ = fk_jacobian(self.true, np.asarray(q_deg, dtype=float)[None, :])
+        p, z = p[0], z[0]
+        best: tuple[str | None, float, float] = (None, 0.0, -1.0)
+        for pl in self.planes:  # loop over a handful of planes
+            nz = float(pl.normal @ z)
+            if -nz < np.cos(CONTACT_ANGLE_DEG * DEG):
+                continue
+            d = (float(pl.normal @ p) - pl.offset_mm) / nz
+            if not 0.0 < d <= self.stroke_mm[1]:
+                continue
+            c = p - d * z - pl.centre_mm
+            if np.max(np.abs(c - (c @ pl.normal) * pl.normal)) > PATCH_HALF_MM:
+                continue
+            if -nz > best[2]:
+                best = (pl.label, d, -nz)
+        return best[0], best[1], p
+
+    def read(self, q_reported: FloatArray, rng: np.random.Generator) -> tuple[str | None, float, float]:
+        """One live reading as the devices report it for a robot reporting q (6,) deg: (plane touched or None,
+        L, D) — the robot really stands at q plus its repeatability error; sensor noise on top (D = 0 without
+        contact). Gross glitches and drift are recording effects (:meth:`measure`), not modelled here."""
+        q = np.asarray(q_reported, dtype=float)
+        if self.sigma_q_deg > 0:
+            q = q + rng.normal(0.0, self.sigma_q_deg, 6)
+        label, D, p = self.contact(q)
+        anchor = self.anchors[label or self.planes[0].label]
+        noise = rng.normal(0.0, 1.0, 2)
+        L = float(np.linalg.norm(p - anchor)) - self.cable_offset_mm + self.sigma_L_mm * noise[0]
+        if label is not None:
+            D = D + self.sigma_D_mm * noise[1]
+        return label, L, float(D)
 
     def plan_poses(
         self,
