@@ -36,6 +36,7 @@ RUN groupadd --system --gid 10001 robocal \
 WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY robocal ./robocal
+COPY robocal_plots ./robocal_plots
 COPY drivers ./drivers
 COPY sessions ./sessions
 COPY app ./app

@@ -22,8 +22,8 @@ browser:
 	@command -v chromium >/dev/null 2>&1 || { apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium; }
 
 lint: install
-	$(VENV)/bin/ruff check robocal drivers sessions app tests benchmarks
-	$(VENV)/bin/mypy robocal
+	$(VENV)/bin/ruff check robocal robocal_plots drivers sessions app tests benchmarks
+	$(VENV)/bin/mypy robocal robocal_plots
 
 test: install browser lint
 	$(PY) -m pytest -q -p no:cacheprovider

@@ -1,4 +1,8 @@
-"""``robocal benchmark``: the paper's Section IV protocol (Tables III–V, Figs. 2–5); see app/benchmark.py."""
+"""``robocal benchmark``: the paper's Section IV protocol (Tables III–V, Figs. 2–5).
+
+The protocol, runner and tables are :mod:`robocal.bench`, the figures ``robocal_plots``; this module is the
+command's flags, its progress bar and its console output.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,17 @@ import argparse
 import sys
 from typing import Any
 
-from .benchmark import PAPER_DATASETS, PAPER_METHODS, BenchmarkOptions, console_summary, run_benchmark, write_outputs
+from robocal.bench import (
+    PAPER_DATASETS,
+    PAPER_METHODS,
+    BenchmarkOptions,
+    Progress,
+    console_summary,
+    run_benchmark,
+    write_outputs,
+)
+from robocal.kinematics import DEFAULT_ROBOT
+from robocal_plots import write_benchmark_figures
 
 
 def _csv(text: str) -> tuple[str, ...]:
@@ -19,7 +33,8 @@ def add_subparsers(subparsers: Any) -> None:
         "benchmark", help="reproduce the paper's benchmark (M1–M9 on H1–H3, Tables III–V, Figs. 2–5)",
         description="Section IV.A protocol: per repeat (seed 0..R-1) draw --per-plane samples per plane, H<k> = the "
                     "first k planes, split train/test per plane, one model choice per (dataset, repeat) shared by "
-                    "all methods; M9 selects --select-k training configurations per plane before AMPC.")
+                    "all methods; M9 selects --select-k training configurations per plane before AMPC. Scored on "
+                    "every held-out row (metrics.test_all).")
     b.add_argument("--data", required=True, help="measurement file (HSR-P.xlsx layout or robocal CSV/XLSX)")
     b.add_argument("--datasets", type=_csv, default=PAPER_DATASETS, help="comma-separated, default H1,H2,H3")
     b.add_argument("--methods", type=_csv, default=PAPER_METHODS,
@@ -35,11 +50,23 @@ def add_subparsers(subparsers: Any) -> None:
     b.add_argument("--anchor", default="auto", choices=["shared", "per-plane", "auto"])
     b.add_argument("--per-plane", type=int, default=200, help="samples drawn per plane (default 200)")
     b.add_argument("--select-k", type=int, default=100, help="M9: configurations selected per plane (default 100)")
-    b.add_argument("--robot", default="HSR-JR680", help="preset name or robot JSON file")
+    b.add_argument("--robot", default=DEFAULT_ROBOT, help="preset name or robot JSON file")
     b.add_argument("--keep-outliers", action="store_true", help="do not exclude the gross outliers import finds")
     b.add_argument("--no-figures", action="store_true", help="skip Figs. 2–5")
     b.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     b.set_defaults(func=cmd_benchmark)
+
+
+def progress_bar(enabled: bool) -> Any:
+    """``total → tqdm bar`` on stderr (disabled: no bar, failure lines still printed)."""
+    from tqdm import tqdm
+
+    def make(total: int) -> Progress:
+        bar: Progress = tqdm(total=total, desc="robocal benchmark", unit="task", file=sys.stderr,
+                             disable=not enabled, dynamic_ncols=True, leave=True)
+        return bar
+
+    return make
 
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
@@ -50,10 +77,12 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         jobs=args.jobs, drift=args.drift, kinematics=args.kinematics, anchor=args.anchor, robot=args.robot,
         exclude_outliers=not args.keep_outliers, figures=not args.no_figures, progress=not args.quiet,
     )
-    run = run_benchmark(opts)
-    paths = write_outputs(run, opts.out)
+    run = run_benchmark(opts, progress=progress_bar(opts.progress))
+    paths = write_outputs(run, opts.out, write_benchmark_figures)
+    for note in run.meta.get("figure_notes", []):
+        print(f"robocal benchmark: {note}", file=sys.stderr)
     if not args.quiet:
-        print(console_summary(run, paths))
+        print(console_summary(run.records, run.meta, paths))
     if run.meta["errors"]:
         print(f"robocal benchmark: {len(run.meta['errors'])} task(s) failed; see errors in "
               f"{paths['meta.json']}", file=sys.stderr)

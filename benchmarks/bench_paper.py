@@ -18,10 +18,12 @@ import sys
 import time
 from pathlib import Path
 
+from tqdm import tqdm
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from app.benchmark import (  # noqa: E402 - after the path set-up
+from robocal.bench import (  # noqa: E402 - after the path set-up
     PAPER_TABLE4,
     BenchmarkOptions,
     BenchmarkRun,
@@ -30,6 +32,7 @@ from app.benchmark import (  # noqa: E402 - after the path set-up
     summarise,
     write_outputs,
 )
+from robocal_plots import write_benchmark_figures  # noqa: E402
 
 HSRP = REPO.parent / "shared" / "data" / "HSR-P.xlsx"
 WALL_TARGET_S = 180.0
@@ -91,7 +94,7 @@ def section(run: BenchmarkRun, level: str = "##") -> str:
                   f"{dc}, {rc:.0f}× (target ≥ {SPEEDUP_TARGET:.0f}× for every method: "
                   f"{'met' if ok_w else 'NOT met'} by wall time, {'met' if ok_c else 'NOT met'} by CPU time)."]
     lines += ["", "M9 (MCS + AMPC) against 'Before' (nominal kinematics, set-up fitted) and M8 (AMPC on all "
-              "training samples), test RMSE / mm:", "",
+              "training samples), held-out RMSE / mm (every held-out row, `metrics.test_all`):", "",
               "| Dataset | Before | M8 | M9 | M9 − Before | best method |", "|---|---|---|---|---|---|"]
     best = best_methods(run.records)
     for d in dsets:
@@ -148,8 +151,8 @@ def main(argv: list[str] | None = None) -> int:
         out = str(Path(args.out) / kin)
         opts = BenchmarkOptions(data=args.data, out=out, kinematics=kin, repeats=args.repeats, jobs=args.jobs,
                                 figures=not args.no_figures)
-        run = run_benchmark(opts)
-        write_outputs(run, out)
+        run = run_benchmark(opts, progress=lambda n, kin=kin: tqdm(total=n, desc=f"bench_paper {kin}", file=sys.stderr))
+        write_outputs(run, out, write_benchmark_figures)
         texts.append(section(run))
         failed += len(run.meta["errors"])
     _write(args.doc, texts)

@@ -1,7 +1,7 @@
-"""``robocal benchmark`` (app/benchmark.py): a small run on simulated data in the HSR-P layout, and on HSR-P.
+"""``robocal benchmark`` (robocal.bench, figures robocal_plots): a small run on simulated data in the HSR-P layout, and on HSR-P.
 
-Small protocol (H1 and H3, 2 repeats, fewer samples per plane than the paper) so the file stays fast; the full
-protocol is benchmarks/bench_paper.py.
+Small protocol so the file stays fast: H1 and H3, 2 repeats on the simulated rig (1 on HSR-P), 40 samples per plane
+instead of 200; the full protocol is benchmarks/bench_paper.py.
 """
 
 from __future__ import annotations
@@ -15,7 +15,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from app.benchmark import (
+from app.cli import main
+from robocal.bench import (
+    PAPER_METHODS,
     BenchmarkOptions,
     best_methods,
     parse_markdown_table,
@@ -23,7 +25,6 @@ from app.benchmark import (
     summarise,
     table3_markdown,
 )
-from app.cli import main
 from robocal.sim import make_rig
 
 PER_PLANE = 40
@@ -34,13 +35,12 @@ PM = re.compile(r"^(-?\d+\.\d+) ± (\d+\.\d+)$")
 
 
 def _methods() -> list[str]:
-    """lm plus every other registered paper method (M9 when AMPC and the selection bridge are there)."""
-    specs, _ = resolve_methods(["M1", "M2", "M3", "M4", "M5", "M6", "M7", "M8", "M9"])
-    return [s.id for s in specs]
+    """M1..M9, as the benchmark names them."""
+    return [s.id for s in resolve_methods(PAPER_METHODS)]
 
 
-def _run(data: Path, out: Path, extra: list[str] | None = None) -> tuple[int, Path]:
-    argv = ["benchmark", "--data", str(data), "--datasets", "H1,H3", "--repeats", "2", "--methods",
+def _run(data: Path, out: Path, extra: list[str] | None = None, repeats: int = 2) -> tuple[int, Path]:
+    argv = ["benchmark", "--data", str(data), "--datasets", "H1,H3", "--repeats", str(repeats), "--methods",
             ",".join(_methods()), "--per-plane", str(PER_PLANE), "--select-k", str(SELECT_K), "--jobs", "2",
             "--out", str(out), "--quiet", *(extra or [])]
     return main(argv), out
@@ -68,7 +68,7 @@ def sim_run(sim_xlsx: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[i
 
 @pytest.fixture(scope="module")
 def hsrp_run(hsrp_path: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[int, Path]:
-    return _run(hsrp_path, tmp_path_factory.mktemp("bench-hsrp"), ["--no-figures"])
+    return _run(hsrp_path, tmp_path_factory.mktemp("bench-hsrp"), ["--no-figures"], repeats=1)
 
 
 def _records(out: Path) -> list[dict[str, Any]]:
@@ -77,7 +77,7 @@ def _records(out: Path) -> list[dict[str, Any]]:
     return recs
 
 
-def _check_results(out: Path) -> list[dict[str, Any]]:
+def _check_results(out: Path, repeats: int = 2) -> list[dict[str, Any]]:
     recs = _records(out)
     methods = _methods()
     for r in recs:
@@ -89,12 +89,12 @@ def _check_results(out: Path) -> list[dict[str, Any]]:
         assert r["time_s"] > 0
         assert r["n_test"] == round(0.2 * PER_PLANE) * int(r["dataset"][1:]), r
     keys = sorted((r["dataset"], r["repeat"], r["method"]) for r in recs)
-    want = sorted((d, rep, m) for d in ("H1", "H3") for rep in (0, 1) for m in ["Before", *methods])
+    want = sorted((d, rep, m) for d in ("H1", "H3") for rep in range(repeats) for m in ["Before", *methods])
     assert keys == want
     return recs
 
 
-def _check_tables(out: Path, recs: list[dict[str, Any]]) -> None:
+def _check_tables(out: Path, recs: list[dict[str, Any]], repeats: int = 2) -> None:
     rows = parse_markdown_table((out / "table3.md").read_text(encoding="utf-8"))
     assert rows[0] == ["Algorithm"] + [f"{d} {c}" for d in ("H1", "H3") for c in ("RMSE/mm", "Mean/mm", "MAX/mm")]
     assert [r[0] for r in rows[1:]] == ["Before", *_methods()]
@@ -115,8 +115,9 @@ def _check_tables(out: Path, recs: list[dict[str, Any]]) -> None:
     assert all(np.isfinite(float(c)) for r in t5[1:] for c in r[1:])
     meta = json.loads((out / "meta.json").read_text(encoding="utf-8"))
     assert meta["errors"] == []
-    assert meta["n_fits"] == 2 * 2 * len(_methods())
-    assert set(meta["model_choices"]) == {"H1/0", "H1/1", "H3/0", "H3/1"}
+    assert meta["n_fits"] == 2 * repeats * len(_methods())
+    assert set(meta["model_choices"]) == {f"{d}/{r}" for d in ("H1", "H3") for r in range(repeats)}
+    assert meta["protocol"]["scored_on"] == "test_all"
 
 
 def test_sim_results_schema_and_before_rows(sim_run: tuple[int, Path]) -> None:
@@ -157,8 +158,11 @@ def test_sim_figures(sim_run: tuple[int, Path]) -> None:
 
 
 def test_before_row_is_nominal_kinematics_with_fitted_setup(sim_xlsx: Path, sim_run: tuple[int, Path]) -> None:
-    """The 'Before' record equals a direct calibrate() with nominal kinematics on the same split."""
-    from robocal.calibrate import CalibrationOptions, ModelChoice, calibrate, choose_model, split_indices
+    """The 'Before' record equals a direct calibrate() with the shared model choice made nominal, on the same split,
+    scored on every held-out row (metrics.test_all); the glitch-free score is kept beside it."""
+    from dataclasses import replace
+
+    from robocal.calibrate import CalibrationOptions, calibrate, choose_model, split_indices
     from robocal.io import load_dataset
     from robocal.kinematics import get_robot
 
@@ -169,17 +173,19 @@ def test_before_row_is_nominal_kinematics_with_fitted_setup(sim_xlsx: Path, sim_
     opts = CalibrationOptions(per_plane=PER_PLANE, test_fraction=0.2, seed=1)
     tr, _ = split_indices(ds, 0.2, 1, PER_PLANE)
     choice = choose_model(ds.subset(tr), robot, opts)
-    res = calibrate(ds, robot, opts, choice=ModelChoice(choice.config, "nominal", choice.evidence))
+    res = calibrate(ds, robot, opts, choice=replace(choice, kinematics="nominal"))
     rec = next(r for r in _records(out) if (r["dataset"], r["repeat"], r["method"]) == ("H1", 1, "Before"))
-    assert rec["rmse_mm"] == pytest.approx(res["metrics"]["test"]["rmse_mm"], rel=1e-9)
-    assert rec["max_mm"] == pytest.approx(res["metrics"]["test"]["max_mm"], rel=1e-9)
+    for key in ("rmse_mm", "mean_mm", "max_mm"):
+        assert rec[key] == pytest.approx(res["metrics"]["test_all"][key], rel=1e-9), key
+    assert rec["rmse_without_glitches_mm"] == pytest.approx(res["metrics"]["test"]["rmse_mm"], rel=1e-9)
+    assert rec["n_test_glitches"] == res["metrics"]["glitches_left_out"]["test"]
 
 
 def test_hsrp_small_run(hsrp_run: tuple[int, Path]) -> None:
     code, out = hsrp_run
     assert code == 0
-    recs = _check_results(out)
-    _check_tables(out, recs)
+    recs = _check_results(out, repeats=1)
+    _check_tables(out, recs, repeats=1)
     before = {(r["dataset"], r["repeat"]): r["rmse_mm"] for r in recs if r["method"] == "Before"}
     # nominal kinematics with a fitted drawstring set-up already explain HSR-P to a few tenths of a mm
     assert all(0.1 < v < 1.0 for v in before.values()), before
@@ -205,13 +211,18 @@ def test_bad_input_exits_2(sim_xlsx: Path, tmp_path: Path, capsys: pytest.Captur
 
 def test_options_validation_and_protocol() -> None:
     o = BenchmarkOptions(data="x.xlsx", train_fraction=0.8, select_k=100)
-    co = o.calibration_options(resolve_methods(["M9"])[0][0] if resolve_methods(["M9"])[0] else
-                               resolve_methods(["M3"])[0][0], 4)
-    assert co.per_plane == 200 and co.seed == 4 and co.test_fraction == pytest.approx(0.2)
+    m9, m1, m3 = resolve_methods(["M9", "pso", "lm"], o.select_k)
+    assert (m9.id, m9.solver, m9.select_k) == ("M9", "ampc", 100) and m1.id == "M1" and m3.select_k is None
+    co = o.calibration_options(m9, 4)
+    assert co.per_plane == 200 and co.seed == 4 and co.test_fraction == pytest.approx(0.2) and co.select_k == 100
+    # every solver takes a seed (the stochastic ones use it): the repeat's
+    assert co.method == "ampc" and co.solver_options == {"seed": 4}
+    assert o.calibration_options(m1, 3).solver_options == {"seed": 3}
     with pytest.raises(ValueError, match="--repeats must be at least 1"):
         BenchmarkOptions(data="x.xlsx", repeats=0)
-    specs, _ = resolve_methods(["lm", "M3"])
-    assert [s.id for s in specs] == ["M3"]  # lm is M3: listed once
+    assert [s.id for s in resolve_methods(["lm", "M3", "mcs-ampc", "m9"])] == ["M3", "M9"]  # one name, one method
+    with pytest.raises(ValueError, match="--methods: unknown method 'XYZ'"):
+        resolve_methods(["XYZ"])
 
 
 def test_table3_layout_from_records() -> None:
@@ -221,3 +232,56 @@ def test_table3_layout_from_records() -> None:
     rows = parse_markdown_table(table3_markdown(recs))
     assert rows[1] == ["Before", "1.100 ± 0.141", "0.550 ± 0.071", "2.200 ± 0.283"]
     assert rows[2][0] == "M3" and rows[2][1] == "0.600 ± 0.141"
+
+
+def test_table3_caption_says_what_is_scored() -> None:
+    recs = [{"dataset": "H1", "method": "Before", "repeat": 0, "rmse_mm": 1.0, "mean_mm": 0.8, "max_mm": 2.0,
+             "iterations": 0, "time_s": 0.1, "cpu_s": 0.1, "solve_time_s": 0.05, "train_rmse_mm": 1.0}]
+    assert "metrics.test_all" in table3_markdown(recs) and "glitches included" in table3_markdown(recs)
+
+
+def test_sim_run_scores_every_held_out_row(sim_run: tuple[int, Path]) -> None:
+    """In the figure repeat the fits flag a held-out glitch that the 'Before' fit does not: the case in which
+    Fig. 5 used to fail (before and after of different lengths). Scores keep every held-out row all the same."""
+    _, out = sim_run
+    recs = _records(out)
+    h3 = {r["method"]: r for r in recs if (r["dataset"], r["repeat"]) == ("H3", 0)}
+    assert any(r["n_test_glitches"] != h3["Before"]["n_test_glitches"] for r in h3.values())
+    assert len({r["n_test"] for r in h3.values()}) == 1
+    for r in recs:
+        if r["n_test_glitches"]:  # the glitch is in RMSE/MAX, and not in the glitch-free RMSE
+            assert r["rmse_without_glitches_mm"] < r["rmse_mm"], r
+
+
+def test_held_out_residuals_are_metrics_test_all() -> None:
+    """Fig. 5's per-row residuals (predicted from the result) are the rows metrics.test_all scores; the flagged
+    rows are the held-out glitches metrics.test leaves out."""
+    from robocal.bench.tasks import held_out_residuals
+    from robocal.calibrate import CalibrationOptions, calibrate, split_indices
+    from robocal.metrics import cable_metrics
+
+    rig = make_rig(seed=5, glitch_rate=0.08, glitch_mm=10.0)
+    ds, _ = rig.dataset(40, seed=5)
+    opts = CalibrationOptions(test_fraction=0.3, seed=2, kinematics="nominal", drift="none")
+    res = calibrate(ds, rig.nominal, opts)
+    _, test_idx = split_indices(ds, 0.3, 2)
+    got = held_out_residuals(res, ds.subset(test_idx))
+    r, flagged = np.asarray(got["residual_mm"]), np.asarray(got["flagged"])
+    assert r.size == res["n_test"] and flagged.sum() == res["metrics"]["glitches_left_out"]["test"] > 0
+    for key, v in cable_metrics(r).items():
+        assert v == pytest.approx(res["metrics"]["test_all"][key], rel=1e-6, abs=1e-9), key
+    assert cable_metrics(r[~flagged])["rmse_mm"] == pytest.approx(res["metrics"]["test"]["rmse_mm"], rel=1e-6)
+
+
+def test_png_export_without_chrome_writes_html_and_says_so(sim_run: tuple[int, Path], tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """No Chrome/Chromium for kaleido: one note, the interactive figures still written, no PNG."""
+    from robocal.bench import BenchmarkRun
+    from robocal_plots import write_benchmark_figures
+
+    _, out = sim_run
+    run = BenchmarkRun(_records(out), json.loads((out / "meta.json").read_text(encoding="utf-8")))
+    monkeypatch.setenv("BROWSER_PATH", str(tmp_path / "no-such-chrome"))
+    paths, notes = write_benchmark_figures(run, tmp_path)
+    assert len(notes) == 1 and "PNG export skipped" in notes[0] and "chromium" in notes[0].lower(), notes
+    assert sorted(paths) == ["fig3.html", "fig4.html", "fig5.html"] and not list(tmp_path.glob("*.png"))

@@ -1,0 +1,342 @@
+"""Every figure of robocal, drawn once with plotly: the wizard's and the HTML report's figures, and the paper
+benchmark's Figs. 2–5. Pure functions of data (no streamlit); the only place that imports plotly.
+
+Files: :func:`write_html` (self-contained, plotly.js inline: works offline) and :func:`write_pngs` (static
+export through kaleido, which needs Chrome or Chromium — Debian's ``chromium``, ``make browser``). PNGs are
+written only where a picture file is needed: the benchmark's fig2–fig5.png (docs/figures); the app and the
+report show the interactive figures.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import plotly.graph_objects as go
+import plotly.io as pio
+from plotly.subplots import make_subplots
+
+from robocal.bench import METRICS, BenchmarkRun, datasets_in, methods_in, summarise
+from robocal.data import Dataset
+from robocal.problem import fit_plane_svd
+
+# one colour per run or method; grey is reserved for 'before' / nominal
+PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",
+           "#000000")
+GREY = "#999999"
+MARGIN = {"l": 10, "r": 10, "t": 40, "b": 10}
+
+
+def colour(i: int) -> str:
+    """The i-th colour of :data:`PALETTE` (cycled)."""
+    return PALETTE[i % len(PALETTE)]
+
+
+# --------------------------------------------------------------------------------------------- files
+
+
+def write_html(fig: go.Figure, path: str | Path) -> Path:
+    """``fig`` as a self-contained HTML page (plotly.js inline, no network needed to view it)."""
+    fig.write_html(path, include_plotlyjs=True, full_html=True)
+    return Path(path)
+
+
+def write_pngs(figs: Sequence[go.Figure], paths: Sequence[str | Path], sizes: Sequence[tuple[int, int]]) -> None:
+    """Static PNG export of ``figs`` (width, height in px per figure) in one kaleido session. RuntimeError when
+    kaleido finds no Chrome/Chromium."""
+    if figs:
+        pio.write_images(list(figs), [str(p) for p in paths], format="png", width=[w for w, _ in sizes],
+                         height=[h for _, h in sizes])
+
+
+# --------------------------------------------------------------------------------------------- wizard and report
+
+
+def _patch(points: np.ndarray, normal_hint: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """A rectangle (2×2 grid) on the best-fit plane covering ``points`` (M,3), 10 % margin."""
+    if points.shape[0] < 3:
+        return None
+    n, _ = fit_plane_svd(points, normal_hint)
+    c = points.mean(axis=0)
+    e1 = np.cross(n, [0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    u, v = (points - c) @ e1, (points - c) @ e2
+    du, dv = 0.1 * (np.ptp(u) + 1.0), 0.1 * (np.ptp(v) + 1.0)
+    us = np.array([u.min() - du, u.max() + du])
+    vs = np.array([v.min() - dv, v.max() + dv])
+    grid = c + us[:, None, None] * e1 + vs[None, :, None] * e2
+    return grid[..., 0], grid[..., 1], grid[..., 2]
+
+
+def tcp_figure(ds: Dataset, tcp: np.ndarray, contact: np.ndarray, normals: Mapping[str, np.ndarray] | None = None,
+               selected: np.ndarray | None = None, excluded: np.ndarray | None = None,
+               height: int = 520) -> go.Figure:
+    """TCP points ``tcp`` (N,3) mm coloured by plane, the planes fitted to the dial contact points ``contact``
+    (N,3) mm (``normals``: plane label → nominal normal, the orientation hint), excluded samples as grey crosses
+    and selected poses (indices) as large rings."""
+    fig = go.Figure()
+    hint = dict(normals or {})
+    excl = np.zeros(len(ds), dtype=bool) if excluded is None else np.asarray(excluded, dtype=bool)
+    for i, lab in enumerate(ds.planes):
+        m = (ds.plane == lab) & ~excl
+        col = colour(i)
+        if m.any():
+            fig.add_trace(go.Scatter3d(
+                x=tcp[m, 0], y=tcp[m, 1], z=tcp[m, 2], mode="markers", name=f"{lab} ({int(m.sum())})",
+                marker={"size": 2.5, "color": col}, hovertext=[f"row {r}" for r in ds.row[m]], hoverinfo="text",
+            ))
+        pt = _patch(contact[m], np.asarray(hint.get(lab, (0.0, 0.0, 1.0)), dtype=float)) if m.sum() >= 3 else None
+        if pt is not None:
+            fig.add_trace(go.Surface(x=pt[0], y=pt[1], z=pt[2], showscale=False, opacity=0.25,
+                                     colorscale=[[0, col], [1, col]], name=f"plane {lab}", hoverinfo="name",
+                                     showlegend=False))
+    if excl.any():
+        fig.add_trace(go.Scatter3d(x=tcp[excl, 0], y=tcp[excl, 1], z=tcp[excl, 2], mode="markers",
+                                   name=f"excluded ({int(excl.sum())})",
+                                   marker={"size": 3, "color": "#888888", "symbol": "x"}))
+    if selected is not None and len(selected):
+        s = np.asarray(selected, dtype=np.int64)
+        fig.add_trace(go.Scatter3d(x=tcp[s, 0], y=tcp[s, 1], z=tcp[s, 2], mode="markers",
+                                   name=f"selected poses ({s.size})",
+                                   marker={"size": 6, "color": "rgba(0,0,0,0)",
+                                           "line": {"color": "#000000", "width": 3}, "symbol": "circle-open"}))
+    fig.update_layout(height=height, margin={"l": 0, "r": 0, "t": 30, "b": 0},
+                      scene={"xaxis_title": "x (mm)", "yaxis_title": "y (mm)", "zaxis_title": "z (mm)",
+                             "aspectmode": "data"},
+                      legend={"orientation": "h"}, title="TCP points (nominal kinematics) and fitted planes")
+    return fig
+
+
+def _curve(x: Sequence[float], y: Sequence[float], name: str, col: str, **kw: Any) -> go.Scatter:
+    """A lines+markers curve per iteration or per k (convergence, training curves, index curves)."""
+    return go.Scatter(x=list(x), y=list(y), mode="lines+markers", name=name, line={"color": col},
+                      marker={"size": 4}, **kw)
+
+
+def convergence_figure(records: Mapping[str, Sequence[Mapping[str, Any]]], height: int = 360) -> go.Figure:
+    """Cost (log) and cable RMS (mm) per iteration, one line per run."""
+    fig = make_subplots(rows=1, cols=2, subplot_titles=("cost ½Σr² (weighted)", "cable RMS (mm, training)"))
+    for i, (run, recs) in enumerate(records.items()):
+        if not recs:
+            continue
+        it = [int(r["nit"]) for r in recs]
+        cost = [max(float(r["cost"]), 1e-300) for r in recs]
+        rms = [float((r.get("block_rms") or {}).get("cable", np.nan)) for r in recs]
+        fig.add_trace(_curve(it, cost, run, colour(i)), row=1, col=1)
+        fig.add_trace(_curve(it, rms, run, colour(i), showlegend=False), row=1, col=2)
+    fig.update_yaxes(type="log", row=1, col=1)
+    fig.update_xaxes(title_text="iteration")
+    fig.update_layout(height=height, margin=MARGIN, uirevision="convergence")
+    return fig
+
+
+def residual_figure(result: Mapping[str, Any], threshold_mm: float | None = None, height: int = 380) -> go.Figure:
+    """Paper Fig. 5 of one calibration: cable-length residual per evaluation sample, before (nominal) and after."""
+    res = result.get("residuals") or {}
+    before = np.asarray(res.get("before_mm") or [], dtype=float)
+    after = np.asarray(res.get("after_mm") or [], dtype=float)
+    where = res.get("evaluated_on", "test")
+    rows = result.get("test_rows") if where == "test" else result.get("train_rows")
+    labels = [f"{r.get('sheet', '')}!{r['row']}".lstrip("!") for r in rows] if isinstance(rows, list) and \
+        len(rows) == after.size else [str(i + 1) for i in range(after.size)]
+    x = np.arange(1, after.size + 1)
+    fig = go.Figure()
+    fig.add_trace(go.Scatter(x=x, y=before, mode="lines", name="before (nominal kinematics)",
+                             line={"color": "#d62728", "width": 1}, hovertext=labels))
+    fig.add_trace(go.Scatter(x=x, y=after, mode="lines", name=f"after ({result.get('method', '')})",
+                             line={"color": "#1f77b4", "width": 1}, hovertext=labels))
+    if threshold_mm:
+        for s in (1, -1):
+            fig.add_hline(y=s * threshold_mm, line={"dash": "dash", "color": "#555555", "width": 1})
+    fig.update_layout(height=height, margin=MARGIN,
+                      title=f"cable-length error per {where} sample (mm)", xaxis_title=f"{where} sample",
+                      yaxis_title="predicted − measured L (mm)", legend={"orientation": "h"})
+    return fig
+
+
+def index_curve_figure(k: Sequence[int], values: Sequence[float], index: str, k_selected: int | None = None,
+                       height: int = 320) -> go.Figure:
+    """Observability index of the best subset vs k (paper Fig. 2a)."""
+    fig = go.Figure(_curve(k, values, index, colour(0)))
+    if k_selected is not None:
+        fig.add_vline(x=k_selected, line={"dash": "dot", "color": "#d62728"},
+                      annotation_text=f"k = {k_selected}", annotation_position="top left")
+    fig.update_layout(height=height, margin=MARGIN,
+                      title=f"{index} of the best k configurations per plane", xaxis_title="k (per plane)",
+                      yaxis_title=index)
+    return fig
+
+
+def dh_delta_figure(result: Mapping[str, Any], height: int = 320) -> go.Figure:
+    """Calibrated minus nominal DH per parameter (with ±1σ error bars where known)."""
+    rows = result.get("dh_table") or []
+    names, vals, errs = [], [], []
+    for key, unit in (("alpha", "deg"), ("a", "mm"), ("d", "mm"), ("theta_offset", "deg")):
+        for r in rows:
+            names.append(f"{key.split('_')[0]}{r['joint']} ({unit})")
+            vals.append(r.get(f"delta_{key}_{unit}", 0.0))
+            s = r.get(f"std_{key}_{unit}")
+            errs.append(s if isinstance(s, (int, float)) else 0.0)
+    fig = go.Figure(go.Bar(x=names, y=vals, error_y={"type": "data", "array": errs, "visible": True}))
+    fig.update_layout(height=height, margin=MARGIN, title="calibrated − nominal DH (±1σ)", yaxis_title="deg or mm")
+    return fig
+
+
+# --------------------------------------------------------------------------------------------- benchmark (Figs. 2–5)
+
+
+def _bars(methods: Sequence[str], mean: Sequence[float], std: Sequence[float], colours: Sequence[str],
+          name: str) -> go.Bar:
+    return go.Bar(x=list(methods), y=list(mean), error_y={"type": "data", "array": list(std)},
+                  marker_color=list(colours), name=name, showlegend=False)
+
+
+def _method_colour(run: BenchmarkRun, method: str) -> str:
+    """One colour per method in every benchmark figure (grey for 'Before')."""
+    return GREY if method == "Before" else colour(methods_in(run.records).index(method))
+
+
+def _dataset(run: BenchmarkRun) -> str:
+    d: str = run.details.get("dataset") or datasets_in(run.records)[-1]
+    return d
+
+
+def fig2(data: Sequence[Mapping[str, Any]]) -> go.Figure:
+    """Fig. 2: (a) O6 of the best k configurations per plane, (b) the DE convergence with the exchange optimum."""
+    titles = ("(a) O6 of the best k configurations (exchange)", f"(b) DE convergence, k = {data[0]['k']} per plane")
+    fig = make_subplots(rows=1, cols=2, subplot_titles=titles)
+    for i, d in enumerate(data):
+        c = colour(i)
+        label = f"D'{i + 1} ({d['plane']})"
+        n_gen = len(d["de_history"])
+        fig.add_trace(_curve(d["ks"], d["o6"], label, c, legendgroup=label), 1, 1)
+        fig.add_trace(go.Scatter(x=list(range(1, n_gen + 1)), y=d["de_history"], mode="lines", name=f"{label} DE",
+                                 line={"color": c}, legendgroup=label), 1, 2)
+        fig.add_trace(go.Scatter(x=[1, n_gen], y=[d["exchange_value"]] * 2, mode="lines",
+                                 name=f"{label} exchange", line={"color": c, "dash": "dot"}, legendgroup=label), 1, 2)
+    fig.update_yaxes(type="log", title_text="O6")
+    fig.update_xaxes(title_text="number of configurations k", row=1, col=1)
+    fig.update_xaxes(title_text="DE generation (dotted: exchange optimum)", row=1, col=2)
+    fig.update_layout(title="Fig. 2 — measurement configuration selection on the training configurations of "
+                            f"D'1–{len(data)} (repeat 0)", height=450)
+    return fig
+
+
+def fig3(run: BenchmarkRun) -> go.Figure:
+    """Fig. 3: held-out RMSE, mean |error| and MAX of Before and every method (mean ± std over repeats)."""
+    d = _dataset(run)
+    s = summarise(run.records)
+    methods = [m for m in ["Before", *methods_in(run.records)] if (d, m) in s]
+    colours = [_method_colour(run, m) for m in methods]
+    fig = make_subplots(rows=1, cols=3, subplot_titles=("(a) RMSE", "(b) Mean |error| (paper: 'STD')",
+                                                        "(c) Maximum error"))
+    for j, f in enumerate(METRICS):
+        fig.add_trace(_bars(methods, [s[(d, m)][f][0] for m in methods], [s[(d, m)][f][1] for m in methods],
+                            colours, f.replace("_mm", "")), 1, j + 1)
+    n_rep = len({r["repeat"] for r in run.records})
+    fig.update_yaxes(title_text="mm")
+    fig.update_xaxes(tickangle=-45)
+    fig.update_layout(title=f"Fig. 3 — held-out calibration accuracy on {d} (all held-out rows; mean ± std over "
+                            f"{n_rep} repeats)", height=450)
+    return fig
+
+
+def fig4(run: BenchmarkRun) -> go.Figure:
+    """Fig. 4: (a) training curves (cable RMS per iteration, figure repeat), (b) time per fit."""
+    d = _dataset(run)
+    fits = run.details.get("fits", {})
+    s = summarise(run.records)
+    methods = [m for m in methods_in(run.records) if (d, m) in s]
+    rep = run.details.get("repeat", 0)
+    fig = make_subplots(rows=1, cols=2, subplot_titles=(
+        f"(a) training curves: cable RMS on the training data ({d}, repeat {rep})",
+        f"(b) time per fit ({d}, mean ± std over repeats)"))
+    for m in methods:
+        hist = [h for h in fits.get(m, {}).get("history", []) if h.get("cable_rms_mm") is not None]
+        if hist:
+            fig.add_trace(_curve([h["nit"] for h in hist], [h["cable_rms_mm"] for h in hist], m,
+                                 _method_colour(run, m)), 1, 1)
+    fig.add_trace(_bars(methods, [s[(d, m)]["time_s"][0] for m in methods], [s[(d, m)]["time_s"][1] for m in methods],
+                        [_method_colour(run, m) for m in methods], "time per fit"), 1, 2)
+    fig.update_xaxes(title_text="iteration", row=1, col=1)
+    fig.update_xaxes(tickangle=-45, row=1, col=2)
+    fig.update_yaxes(title_text="cable RMS / mm", row=1, col=1)
+    fig.update_yaxes(title_text="s", row=1, col=2)
+    fig.update_layout(title=f"Fig. 4 — training curves and time per fit on {d}", height=460)
+    return fig
+
+
+def fig5(run: BenchmarkRun) -> go.Figure:
+    """Fig. 5: |cable error| of every held-out row before and after calibration, one panel per method, dotted
+    means; rows the calibration flagged as gross glitches are marked ×."""
+    d = _dataset(run)
+    fits = run.details.get("fits", {})
+    methods = [m for m in methods_in(run.records) if "after" in fits.get(m, {})]
+    before = np.abs(np.asarray((run.details.get("before") or {}).get("residual_mm", []), dtype=float))
+    labels = run.details.get("test_labels")
+    x = np.arange(1, before.size + 1)
+    x_ends = [1, max(before.size, 1)]
+    mean_before = float(before.mean()) if before.size else float("nan")
+    titles = []
+    for m in methods:
+        a = np.abs(np.asarray(fits[m]["after"]["residual_mm"], dtype=float))
+        titles.append(f"{m}: mean {a.mean():.3f} mm (before {mean_before:.3f})")
+    ncols = min(3, max(len(methods), 1))
+    nrows = math.ceil(max(len(methods), 1) / ncols)
+    fig = make_subplots(rows=nrows, cols=ncols, subplot_titles=titles or ["(no fits)"], shared_yaxes=True,
+                        vertical_spacing=0.3 / nrows)
+    flagged_shown = False
+    for i, m in enumerate(methods):
+        c, row, col = _method_colour(run, m), i // ncols + 1, i % ncols + 1
+        after = np.abs(np.asarray(fits[m]["after"]["residual_mm"], dtype=float))
+        flagged = np.asarray(fits[m]["after"]["flagged"], dtype=bool)
+        fig.add_trace(go.Scatter(x=x, y=before, mode="lines+markers", name="before", hovertext=labels,
+                                 line={"color": GREY, "width": 0.8}, marker={"size": 2}, legendgroup="before",
+                                 showlegend=i == 0), row, col)
+        fig.add_trace(go.Scatter(x=x, y=after, mode="lines+markers", name=m, hovertext=labels,
+                                 line={"color": c, "width": 1.2}, marker={"size": 2.5}), row, col)
+        if flagged.any():
+            fig.add_trace(go.Scatter(x=x[flagged], y=after[flagged], mode="markers", name="flagged glitch",
+                                     marker={"symbol": "x", "size": 8, "color": "#000000"}, legendgroup="flagged",
+                                     showlegend=not flagged_shown), row, col)
+            flagged_shown = True
+        for v, cc in ((mean_before, GREY), (float(after.mean()), c)):
+            fig.add_trace(go.Scatter(x=x_ends, y=[v, v], mode="lines", line={"color": cc, "dash": "dot", "width": 1},
+                                     showlegend=False, hoverinfo="skip"), row, col)
+    fig.update_xaxes(title_text="held-out sample", row=nrows)
+    fig.update_yaxes(title_text="|cable error| / mm", col=1)
+    fig.update_layout(title=f"Fig. 5 — per-sample held-out error before and after calibration on {d} (repeat "
+                            f"{run.details.get('repeat', 0)}); dotted: means", height=300 * nrows + 100)
+    return fig
+
+
+def benchmark_figures(run: BenchmarkRun) -> dict[str, tuple[go.Figure, tuple[int, int]]]:
+    """name → (figure, PNG size in px) for Figs. 2–5 (Fig. 2 only if its data were computed)."""
+    figs: dict[str, tuple[go.Figure, tuple[int, int]]] = {}
+    if run.details.get("fig2"):
+        figs["fig2"] = (fig2(run.details["fig2"]), (1200, 450))
+    figs["fig3"] = (fig3(run), (1300, 450))
+    figs["fig4"] = (fig4(run), (1250, 460))
+    f5 = fig5(run)
+    figs["fig5"] = (f5, (1350, int(f5.layout.height)))
+    return figs
+
+
+def write_benchmark_figures(run: BenchmarkRun, out_dir: Path) -> tuple[dict[str, Path], list[str]]:
+    """Figs. 2–5 into ``out_dir`` as ``figN.html`` (interactive) and ``figN.png`` (for documents); returns the
+    paths and notes (one line if the PNG export failed — no Chrome/Chromium for kaleido — the HTML is written)."""
+    figs = benchmark_figures(run)
+    paths = {f"{name}.html": write_html(fig, out_dir / f"{name}.html") for name, (fig, _) in figs.items()}
+    pngs = {f"{name}.png": out_dir / f"{name}.png" for name in figs}
+    try:
+        write_pngs([f for f, _ in figs.values()], list(pngs.values()), [size for _, size in figs.values()])
+    except (RuntimeError, OSError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return paths, [f"PNG export skipped ({first}); kaleido needs Chrome or Chromium (Debian: apt-get install "
+                       f"chromium, or `make browser`); the HTML figures are written"]
+    paths.update(pngs)
+    return paths, []
