@@ -218,7 +218,7 @@ def fig2(data: Sequence[Mapping[str, Any]]) -> go.Figure:
                                  line={"color": c}, legendgroup=label), 1, 2)
         fig.add_trace(go.Scatter(x=[1, n_gen], y=[d["exchange_value"]] * 2, mode="lines",
                                  name=f"{label} exchange", line={"color": c, "dash": "dot"}, legendgroup=label), 1, 2)
-    fig.update_yaxes(type="log", title_text="O6")
+    fig.update_yaxes(type="log", title_text="O6", exponentformat="power")
     fig.update_xaxes(title_text="number of configurations k", row=1, col=1)
     fig.update_xaxes(title_text="DE generation (dotted: exchange optimum)", row=1, col=2)
     fig.update_layout(title="Fig. 2 — measurement configuration selection on the training configurations of "
