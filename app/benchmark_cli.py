@@ -10,17 +10,8 @@ import argparse
 import sys
 from typing import Any
 
-from robocal.bench import (
-    PAPER_DATASETS,
-    PAPER_METHODS,
-    BenchmarkOptions,
-    Progress,
-    console_summary,
-    run_benchmark,
-    write_outputs,
-)
+from robocal.bench import PAPER_DATASETS, PAPER_METHODS, BenchmarkOptions, console_summary
 from robocal.kinematics import DEFAULT_ROBOT
-from robocal_plots import write_benchmark_figures
 
 
 def _csv(text: str) -> tuple[str, ...]:
@@ -61,6 +52,8 @@ def progress_bar(enabled: bool) -> Any:
     """``total → tqdm bar`` on stderr (disabled: no bar, failure lines still printed)."""
     from tqdm import tqdm
 
+    from robocal.bench import Progress
+
     def make(total: int) -> Progress:
         bar: Progress = tqdm(total=total, desc="robocal benchmark", unit="task", file=sys.stderr,
                              disable=not enabled, dynamic_ncols=True, leave=True)
@@ -71,6 +64,9 @@ def progress_bar(enabled: bool) -> Any:
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
     """Run the benchmark and write its outputs; 0 on success, 1 if some fits failed (outputs still written)."""
+    from robocal.bench import run_benchmark, write_outputs
+    from robocal_plots import write_benchmark_figures  # plotly: loaded only by this command
+
     opts = BenchmarkOptions(
         data=args.data, out=args.out, datasets=tuple(args.datasets), methods=tuple(args.methods),
         repeats=args.repeats, train_fraction=args.train_fraction, per_plane=args.per_plane, select_k=args.select_k,

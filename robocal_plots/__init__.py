@@ -12,16 +12,19 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import plotly.graph_objects as go
 import plotly.io as pio
 from plotly.subplots import make_subplots
 
-from robocal.bench import METRICS, BenchmarkRun, datasets_in, methods_in, summarise
+from robocal.bench import METRICS, datasets_in, methods_in, summarise
 from robocal.data import Dataset
 from robocal.problem import fit_plane_svd
+
+if TYPE_CHECKING:
+    from robocal.bench import BenchmarkRun
 
 # one colour per run or method; grey is reserved for 'before' / nominal
 PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",

@@ -13,7 +13,9 @@ Numerics and text only (numpy/scipy); the ``robocal benchmark`` command is app/b
 
 from __future__ import annotations
 
-from .outputs import FigureWriter, table5_method, write_outputs
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from .paper import PAPER_TABLE3, PAPER_TABLE4, PAPER_TABLE5
 from .protocol import (
     FIGURES,
@@ -26,7 +28,6 @@ from .protocol import (
     dataset_planes,
     resolve_methods,
 )
-from .runner import BenchmarkRun, Progress, StderrLines, run_benchmark
 from .tables import (
     best_methods,
     console_summary,
@@ -40,6 +41,22 @@ from .tables import (
     table4_markdown,
     table5_markdown,
 )
+
+if TYPE_CHECKING:
+    from .outputs import FigureWriter, table5_method, write_outputs
+    from .runner import BenchmarkRun, Progress, StderrLines, run_benchmark
+
+# the runner and the writers (calibration, solvers, data I/O) load on first use, so that importing the protocol
+# for the ``robocal`` command line's defaults stays cheap
+_LAZY = {"BenchmarkRun": "runner", "Progress": "runner", "StderrLines": "runner", "run_benchmark": "runner",
+         "FigureWriter": "outputs", "table5_method": "outputs", "write_outputs": "outputs"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "FIGURES", "METRICS", "PAPER_DATASETS", "PAPER_METHODS", "PAPER_TABLE3", "PAPER_TABLE4", "PAPER_TABLE5",

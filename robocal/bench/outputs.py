@@ -25,7 +25,8 @@ def table5_method(run: BenchmarkRun) -> str | None:
 
 def write_outputs(run: BenchmarkRun, out_dir: str | Path, figures: FigureWriter | None = None) -> dict[str, Path]:
     """Write results.json, table3–5.md, the figures (with ``figures``, unless the run was made without them)
-    and meta.json into ``out_dir``; returns file name → path."""
+    and meta.json into ``out_dir``; returns file name → path. The figure writer's notes go into meta.json and
+    ``run.meta["figure_notes"]`` (for the console)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}

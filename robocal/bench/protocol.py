@@ -23,11 +23,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from ..calibrate import CalibrationOptions
 from ..kinematics import DEFAULT_ROBOT
-from ..solvers import MCS_AMPC, PAPER_IDS, SOLVERS, resolve_method
+
+if TYPE_CHECKING:
+    from ..calibrate import CalibrationOptions
+
+# robocal.calibrate and robocal.solvers are imported where they are used: building the ``robocal`` command line
+# imports this module for its defaults, and every command pays for what is imported here.
 
 PAPER_METHODS: tuple[str, ...] = ("M1", "M2", "M3", "M4", "M5", "M6", "M7", "M8", "M9")
 PAPER_DATASETS: tuple[str, ...] = ("H1", "H2", "H3")
@@ -101,6 +105,9 @@ class BenchmarkOptions:
     def calibration_options(self, spec: MethodSpec, repeat: int) -> CalibrationOptions:
         """The calibration options of one fit of ``spec`` in ``repeat`` (seed = repeat, also the solver's seed
         for the stochastic solvers)."""
+        from ..calibrate import CalibrationOptions
+        from ..solvers import SOLVERS
+
         seed = {"seed": repeat} if "seed" in SOLVERS[spec.solver].options.names() else {}
         return CalibrationOptions(method=spec.solver, anchor=self.anchor, drift=self.drift, kinematics=self.kinematics,
                                   test_fraction=1.0 - self.train_fraction, seed=repeat, per_plane=self.per_plane,
@@ -127,15 +134,15 @@ class BenchmarkOptions:
         return argv
 
 
-_PAPER_ID_OF: dict[str, str] = {solver: mid for mid, solver in PAPER_IDS.items()}
-
-
 def resolve_methods(names: Sequence[str], select_k: int = 100) -> list[MethodSpec]:
     """Method specs for ``names`` (M1..M9, 'mcs-ampc' or registry names, any case), each once, in the given order.
 
     A name and its paper id are the same method ('lm' is M3). ValueError '--methods: unknown method ...' for a
     name :func:`robocal.solvers.resolve_method` does not know.
     """
+    from ..solvers import MCS_AMPC, PAPER_IDS, resolve_method
+
+    paper_id_of = {solver: mid for mid, solver in PAPER_IDS.items()}
     specs: list[MethodSpec] = []
     seen: set[str] = set()
     for raw in names:
@@ -147,7 +154,7 @@ def resolve_methods(names: Sequence[str], select_k: int = 100) -> list[MethodSpe
         except ValueError as exc:
             raise ValueError(f"--methods: {exc}") from None
         key = MCS_AMPC if needs_selection else solver
-        mid = _PAPER_ID_OF.get(key, key)
+        mid = paper_id_of.get(key, key)
         if mid in seen:
             continue
         seen.add(mid)

@@ -197,7 +197,7 @@ def _meta(opts: BenchmarkOptions, specs: list[MethodSpec], planes: tuple[str, ..
                       "identifiability, solver, metrics; for M9 also the selection); model choice not included",
         },
         "methods": [asdict(s) for s in specs],
-        "skipped": [],
+        "skipped": [],  # kept for meta.json readers: every M1..M9 is registered now, nothing is skipped
         "errors": errors,
         "model_choices": choices,
         "wall_time_s": wall,
