@@ -32,6 +32,7 @@ from .modelchoice import ModelChoice, band95, better, kfold, significant  # noqa
 from .modelchoice import choose_model as _choose_model
 from .noise import VCE_METHODS, levels_of
 from .problem import CalibrationProblem, ProblemConfig
+from .result import SCHEMA_VERSION
 from .solvers import resolve_method  # noqa: F401 - re-exported (M9 = MCS + AMPC)
 from .solvers.base import Callback
 
@@ -270,6 +271,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         exclusion["test_rows_excluded"] = int(np.sum(test_glitch)) if opts.exclude_outliers else 0
     ms_evidence = dict(choice.evidence)
     result: dict[str, Any] = {
+        "schema_version": SCHEMA_VERSION,
         "robocal_version": _version(),
         "robot": robot.name,
         "method": opts.method,

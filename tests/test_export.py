@@ -83,7 +83,7 @@ def test_parse_reads_calibrated_and_nominal(result: dict[str, Any]) -> None:
      "RESULT.json: dh_table[1].std_d_mm must be a finite number, got '0.1'"),
     (lambda r: r["dh_table"][0].__setitem__("a_mm", 1.0), "RESULT.json: dh_table[0].a_mm = 1.0 disagrees with dh[0]"),
     (lambda r: r.__setitem__("dh_table", {}), "RESULT.json: 'dh_table' must be a list of 6 joints"),
-    (lambda r: r["dh"][3].__setitem__("d_mm", True), "RESULT.json: 'dh': dh[3].d_mm must be a finite number"),
+    (lambda r: r["dh"][3].__setitem__("d_mm", True), "RESULT.json: dh[3].d_mm must be a finite number, got true"),
     (lambda r: r.__setitem__("fixed_parameters", [{"reason": "x"}]),
      "RESULT.json: fixed_parameters[0]: missing key 'name'"),
     (lambda r: r.__setitem__("covariance", {"names": ["a1", "a2"], "matrix": [[1.0, 0.0]]}),

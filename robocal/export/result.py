@@ -1,9 +1,9 @@
 """What export and compensation need from a RESULT.json: calibrated and nominal DH, uncertainty, tool, limits.
 
-:func:`parse_result` is the one place that reads the RESULT.json dictionary (to be replaced by a typed
-``CalibrationResult.from_json`` later); everything downstream takes a :class:`CalibratedKinematics`.
+:func:`parse_result` reads the RESULT.json dictionary with :meth:`robocal.result.CalibrationResult.from_json` (the
+whole result is validated); everything downstream takes a :class:`CalibratedKinematics`.
 
-Keys read (others are ignored):
+Keys used:
 
 - ``dh`` (robot JSON ``dh`` list, the calibrated model) and ``dh_table`` (per joint ``alpha_deg``,
   ``delta_alpha_deg``, ``std_alpha_deg`` … ``theta_offset_deg``; nominal = value − delta; std may be null);
@@ -26,12 +26,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..kinematics import DH_KINDS, DH_NAMES, N_JOINTS, RobotModel
+from ..kinematics import DH_NAMES, N_JOINTS, RobotModel
+from ..result import TABLE_KEYS, CalibrationResult, RecordError
 
 FloatArray = NDArray[np.float64]
 
-# dh_table column stem per DH kind (alpha → alpha_deg, ...)
-TABLE_KEYS: dict[str, str] = {"alpha": "alpha_deg", "a": "a_mm", "d": "d_mm", "theta": "theta_offset_deg"}
+__all__ = ["TABLE_KEYS", "CalibratedKinematics", "NoCalibratedKinematics", "ResultError", "check_robot", "parse_result",
+           "robot_extras", "rpy_matrix", "tool_matrix", "with_robot"]
 
 
 class ResultError(ValueError):
@@ -145,105 +146,45 @@ def robot_extras(obj: dict[str, Any], where: str) -> tuple[FloatArray | None, Fl
 
 
 def parse_result(obj: Any, where: str = "RESULT.json") -> CalibratedKinematics:
-    """Validate a RESULT.json dictionary and extract its kinematics (messages name ``where`` and the key).
+    """Validate a RESULT.json dictionary (:meth:`robocal.result.CalibrationResult.from_json`) and extract its
+    kinematics (messages name ``where`` and the key).
 
-    Raises :class:`NoCalibratedKinematics` when ``model_selection.kinematics`` is ``"nominal"`` and
-    :class:`ResultError` for missing keys, wrong types and inconsistent tables.
+    ``robot`` may also be a robot JSON object (its ``tool`` and ``limits_deg`` are read). Raises
+    :class:`NoCalibratedKinematics` when ``model_selection.kinematics`` is ``"nominal"`` and :class:`ResultError`
+    for missing keys, wrong types and inconsistent tables.
     """
     res = _obj(obj, where)
-    ms = _obj(_key(res, "model_selection", where), f"{where}: 'model_selection'")
-    kin = _key(ms, "kinematics", f"{where}: model_selection")
-    if not isinstance(kin, str):
-        raise ResultError(f"{where}: model_selection.kinematics must be a string, got {kin!r}")
+    name_v = res.get("robot", "robot")
+    extras_src: dict[str, Any] = res
+    if isinstance(name_v, dict):  # a robot JSON object instead of a preset name
+        extras_src = {**res, **name_v}
+        name_v = name_v.get("name", "robot")
+        res = {**res, "robot": name_v}
+    if not isinstance(name_v, str):
+        raise ResultError(f"{where}: 'robot' must be a string or a robot object, got {name_v!r}")
+    try:
+        typed = CalibrationResult.from_json(res, where)
+    except RecordError as exc:
+        raise ResultError(str(exc)) from None
+    kin = typed.model_selection.kinematics
     if kin == "nominal":
         raise NoCalibratedKinematics(
             f"{where}: no calibrated kinematics (model_selection.kinematics is 'nominal': the calibration kept the "
             "nominal DH and fitted only the sensor set-up); there is nothing to export or compensate"
         )
     try:
-        calibrated = RobotModel.from_dict({"name": "calibrated", "dh": _key(res, "dh", where)}, where=f"{where}: 'dh'")
+        calibrated = typed.calibrated_robot(f"{name_v} (calibrated)")
     except ValueError as exc:
-        raise ResultError(str(exc)) from None
-    table = _key(res, "dh_table", where)
-    if not isinstance(table, list) or len(table) != N_JOINTS:
-        raise ResultError(f"{where}: 'dh_table' must be a list of {N_JOINTS} joints")
-    nominal_p = np.empty(4 * N_JOINTS)
-    std = np.full(4 * N_JOINTS, np.nan)
-    cal_p = calibrated.params
-    for i, row in enumerate(table):
-        row = _obj(row, f"{where}: dh_table[{i}]")
-        for j, kind in enumerate(DH_KINDS):
-            stem = TABLE_KEYS[kind]
-            k = N_JOINTS * j + i
-            w = f"{where}: dh_table[{i}]"
-            value = _number(_key(row, stem, w), f"{w}.{stem}")
-            delta = _number(_key(row, f"delta_{stem}", w), f"{w}.delta_{stem}")
-            if abs(value - cal_p[k]) > 1e-9 * max(1.0, abs(value)):
-                raise ResultError(f"{w}.{stem} = {value} disagrees with dh[{i}].{stem} = {cal_p[k]}")
-            nominal_p[k] = value - delta
-            s = row.get(f"std_{stem}")
-            if s is not None:
-                s = _number(s, f"{w}.std_{stem}")
-                if s < 0:
-                    raise ResultError(f"{w}.std_{stem} must not be negative, got {s}")
-                std[k] = s
-    name_v = res.get("robot", "robot")
-    extras_src: dict[str, Any] = res
-    if isinstance(name_v, dict):  # a robot JSON object instead of a preset name
-        extras_src = {**res, **name_v}
-        name_v = name_v.get("name", "robot")
-    if not isinstance(name_v, str):
-        raise ResultError(f"{where}: 'robot' must be a string or a robot object, got {name_v!r}")
-    nominal = calibrated.with_params(nominal_p, name=name_v)
-    calibrated = calibrated.with_params(cal_p, name=f"{name_v} (calibrated)")
-    fixed: dict[str, str] = {}
-    fp = res.get("fixed_parameters", [])
-    if not isinstance(fp, list):
-        raise ResultError(f"{where}: 'fixed_parameters' must be a list")
-    for i, d in enumerate(fp):
-        d = _obj(d, f"{where}: fixed_parameters[{i}]")
-        n = _key(d, "name", f"{where}: fixed_parameters[{i}]")
-        if not isinstance(n, str):
-            raise ResultError(f"{where}: fixed_parameters[{i}].name must be a string, got {n!r}")
-        fixed[n] = str(d.get("reason", ""))
-    cov_names, cov = _covariance(res.get("covariance"), where)
-    acc = res.get("accuracy")
-    if acc is not None:
-        acc = _obj(acc, f"{where}: 'accuracy'")
-        if "tcp_rms_mm" in acc:
-            _number(acc["tcp_rms_mm"], f"{where}: accuracy.tcp_rms_mm")
+        raise ResultError(f"{where}: {exc}") from None
+    nominal = calibrated.with_params(typed.nominal_params(), name=name_v)
+    cov_names, cov = typed.covariance.dh_block() if typed.covariance is not None else (None, None)
     tool, limits = robot_extras(extras_src, where)
     return CalibratedKinematics(
-        robot=name_v, nominal=nominal, calibrated=calibrated, kinematics=kin, fixed=fixed, std=std,
-        cov_names=cov_names, cov=cov, tool=np.eye(4) if tool is None else tool, tool_given=tool is not None,
-        limits_deg=limits, accuracy=acc, source=where,
+        robot=name_v, nominal=nominal, calibrated=calibrated, kinematics=kin,
+        fixed={p.name: p.reason for p in typed.fixed_parameters}, std=typed.std_params(), cov_names=cov_names,
+        cov=cov, tool=np.eye(4) if tool is None else tool, tool_given=tool is not None, limits_deg=limits,
+        accuracy=typed.accuracy.to_json() if typed.accuracy is not None else None, source=where,
     )
-
-
-def _covariance(obj: Any, where: str) -> tuple[tuple[str, ...] | None, FloatArray | None]:
-    """The DH block of ``covariance`` {names, matrix}, validated; (None, None) when absent."""
-    if obj is None:
-        return None, None
-    c = _obj(obj, f"{where}: 'covariance'")
-    names = _key(c, "names", f"{where}: covariance")
-    mat = _key(c, "matrix", f"{where}: covariance")
-    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-        raise ResultError(f"{where}: covariance.names must be a list of strings")
-    n = len(names)
-    if len(set(names)) != n:
-        raise ResultError(f"{where}: covariance.names has duplicates")
-    if not isinstance(mat, list) or len(mat) != n:
-        raise ResultError(f"{where}: covariance.matrix must be a {n}×{n} list of lists (one row per name)")
-    rows = [_numbers(r, n, f"{where}: covariance.matrix[{i}]") for i, r in enumerate(mat)]
-    M = np.asarray(rows, dtype=float).reshape(n, n)
-    scale = max(float(np.max(np.abs(M))) if n else 0.0, 1e-300)
-    if not np.allclose(M, M.T, rtol=1e-6, atol=1e-9 * scale):
-        raise ResultError(f"{where}: covariance.matrix is not symmetric")
-    if n and np.any(np.diag(M) < 0):
-        raise ResultError(f"{where}: covariance.matrix has a negative variance on the diagonal")
-    idx = [i for i, nm in enumerate(names) if nm in DH_NAMES]
-    dh_names = tuple(names[i] for i in idx)
-    return dh_names, np.asarray(M[np.ix_(idx, idx)], dtype=float)
 
 
 def check_robot(kin: CalibratedKinematics, robot: RobotModel, where: str) -> None:
