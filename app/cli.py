@@ -112,48 +112,12 @@ def _positive(value: int | None, flag: str, what: str) -> None:
 
 
 def format_report(res: dict[str, Any]) -> str:
-    """Human-readable calibration report (stdout of ``robocal calibrate``)."""
-    m = res["metrics"]
-    lines = [
-        f"robocal calibration — robot {res['robot']}, method {res['method']}",
-        f"  samples: {res['n_train']} train, {res['n_test']} test; iterations {res['iterations']} "
-        f"({res['message']}); {res['time_s']:.2f} s",
-        f"  anchors: {res['model_selection']['anchor']}; kinematics: {res['model_selection']['kinematics']}; "
-        f"drift order: {res['model_selection']['drift_order']}",
-        "  cable-length residual (mm)      RMSE    mean     MAX",
-    ]
-    for key, label in (("before", "before (nominal kinematics)"), ("train", "train"), ("test", "test")):
-        v = m[key]
-        if v is None:
-            lines.append(f"    {label:<28}   (no test set: --test-fraction 0)")
-            continue
-        lines.append(f"    {label:<28} {v['rmse_mm']:7.3f} {v['mean_mm']:7.3f} {v['max_mm']:7.3f}")
-    nz = res.get("noise")
-    if nz:
-        red = nz.get("redundancy", {})
-        sq = nz["sigma_q_deg"]
-        sq_txt = f"{sq[0]:.4f}°" if len(set(sq)) == 1 else "/".join(f"{v:.4f}" for v in sq) + "°"
-        lines.append(f"  noise (estimated on the fit; redundancy): cable σ {nz['sigma_L_mm']:.3f} mm "
-                     f"({red.get('cable', 0):.0f}), dial σ {nz['sigma_D_mm']:.4f} mm ({red.get('plane', 0):.0f}), "
-                     f"robot repeatability σ {sq_txt} per joint ({red.get('joint', 0):.0f})")
-    acc = res.get("accuracy") or {}
-    if acc.get("tcp_rms_mm") is not None:
-        lines.append(f"  predicted TCP accuracy over the measured poses (1σ, base-frame offset removed): "
-                     f"RMS {acc['tcp_rms_mm']:.3f} mm, 95th percentile {acc['tcp_p95_mm']:.3f} mm")
-    elif acc:
-        lines.append(f"  predicted TCP accuracy: not determined — {acc.get('reason', '')}")
-    ex = res.get("exclusion")
-    if ex:
-        lines.append(f"  excluded as gross glitches: {ex['excluded']} training samples (cap {ex['cap']})"
-                     + (f"; {ex['message']}" if ex.get("message") else ""))
-    lines.append("  " + res["summary"])
-    if res["fixed_parameters"]:
-        lines.append(f"  fixed at nominal: {', '.join(d['name'] for d in res['fixed_parameters'])}")
-    issues = res.get("data_issues", [])
-    if issues:
-        n_ex = sum(1 for i in issues if i["excluded"])
-        lines.append(f"  data issues: {len(issues)} ({n_ex} excluded); see data_issues in the result")
-    return "\n".join(lines)
+    """Human-readable calibration report (stdout of ``robocal calibrate``): the shared renderer's summary
+    (:func:`robocal.report.render_text`) of the typed result."""
+    from robocal.report import render_text
+    from robocal.result import CalibrationResult
+
+    return render_text(CalibrationResult.from_json(res)).rstrip("\n")
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:

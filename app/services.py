@@ -13,7 +13,7 @@ import json
 import re
 import threading
 from collections import OrderedDict
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -22,15 +22,18 @@ import numpy as np
 import pandas as pd
 
 import sessions as store
+from robocal import report as rpt
 from robocal.calibrate import CalibrationOptions, fit, split_indices
 from robocal.data import DataIssue, Dataset
 from robocal.io import DataFormatError, load_dataset_bytes
 from robocal.kinematics import PRESETS, RobotModel, fk_jacobian
 from robocal.observability import all_indices
 from robocal.problem import ProblemConfig, fit_plane_svd
+from robocal.render import Table
+from robocal.result import CalibrationResult, DataIssueRecord
 from robocal.selection import index_curve, select_de, select_exchange
 from robocal.selection_bridge import configuration_jacobian
-from robocal.solvers import PAPER_IDS, available
+from robocal.solvers import available
 from sessions.store import jsonable
 
 from . import model_cache
@@ -42,7 +45,6 @@ DATA_EXT = (".csv", ".tsv", ".txt", ".xlsx", ".xlsm")
 MAX_UPLOAD_BYTES = 50_000_000
 MAX_ROBOT_JSON_BYTES = 1_000_000
 SAMPLE_TABLE_COLUMNS = ("key", "sheet", "row", "plane", "q1", "q2", "q3", "q4", "q5", "q6", "L", "D")
-METHOD_LABELS = {v: k for k, v in PAPER_IDS.items() if k != "M9"}
 
 
 class ReadOnlyError(ValueError):
@@ -373,8 +375,7 @@ def methods() -> list[str]:
 
 
 def method_label(name: str) -> str:
-    pid = METHOD_LABELS.get(name)
-    return f"{name.upper()} ({pid})" if pid else name.upper()
+    return rpt.method_label(name)
 
 
 def resolve_method(name: str) -> str:
@@ -515,81 +516,77 @@ def load_result(session: store.Session, run: str) -> dict[str, Any]:
     return store.load_result(session, run)
 
 
-def test_rmse(result: Mapping[str, Any]) -> float | None:
+def typed_result(result: Mapping[str, Any] | CalibrationResult, run: str = "RESULT") -> CalibrationResult:
+    """The typed result (:class:`robocal.result.CalibrationResult`); ValueError naming ``results/<run>.json`` and
+    the key when the dictionary is not a readable RESULT.json."""
+    if isinstance(result, CalibrationResult):
+        return result
+    return CalibrationResult.from_json(result, where=f"results/{run}.json")
+
+
+def table_frame(table: Table) -> pd.DataFrame:
+    """A renderer table as a DataFrame (headers with units, cells as formatted text: no None)."""
+    return pd.DataFrame(list(table.rows), columns=table.headers)
+
+
+def test_rmse(result: Mapping[str, Any] | CalibrationResult) -> float | None:
+    """Held-out cable RMSE (mm) of a result, None without one (or when the result cannot be read)."""
     try:
-        v = float(result["metrics"]["test"]["rmse_mm"])
-    except (KeyError, TypeError, ValueError):
+        return typed_result(result).test_rmse_mm
+    except ValueError:
         return None
-    return v if np.isfinite(v) else None
 
 
-def metrics_table(result: Mapping[str, Any]) -> pd.DataFrame:
-    m = result.get("metrics", {})
-    rows = []
-    for key, label in (("before", "before (nominal kinematics)"), ("train", "after, training samples"),
-                       ("test", "after, held-out test samples")):
-        v = m.get(key) or {}
-        rows.append({"cable-length residual": label, "RMSE (mm)": v.get("rmse_mm"), "mean |e| (mm)": v.get("mean_mm"),
-                     "MAX (mm)": v.get("max_mm")})
-    return pd.DataFrame(rows)
+def metrics_table(result: Mapping[str, Any] | CalibrationResult) -> pd.DataFrame:
+    """Cable-length error before and after (mm) — :func:`robocal.report.metrics_table`."""
+    return table_frame(rpt.metrics_table(typed_result(result)))
 
 
-def dh_frame(result: Mapping[str, Any]) -> pd.DataFrame:
-    """result["dh_table"] as a table: per joint, calibrated value, delta and standard deviation per parameter."""
-    return pd.DataFrame(result.get("dh_table") or [])
+def dh_frame(result: Mapping[str, Any] | CalibrationResult) -> pd.DataFrame:
+    """The DH parameters: nominal, calibrated, change, 1σ, status (deg, mm) — :func:`robocal.report.dh_table`."""
+    return table_frame(rpt.dh_table(typed_result(result)))
 
 
-def runs_table(session: store.Session, threshold_mm: float) -> pd.DataFrame:
-    """One row per run: method, test RMSE, pass/fail, iterations, time."""
-    from .state import verdict
-
-    rows = []
+def load_typed_results(session: store.Session) -> tuple[list[tuple[str, CalibrationResult]], dict[str, str]]:
+    """The session's readable runs (oldest first) and, per unreadable run, why (one line)."""
+    runs: list[tuple[str, CalibrationResult]] = []
+    bad: dict[str, str] = {}
     for run in store.list_runs(session):
         try:
-            r = store.load_result(session, run)
-        except (OSError, ValueError):
-            continue
-        t = test_rmse(r)
-        ok, _ = verdict(t, threshold_mm)
-        rows.append({"run": run, "method": r.get("method"), "before RMSE (mm)": _get(r, "metrics", "before", "rmse_mm"),
-                     "test RMSE (mm)": t, "acceptance": "—" if ok is None else ("PASS" if ok else "FAIL"),
-                     "kinematics": _get(r, "model_selection", "kinematics"), "iterations": r.get("iterations"),
-                     "status": r.get("message"), "time (s)": r.get("time_s")})
-    return pd.DataFrame(rows)
+            runs.append((run, typed_result(store.load_result(session, run), run)))
+        except (OSError, ValueError) as exc:
+            bad[run] = str(exc)
+    return runs, bad
 
 
-def _get(d: Mapping[str, Any], *keys: str) -> Any:
-    cur: Any = d
-    for k in keys:
-        if not isinstance(cur, Mapping) or k not in cur:
-            return None
-        cur = cur[k]
-    return cur
+def runs_table(session: store.Session, threshold_mm: float,
+               runs: Sequence[tuple[str, CalibrationResult]] | None = None) -> pd.DataFrame:
+    """One row per readable run (``runs``: already loaded ones): method, outcome, before/held-out RMSE, acceptance,
+    kinematics, solver, time — :func:`robocal.report.runs_table`."""
+    return table_frame(rpt.runs_table(load_typed_results(session)[0] if runs is None else runs, threshold_mm))
 
 
 def result_json_bytes(result: Mapping[str, Any]) -> bytes:
     return (json.dumps(jsonable(result), indent=2, allow_nan=False) + "\n").encode("utf-8")
 
 
-def calibrated_robot(result: Mapping[str, Any], nominal: RobotModel, run: str) -> RobotModel:
-    return RobotModel.from_dict(
-        {"name": f"{nominal.name} calibrated ({run})", "dh": result["dh"], "home_deg": nominal.home_deg.tolist()},
-        where="RESULT.json",
-    )
+def calibrated_robot(result: Mapping[str, Any] | CalibrationResult, nominal: RobotModel, run: str) -> RobotModel:
+    return typed_result(result, run).calibrated_robot(f"{nominal.name} calibrated ({run})", nominal.home_deg)
 
 
-def robot_json_bytes(result: Mapping[str, Any], nominal: RobotModel, run: str) -> bytes:
+def robot_json_bytes(result: Mapping[str, Any] | CalibrationResult, nominal: RobotModel, run: str) -> bytes:
     return (json.dumps(calibrated_robot(result, nominal, run).to_dict(), indent=2) + "\n").encode("utf-8")
 
 
-def predictions_csv_bytes(result: Mapping[str, Any], ds: Dataset) -> bytes:
+def predictions_csv_bytes(result: Mapping[str, Any] | CalibrationResult, ds: Dataset) -> bytes:
     """Per sample: measured and predicted L and D with the calibrated model, residuals, and train/test role."""
     from robocal.predict import predict_rows
 
-    df = predict_rows(dict(result), ds)
+    typed = typed_result(result)
+    df = predict_rows(typed.to_json() if isinstance(result, CalibrationResult) else dict(result), ds)
     role = np.full(len(ds), "unused", dtype=object)
-    keyset = {("" if "sheet" not in r else r["sheet"], int(r["row"])): "train" for r in result.get("train_rows", [])}
-    keyset.update({("" if "sheet" not in r else r["sheet"], int(r["row"])): "test" for r in result.get("test_rows", [])})
+    keyset = {(r.sheet or "", r.row): "train" for r in typed.train_rows}
+    keyset.update({(r.sheet or "", r.row): "test" for r in typed.test_rows})
     for i, (sh, rw) in enumerate(zip(ds.sheet.tolist(), ds.row.tolist(), strict=True)):
         role[i] = keyset.get((str(sh), int(rw)), "unused")
     df["role"] = role
@@ -613,19 +610,16 @@ def _run_summary(session: store.Session, run: str) -> dict[str, Any] | None:
     hit = _SUMMARY_CACHE.get(key)
     if hit is None:
         try:
-            r = store.load_result(session, run)
+            r = typed_result(store.load_result(session, run), run)
         except (OSError, ValueError):
             return None
-        hit = {"run": run, "method": r.get("method"), "test_rmse_mm": test_rmse(r),
-               "before_rmse_mm": _get(r, "metrics", "before", "rmse_mm")}
+        hit = {"run": run, "method": r.method, "test_rmse_mm": r.test_rmse_mm, "before_rmse_mm": r.before_rmse_mm}
         _SUMMARY_CACHE[key] = hit
     return hit
 
 
 def archive_rows(root: str | Path | None = None) -> list[dict[str, Any]]:
     """One row per session: id, status, created, operator, robot, data, runs, best test RMSE, acceptance."""
-    from .state import verdict
-
     rows = []
     for e in session_choices(root):
         row: dict[str, Any] = {"id": e["id"], "status": e.get("status"), "created": e.get("created"),
@@ -648,7 +642,7 @@ def archive_rows(root: str | Path | None = None) -> list[dict[str, Any]]:
         vals = [s["test_rmse_mm"] for s in sums if s["test_rmse_mm"] is not None]
         if vals:
             best = min(vals)
-            ok, _ = verdict(best, state.threshold_mm)
+            ok, _ = rpt.acceptance(best, state.threshold_mm)
             row["best test RMSE (mm)"] = round(best, 4)
             row["acceptance"] = "PASS" if ok else "FAIL"
         rows.append(row)
@@ -693,12 +687,9 @@ def ensure_demo_session(root: str | Path | None = None, n_per_plane: int = 40) -
     return session
 
 
-def glitch_table(glitches: list[dict[str, Any]]) -> pd.DataFrame:
-    """The poses to re-measure: row (and sheet), plane, cable residual, joint angles."""
-    rows = []
-    for g in glitches:
-        q = g.get("q_deg") or [None] * 6
-        rows.append({"row": g.get("row"), "sheet": g.get("sheet", ""), "plane": g.get("plane", ""),
-                     "cable residual (mm)": g.get("residual_mm"), "robust σ": g.get("sigma_units"),
-                     **{f"q{i + 1}": q[i] for i in range(6)}})
-    return pd.DataFrame(rows)
+def glitch_table(glitches: Sequence[Mapping[str, Any] | DataIssueRecord]) -> pd.DataFrame:
+    """The gross reading errors after the fit (``data_issues`` entries of kind glitch): where, plane, cable error,
+    how far off, the pose — :func:`robocal.report.glitch_table`."""
+    issues = [g if isinstance(g, DataIssueRecord) else DataIssueRecord.from_json(g, f"data_issues[{i}]")
+              for i, g in enumerate(glitches)]
+    return table_frame(rpt.glitch_table(issues))

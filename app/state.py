@@ -12,8 +12,6 @@ import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
-import numpy as np
-
 from robocal.kinematics import PRESETS, RobotModel
 
 STEPS: tuple[str, ...] = ("session", "planes", "capture", "select", "calibrate", "results", "archive")
@@ -267,10 +265,7 @@ def first_open_step(status: dict[str, StepStatus]) -> str:
 
 
 def verdict(test_rmse_mm: float | None, threshold_mm: float) -> tuple[bool | None, str]:
-    """(passed, sentence) for the acceptance test on the held-out cable RMSE."""
-    if test_rmse_mm is None or not np.isfinite(test_rmse_mm):
-        return None, "no held-out test samples: the acceptance test cannot be evaluated"
-    ok = bool(test_rmse_mm <= threshold_mm)
-    rel = "≤" if ok else ">"
-    word = "PASS" if ok else "FAIL"
-    return ok, f"{word}: test RMSE {test_rmse_mm:.3f} mm {rel} acceptance threshold {threshold_mm:.3f} mm"
+    """(passed, sentence) for the acceptance test on the held-out cable RMSE (:func:`robocal.report.acceptance`)."""
+    from robocal.report import acceptance
+
+    return acceptance(test_rmse_mm, threshold_mm)

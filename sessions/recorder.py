@@ -39,6 +39,7 @@ import numpy as np
 
 from robocal.data import Dataset
 from robocal.kinematics import RobotModel, fk, frames
+from robocal.result import CalibrationResult, RecordError
 from robocal.solvers.base import IterationRecord
 
 from . import store
@@ -48,7 +49,6 @@ from .recording_layout import (
     SELECTED_RADIUS_MM,
     TCP_RADIUS_MM,
     blueprint,
-    floats_of,
     palette_color,
     plane_patch,
 )
@@ -574,56 +574,42 @@ class Recorder:
 
     @_safe
     def log_result(self, run: str, result: Mapping[str, Any]) -> None:
-        """A finished run (RESULT.json dict): ``runs/<run>/dh`` and ``runs/<run>/report`` (markdown),
-        ``runs/<run>/residual/before|after`` (per sample on the ``sample`` timeline), the calibrated skeleton
-        ``world/calibrated/<run>/robot`` and anchors ``world/calibrated/<run>/anchors``; the history is logged too
-        if no iteration of this run was logged live. Unknown keys are ignored."""
+        """A finished run (RESULT.json dict, read as :class:`robocal.result.CalibrationResult`): ``runs/<run>/dh``
+        and ``runs/<run>/report`` (markdown), ``runs/<run>/residual/before|after`` (per evaluated sample on the
+        ``sample`` timeline: data row − 1), the calibrated skeleton ``world/calibrated/<run>/robot`` and anchors
+        ``world/calibrated/<run>/anchors``; the history is logged too if no iteration of this run was logged live.
+        A dictionary that is not a readable result gets the two documents saying why, and nothing else."""
         self._ensure_run(run)
         md = rr.MediaType.MARKDOWN
-        self._rec.log(
-            f"runs/{run}/dh", rr.TextDocument(dh_markdown(run, result, self._robot), media_type=md), static=True
-        )
+        self._rec.log(f"runs/{run}/dh", rr.TextDocument(dh_markdown(run, result), media_type=md), static=True)
         self._rec.log(f"runs/{run}/report", rr.TextDocument(report_markdown(run, result), media_type=md), static=True)
-        history = result.get("history")
-        if isinstance(history, list) and history and not self._iterations.get(run):
-            self._send_iterations(run, [h for h in history if isinstance(h, Mapping)])
-        residuals = result.get("residuals")
-        if isinstance(residuals, Mapping):
-            idx_src = residuals.get("index", residuals.get("sample"))
-            rows = residuals.get("rows", residuals.get("row"))
-            for kind in ("before", "after"):
-                vals = floats_of(residuals.get(kind))
-                if vals is None or vals.size == 0:
-                    continue
-                if idx_src is not None:
-                    idx = np.asarray(idx_src, dtype=np.int64).reshape(-1)
-                elif rows is not None:
-                    idx = np.asarray(rows, dtype=np.int64).reshape(-1) - 1
-                else:
-                    idx = np.arange(vals.size, dtype=np.int64)
-                if idx.size != vals.size:
-                    raise ValueError(f"residuals.{kind}: {vals.size} values for {idx.size} sample indices")
-                path = f"runs/{run}/residual/{kind}"
-                self._rec.log(path, rr.SeriesPoints(names=f"{run} {kind}", marker_sizes=2.0), static=True)
-                self._rec.send_columns(
-                    path, indexes=[rr.TimeColumn("sample", sequence=idx)], columns=rr.Scalars.columns(scalars=vals)
-                )
-        dh = result.get("dh")
-        if isinstance(dh, list) and len(dh) == 6 and self._robot is not None:
-            with contextlib.suppress(ValueError, TypeError):
-                cal = RobotModel.from_dict(
-                    {"name": f"{self._robot.name} ({run})", "dh": dh, "home_deg": self._robot.home_deg.tolist()},
-                    where=f"results/{run}.json",
-                )
+        try:
+            r = CalibrationResult.from_json(result, where=f"run {run}")
+        except RecordError:
+            return
+        if r.history and not self._iterations.get(run):
+            self._send_iterations(run, [h.to_json() for h in r.history])
+        res = r.residuals
+        rows = r.test_rows if res.evaluated_on == "test" else r.train_rows
+        for kind, values in (("before", res.before_mm), ("after", res.after_mm)):
+            vals = np.array([np.nan if v is None else v for v in values], dtype=float)
+            if not vals.size:
+                continue
+            # the rows the residuals were evaluated on (train: without the glitches, which the rows keep)
+            idx = (np.array([x.row for x in rows], dtype=np.int64) - 1 if len(rows) == vals.size
+                   else np.arange(vals.size, dtype=np.int64))
+            path = f"runs/{run}/residual/{kind}"
+            self._rec.log(path, rr.SeriesPoints(names=f"{run} {kind}", marker_sizes=2.0), static=True)
+            self._rec.send_columns(
+                path, indexes=[rr.TimeColumn("sample", sequence=idx)], columns=rr.Scalars.columns(scalars=vals)
+            )
+        if self._robot is not None:
+            with contextlib.suppress(ValueError):
+                cal = r.calibrated_robot(f"{self._robot.name} ({run})", self._robot.home_deg)
                 self._log_skeleton(f"world/calibrated/{run}/robot", cal, (40, 200, 90))
-        anchors = result.get("anchors")
-        if isinstance(anchors, list) and anchors:
-            pos = [a.get("position_mm") for a in anchors if isinstance(a, Mapping)]
-            arr = np.asarray([p for p in pos if isinstance(p, list) and len(p) == 3], dtype=float).reshape(-1, 3)
-            if arr.size:
-                self._rec.log(
-                    f"world/calibrated/{run}/anchors", rr.Points3D(arr, radii=12.0, colors=[(40, 200, 90)]), static=True
-                )
+        arr = np.array([a.position_mm for a in r.anchors], dtype=float).reshape(-1, 3)
+        self._rec.log(f"world/calibrated/{run}/anchors", rr.Points3D(arr, radii=12.0, colors=[(40, 200, 90)]),
+                      static=True)
 
     # ------------------------------------------------------------------------------------------------ replay
 

@@ -81,22 +81,6 @@ def plane_patch(
     return np.array([base + a * u + b * v for a, b in ((u0, v0), (u1, v0), (u1, v1), (u0, v1))])
 
 
-def floats_of(values: Any) -> np.ndarray | None:
-    """Per-sample scalars from a list of numbers (or of vectors → their norms); None if not understood."""
-    if values is None:
-        return None
-    try:
-        arr = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        return None
-    if arr.ndim == 1:
-        return arr
-    if arr.ndim == 2:
-        norms: np.ndarray = np.linalg.norm(arr, axis=1)
-        return norms
-    return None
-
-
 def blueprint(runs: Sequence[str]) -> Any:
     """The layout: 3D cell (samples up to the time cursor) | pose at cursor; L, D, residual and selection
     curves; solver cost / block RMS / step; markdown documents (session, selection, DH and report per run)."""

@@ -283,7 +283,12 @@ def test_model_choice_is_computed_once_and_shared(root: Path, sim_csv: bytes) ->
 def test_glitch_table_lists_poses_to_remeasure() -> None:
     from app.services import glitch_table
 
-    g = [{"row": 12, "sheet": "HSR-P1", "plane": "HSR-P1", "residual_mm": -2.4, "sigma_units": 9.1,
-          "q_deg": [1, 2, 3, 4, 5, 6], "kind": "glitch"}]
+    g = [{"row": 12, "column": "L", "message": "cable residual -2.400 mm = 9.1 robust σ off the fitted model",
+          "excluded": False, "sheet": "HSR-P1", "plane": "HSR-P1", "residual_mm": -2.4, "sigma_units": 9.1,
+          "q_deg": [1, 2, 3, 4, 5, 6], "kind": "glitch", "part": "train"}]
     df = glitch_table(g)
-    assert list(df["row"]) == [12] and df["cable residual (mm)"].iloc[0] == -2.4 and df["q6"].iloc[0] == 6
+    assert list(df["where"]) == ["sheet HSR-P1, data row 12"] and df["cable error (mm)"].iloc[0] == "-2.400"
+    assert df["q6 (deg)"].iloc[0] == "6.000" and df["in the fit"].iloc[0] == "down-weighted"
+    assert not df.isna().any().any()
+    with pytest.raises(ValueError, match=r"^data_issues\[0\]: missing key 'column'$"):
+        glitch_table([{"row": 3}])

@@ -36,8 +36,13 @@ def test_calibrate_writes_result(sim_csv: Path, tmp_path: Path) -> None:
     p = robocal("calibrate", str(sim_csv), "--robot", "HSR-JR680", "--method", "lm", "--test-fraction", "0.2",
                 "--seed", "3", "--out", str(out))
     assert p.returncode == 0, p.stderr
-    assert "cable-length residual" in p.stdout and "test" in p.stdout
     res = json.loads(out.read_text())
+    # the report is the shared renderer's text of the written result: verdict first, the held-out error in mm
+    lines = p.stdout.splitlines()
+    assert lines[3] == "Verdict" and lines[4].startswith("  ✓ kinematics corrected (expected gain ")
+    held_out = next(ln for ln in lines if ln.strip().startswith("after: held-out samples"))
+    assert held_out.split()[3] == f"{res['metrics']['test']['rmse_mm']:.3f}"
+    assert "RMS (mm)" in p.stdout and "None" not in p.stdout and "ftol" not in p.stdout
     for key in ("dh", "anchors", "planes", "fixed_parameters", "metrics", "iterations", "time_s", "data_issues"):
         assert key in res
     assert res["metrics"]["test"]["rmse_mm"] < res["metrics"]["before"]["rmse_mm"]

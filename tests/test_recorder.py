@@ -3,6 +3,8 @@ viewer launcher and ``sessions view``."""
 
 from __future__ import annotations
 
+import copy
+import functools
 import os
 import signal
 import socket
@@ -20,7 +22,10 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
+from robocal.calibrate import CalibrationOptions, calibrate
+from robocal.jsonutil import jsonable
 from robocal.kinematics import PRESETS, fk, frames
+from robocal.sim import make_rig
 from robocal.solvers.base import IterationRecord
 from sessions import store, viewer
 from sessions.recorder import Recorder, RecorderWarning, dh_markdown, get_recorder, plane_patch, report_markdown
@@ -78,28 +83,40 @@ def history(n: int, scale: float = 1.0) -> list[IterationRecord]:
     ]
 
 
+@functools.cache
+def _calibrated() -> dict[str, Any]:
+    """A real RESULT.json (simulated rig, nominal kinematics kept, so dh = nominal): the base of result_dict."""
+    rig = make_rig(seed=21)
+    ds, _ = rig.dataset(12, seed=1)
+    res = calibrate(ds, rig.nominal, CalibrationOptions(kinematics="nominal", drift="none", anchor="shared"))
+    out: dict[str, Any] = jsonable(res)
+    return out
+
+
 def result_dict(n_samples: int, hist: list[IterationRecord], seed: int = 0) -> dict[str, Any]:
+    """A RESULT.json with a2 + 0.75 mm (kinematics 'identifiable'), the given history and n_samples residuals on
+    data rows 1..n_samples, plus a key of a later version."""
     rng = np.random.default_rng(seed)
-    dh = ROBOT.to_dict()["dh"]
-    dh[1]["a_mm"] += 0.75
-    return {
-        "method": "lm",
-        "dh": dh,
-        "anchors": [{"planes": ["P1"], "position_mm": [1301.0, 199.0, 0.5], "cable_offset_mm": 1.4}],
-        "planes": PLANES,
-        "fixed_parameters": [{"name": "theta1", "reason": "base rotation not observable"}],
-        "metrics": {
-            "before": {"rmse_mm": 2.0, "mean_mm": 1.5, "max_mm": 4.0},
-            "train": {"rmse_mm": 0.1, "mean_mm": 0.08, "max_mm": 0.3},
-            "test": {"rmse_mm": 0.12, "mean_mm": 0.09, "max_mm": 0.35},
-        },
-        "iterations": len(hist) - 1,
-        "time_s": 0.4,
-        "data_issues": [{"row": 3, "column": "L", "message": "outlier", "excluded": True}],
-        "history": [h.to_dict() for h in hist],
-        "residuals": {"before": rng.normal(0, 2, n_samples).tolist(), "after": rng.normal(0, 0.1, n_samples).tolist()},
-        "some_future_key": {"ignored": True},
-    }
+    res = copy.deepcopy(_calibrated())
+    res["dh"][1]["a_mm"] += 0.75
+    res["dh_table"][1]["a_mm"] += 0.75
+    res["dh_table"][1]["delta_a_mm"] += 0.75
+    res["model_selection"]["kinematics"] = "identifiable"
+    res["noise"].update(sigma_L_mm=res["noise"]["stated"]["sigma_L_mm"], sigma_D_mm=res["noise"]["stated"]["sigma_D_mm"])
+    res["method"] = "lm"
+    res["fixed_parameters"] = [{"name": "theta1", "reason": "base rotation not observable"}]
+    res["metrics"].update(before={"rmse_mm": 2.0, "mean_mm": 1.5, "max_mm": 4.0},
+                          train={"rmse_mm": 0.1, "mean_mm": 0.08, "max_mm": 0.3},
+                          test={"rmse_mm": 0.12, "mean_mm": 0.09, "max_mm": 0.35})
+    res["iterations"] = len(hist) - 1
+    res["time_s"] = 0.4
+    res["data_issues"] = [{"row": 3, "line": 4, "column": "L", "message": "outlier", "excluded": True, "kind": "outlier"}]
+    res["history"] = [h.to_dict() for h in hist]
+    res["test_rows"] = [{"row": i + 1} for i in range(n_samples)]
+    res["residuals"] = {"evaluated_on": "test", "before_mm": rng.normal(0, 2, n_samples).tolist(),
+                        "after_mm": rng.normal(0, 0.1, n_samples).tolist()}
+    res["some_future_key"] = {"ignored": True}
+    return res
 
 
 @pytest.fixture
@@ -199,7 +216,7 @@ def test_recording_contents(session: store.Session) -> None:
         its, vals = scalars(e[f"runs/lm/{name}"], "iteration")
         assert its == list(range(7)), name
         np.testing.assert_allclose(vals, values)
-    np.testing.assert_allclose(scalars(e["runs/lm/residual/after"], "sample")[1], res["residuals"]["after"])
+    np.testing.assert_allclose(scalars(e["runs/lm/residual/after"], "sample")[1], res["residuals"]["after_mm"])
     ks, curve = scalars(e["selection/curve"], "k")
     assert ks == [1, 2, 3, 4]
     np.testing.assert_allclose(curve, [0.1, 0.4, 0.6, 0.65])
@@ -215,10 +232,12 @@ def test_recording_contents(session: store.Session) -> None:
     dh_doc = e["runs/lm/dh"]["static"]
     assert dh_doc["TextDocument:media_type"] == ["text/markdown"]
     text = dh_doc["TextDocument:text"][0]
-    assert "| 2 | 0.0000 | +0.0000 | 900.7500 | +0.7500 |" in text
+    assert "| a2 | mm | 900.000 | 900.750 | +0.750 | — | estimated |" in text
     report = e["runs/lm/report"]["static"]["TextDocument:text"][0]
-    assert "| theta1 | base rotation not observable |" in report and "| test | 0.1200 | 0.0900 | 0.3500 |" in report
-    assert "`some_future_key`" in report
+    assert report.startswith("# Calibration of HSR-JR680 — run lm")
+    assert "**kinematics corrected (measured gain 1.880 mm on the held-out samples)**" in report
+    assert "| θ1 | kept at nominal | base rotation not observable |" in report
+    assert "| after: held-out samples | 0.120 | 0.090 | 0.350 |" in report and "None" not in report
     assert "selected**: 3 samples" in e["selection/summary"]["static"]["TextDocument:text"][0]
     assert "rec-1" in e["session/info"]["static"]["TextDocument:text"][0]
     calibrated = np.array(e["world/calibrated/lm/robot"]["static"]["LineStrips3D:strips"][0])
@@ -260,8 +279,8 @@ def test_logging_never_raises(session: store.Session, tmp_path: Path) -> None:
         assert rec.log_iteration("../evil", history(1)[0]) is None
     with pytest.warns(RecorderWarning, match="log_samples failed"):
         rec.log_samples(None)  # type: ignore[arg-type]
-    with pytest.warns(RecorderWarning, match="log_result failed"):
-        rec.log_result("lm", {"residuals": {"before": [1.0, 2.0], "index": [0]}})
+    with pytest.warns(RecorderWarning, match="log_result failed: ValueError: invalid run name"):
+        rec.log_result("../evil", result_dict(N, history(2)))
     with pytest.warns(RecorderWarning, match="log_selection failed"):
         rec.log_selection([0], curve_ks=[1, 2], curve_values=[1.0])
     rec.log_result("odd", {"dh": "not a table", "metrics": 5, "residuals": {"before": "garbage"}, "history": [3]})
@@ -288,7 +307,7 @@ def test_log_setup_none_keeps_robot(session: store.Session) -> None:
     np.testing.assert_allclose(corners[:, 2], 151.0, atol=1e-3)
     np.testing.assert_allclose(e["world/anchors"]["static"]["Points3D:positions"], [a["position_mm"] for a in ANCHORS])
     assert "world/calibrated/lm/robot" in e  # needs the robot kept from the replayed manifest
-    assert "| 2 | 0.0000 | +0.0000 | 900.7500 | +0.7500 |" in e["runs/lm/dh"]["static"]["TextDocument:text"][0]
+    assert "| a2 | mm | 900.000 | 900.750 | +0.750 | — | estimated |" in e["runs/lm/dh"]["static"]["TextDocument:text"][0]
 
 
 def test_one_recorder_per_session(session: store.Session) -> None:
@@ -336,11 +355,15 @@ def test_plane_patch_and_markdown() -> None:
     np.testing.assert_allclose(plane_patch(plane, None, half_size=10.0)[:, 2], 50.0)
     with pytest.raises(ValueError, match="non-zero 3-vector"):
         plane_patch({"normal": [0, 0, 0]})
-    md = dh_markdown("r", {"dh": ROBOT.to_dict()["dh"]}, None)
-    assert md.splitlines()[2] == "| joint | α (deg) | a (mm) | d (mm) | θ offset (deg) |"
-    assert "| 4 | -90.0000 | 0.0000 | 1030.2000 | 0.0000 |" in md
+    md = dh_markdown("r", result_dict(N, history(2)))
+    assert md.splitlines()[4] == "| parameter | unit | nominal | calibrated | change | ± 1σ | status |"
+    assert "| a2 | mm | 900.000 | 900.750 | +0.750 | — | estimated |" in md and "| d4 | mm | 1030.200 | 1030.200 | +0.000 | — | estimated |" in md
+    assert dh_markdown("r", {"dh": ROBOT.to_dict()["dh"]}) == (
+        "# Calibrated DH — run `r`\n\n_No DH table in this result (run r: missing key 'robocal_version' (not a "
+        "robocal RESULT.json?))._\n")
     rep = report_markdown("r", {"fixed_parameters": [], "metrics": {"test": {"rmse_mm": None}}})
-    assert "No parameter was fixed." in rep and "| test | — | — | — |" in rep
+    assert rep == ("# Run `r`\n\n_This result cannot be shown: run r: missing key 'robocal_version' (not a robocal "
+                   "RESULT.json?)._\n")
 
 
 # ----------------------------------------------------------------------------------------------------- viewer

@@ -3,8 +3,6 @@ its recording or the whole session, resume it, or archive it (read-only)."""
 
 from __future__ import annotations
 
-from typing import Any
-
 import pandas as pd
 import streamlit as st
 
@@ -83,17 +81,14 @@ if url and st.session_state.get("archive.viewer_sid") == sid and viewer_service.
     st.caption(f"Rerun viewer served locally at {url.split('?')[0]} (it runs on this machine).")
     st.iframe(url, height=640)
 
-results: dict[str, dict[str, Any]] = {}
-for run in runs:  # one damaged result file is shown as damaged; the rest of the page works
+typed_runs, damaged = services.load_typed_results(session)
+for run, why in damaged.items():  # one damaged result file is shown as damaged; the rest of the page works
+    st.warning(f"Run {run}: the result file is damaged and is left out ({why}).", icon=":material/warning:")
+if typed_runs:
+    st.dataframe(services.runs_table(session, state.threshold_mm, typed_runs), hide_index=True, width="stretch")
+    best, best_result = min(typed_runs, key=lambda nr: nr[1].test_rmse_mm or float("inf"))
     try:
-        results[run] = services.load_result(session, run)
-    except (OSError, ValueError) as exc:
-        st.warning(f"Run {run}: the result file is damaged and is left out ({exc}).", icon=":material/warning:")
-if results:
-    st.dataframe(services.runs_table(session, state.threshold_mm), hide_index=True, width="stretch")
-    best = min(results, key=lambda r: services.test_rmse(results[r]) or float("inf"))
-    try:
-        st.plotly_chart(figures.residual_figure(results[best], state.threshold_mm), key="archive.fig",
+        st.plotly_chart(figures.residual_figure(best_result.to_json(), state.threshold_mm), key="archive.fig",
                         width="stretch")
     except (KeyError, TypeError, ValueError) as exc:
         st.warning(f"Run {best}: its residuals cannot be drawn ({type(exc).__name__}: {exc}).")

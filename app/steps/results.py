@@ -7,7 +7,9 @@ import streamlit as st
 
 from app import figures, report, services, ui
 from app.state import verdict
+from robocal import report as rpt
 from robocal.io import DataFormatError
+from robocal.render import Block, Bullets, Table, fmt, md_escape
 
 c = ui.ctx()
 if not ui.page_header("results"):
@@ -22,49 +24,65 @@ if st.session_state.get("results.run") not in runs:
 run = st.selectbox("Calibration run", runs, key="results.run", help="newest last")
 try:
     res = services.load_result(session, run)
+    typed = services.typed_result(res, run)
 except (OSError, ValueError) as exc:
     st.error(f"results/{run}.json cannot be read: {exc}")
     st.stop()
 
-t = services.test_rmse(res)
+
+def show(blocks: tuple[Block, ...], key: str) -> None:
+    """Renderer blocks on the page: tables as dataframes, paragraphs by tone."""
+    for i, b in enumerate(blocks):
+        if isinstance(b, Table):
+            st.dataframe(services.table_frame(b), hide_index=True, width="stretch", key=f"{key}.{i}")
+        elif isinstance(b, Bullets):
+            st.markdown("\n".join(f"- {md_escape(x)}" for x in b.items))
+        elif b.tone == "plain":
+            st.markdown(md_escape(b.text))
+        else:
+            {"good": st.success, "bad": st.error, "warn": st.warning, "info": st.info}[b.tone](b.text)
+
+
+t = typed.test_rmse_mm
 ok, sentence = verdict(t, s.threshold_mm)
 (st.warning if ok is None else st.success if ok else st.error)(
     sentence, icon=":material/help:" if ok is None else ":material/verified:" if ok else ":material/cancel:")
-if res.get("stopped_by_operator") or int(res.get("status", 1)) < 0:
-    st.warning(f"The solver did not finish normally ({res.get('message')}); this is its best point so far.")
+doc = rpt.document(typed, run=run)
+verdict_section = doc.section("verdict")
+assert verdict_section is not None
+show(verdict_section.blocks, "results.verdict")
+if typed.stopped_by_operator or typed.status < 0:
+    st.warning(f"The solver did not finish normally ({rpt.solver_words(typed.status, typed.stopped_by_operator)}); "
+               "this is its best point so far.")
 
-m = res.get("metrics", {})
-before = (m.get("before") or {}).get("rmse_mm")
+before = typed.before_rmse_mm
+test_max = typed.metrics.test.max_mm if typed.metrics.test is not None else None
 cols = st.columns(4)
-cols[0].metric("before: RMSE (mm)", f"{before:.3f}" if before is not None else "—")
-cols[1].metric("after: test RMSE (mm)", f"{t:.3f}" if t is not None else "—",
+cols[0].metric("before: RMSE (mm)", fmt(before))
+cols[1].metric("after: test RMSE (mm)", fmt(t),
                delta=f"{t - before:+.3f} mm" if t is not None and before is not None else None, delta_color="inverse")
-cols[2].metric("after: test MAX (mm)", f"{(m.get('test') or {}).get('max_mm', float('nan')):.3f}")
-cols[3].metric("iterations · time", f"{res.get('iterations')} · {float(res.get('time_s') or 0):.2f} s")
-st.dataframe(services.metrics_table(res), hide_index=True, width="stretch")
+cols[2].metric("after: test MAX (mm)", fmt(test_max))
+cols[3].metric("iterations · time", f"{typed.iterations} · {typed.time_s:.2f} s")
+st.dataframe(services.metrics_table(typed), hide_index=True, width="stretch")
+st.caption(rpt.accuracy_text(typed))
 st.plotly_chart(figures.residual_figure(res, s.threshold_mm), key="results.fig5", width="stretch")
 
-glitches = [i for i in res.get("data_issues", []) if i.get("kind") == "glitch"]
+glitches = typed.glitches
 if glitches:
-    st.warning(f"{len(glitches)} sample(s) look like gross reading errors (cable residual beyond 5 robust σ after the "
-               "fit): re-measure these poses now and calibrate again. They are listed, not dropped.",
+    st.warning(f"{len(glitches)} sample(s) look like gross reading errors (cable error far beyond the typical scatter "
+               "after the fit): re-measure these poses now and calibrate again. They are listed, not dropped.",
                icon=":material/replay:")
     st.dataframe(services.glitch_table(glitches), hide_index=True, width="stretch", key="results.glitches")
 
-st.subheader("What the data determine")
-st.markdown(str(res.get("summary", "")))
-ident = res.get("identifiability") or {}
-with st.expander("Identifiability report", expanded=False):
-    st.markdown(str(ident.get("report_markdown", "")))
-fixed = res.get("fixed_parameters") or []
-if fixed:
-    st.caption("Kept at nominal: " + ", ".join(str(d["name"]) for d in fixed))
-
-st.subheader("Calibrated DH parameters")
-st.caption("Per joint: calibrated value, delta from nominal and standard deviation (deg, mm); "
-           "empty std = parameter fixed at nominal.")
-st.dataframe(services.dh_frame(res), hide_index=True, width="stretch")
-st.plotly_chart(figures.dh_delta_figure(res), key="results.dh", width="stretch")
+for name in ("model", "dh"):  # what the data determine; the DH table (or that nothing changed)
+    section = doc.section(name)
+    assert section is not None
+    st.subheader(section.title)
+    show(section.blocks, f"results.{name}")
+    for note in section.notes:
+        st.caption(note)
+if typed.corrected:
+    st.plotly_chart(figures.dh_delta_figure(res), key="results.dh", width="stretch")
 
 if len(runs) > 1:
     st.subheader("All runs of this session")
@@ -84,8 +102,8 @@ except (KeyError, ValueError) as exc:
 try:
     loaded = services.load_session_data(session, s)
     if loaded is not None:
-        ds = loaded.ds.plane_subset([p for p in loaded.ds.planes if p in {a for an in res.get("anchors", [])
-                                                                              for a in an.get("planes", [])}])
+        fitted = {pl for an in typed.anchors for pl in an.planes}
+        ds = loaded.ds.plane_subset([p for p in loaded.ds.planes if p in fitted])
         d3.download_button("Predictions CSV", services.predictions_csv_bytes(res, ds),
                            file_name=f"{session.id}-{run}-predictions.csv", mime="text/csv", key="dl.csv",
                            icon=":material/table:")
@@ -93,12 +111,11 @@ except (DataFormatError, KeyError, ValueError, OSError) as exc:
     d3.error(f"CSV unavailable: {exc}")
 
 
-key = ("report", run, str(session.results_dir / f"{run}.json"), float(res.get("time_s") or 0), s.threshold_mm,
-       s.operator)
+key = ("report", run, str(session.results_dir / f"{run}.json"), typed.time_s, s.threshold_mm, s.operator)
 cache = st.session_state.setdefault("results.html_cache", {})
 if key not in cache:
     cache.clear()
-    cache[key] = report.build_report(res, run=run, session_id=session.id, operator=s.operator,
+    cache[key] = report.build_report(typed, run=run, session_id=session.id, operator=s.operator,
                                      threshold_mm=s.threshold_mm).encode("utf-8")
 d4.download_button("HTML report", cache[key], file_name=f"{session.id}-{run}-report.html", mime="text/html",
                    key="dl.html", icon=":material/description:")
