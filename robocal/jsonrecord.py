@@ -15,7 +15,7 @@ Keys a record does not declare are kept in ``other_keys`` and written back after
 version with keys this one does not know. Lists come back as tuples and objects as :class:`FrozenDict`.
 
 Messages (:class:`RecordError`, a ValueError) name the file (``where``) and the key path: ``'key'`` for a
-top-level key, ``a.b[2].c`` below it — ``r.json: missing key 'planes'``, ``r.json: drift: missing key
+top-level key, ``a.b[2].c`` below it — ``r.json: missing key 'planes'``, ``r.json: drift missing key
 'order_span'``, ``r.json: anchors[0].cable_offset_mm must be a finite number, got '1'``.
 """
 
@@ -152,7 +152,7 @@ class KeyPath:
     def missing(self, name: str, hint: str = "") -> RecordError:
         if not self.parts:
             return RecordError(f"{self.where}: missing key '{name}'{hint}")
-        return RecordError(f"{self.where}: {self.plain()}: missing key '{name}'")
+        return RecordError(f"{self.where}: {self.plain()} missing key '{name}'")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -52,7 +52,7 @@ def edited(path: str, value: Any) -> dict[str, Any]:
         (edited("drift.order", 2.5), "r.json: drift.order must be an integer 0..8, got 2.5"),
         (edited("drift.coefficients_mm.P1", [1, 2]), "r.json: drift.coefficients_mm.P1 must be 1 finite numbers, got a list of 2"),
         (edited("drift.order_span.P1", [5, 1]), "r.json: drift.order_span.P1 must be [lo, hi] with lo <= hi, got a list of 2"),
-        (edited("drift.order_span", KeyError), "r.json: drift: missing key 'order_span'"),
+        (edited("drift.order_span", KeyError), "r.json: drift missing key 'order_span'"),
     ],
 )
 def test_bad_result_fields_are_named(result: Any, message: str) -> None:

@@ -143,8 +143,8 @@ def _edited(res: dict[str, Any], path: str, value: Any) -> dict[str, Any]:
 
 BAD: list[tuple[str, Any, str]] = [
     ("method", KeyError, "r.json: missing key 'method' (not a robocal RESULT.json?)"),
-    ("metrics.train", KeyError, "r.json: metrics: missing key 'train'"),
-    ("dh_table.2.delta_a_mm", KeyError, "r.json: dh_table[2]: missing key 'delta_a_mm'"),
+    ("metrics.train", KeyError, "r.json: metrics missing key 'train'"),
+    ("dh_table.2.delta_a_mm", KeyError, "r.json: dh_table[2] missing key 'delta_a_mm'"),
     ("iterations", 2.5, "r.json: 'iterations' must be an integer, got 2.5"),
     ("n_test", True, "r.json: 'n_test' must be an integer, got true"),
     ("robot", None, "r.json: 'robot' must be a string, got null"),
@@ -164,7 +164,7 @@ BAD: list[tuple[str, Any, str]] = [
     ("covariance.names.1", "alpha1", "r.json: covariance.names has duplicates"),
     ("drift.order", 9, "r.json: drift.order must be an integer 0..8, got 9"),
     ("schema_version", 99, "r.json: 'schema_version' is 99: this robocal reads RESULT.json schema 0..1"),
-    ("noise.stated", KeyError, "r.json: noise: missing key 'stated'"),
+    ("noise.stated", KeyError, "r.json: noise missing key 'stated'"),
 ]
 
 
