@@ -352,3 +352,42 @@ def test_consumers_use_the_one_renderer(results: dict[str, dict[str, Any]]) -> N
     assert metrics_frame(res).equals(table_frame(metrics_table(r))) and dh_frame(r).equals(table_frame(dh_table(r)))
     assert verdict(0.2, 0.3) == acceptance(0.2, 0.3) == (True, "PASS: test RMSE 0.200 mm ≤ acceptance threshold "
                                                               "0.300 mm")
+
+
+def test_results_and_archive_pages_show_the_renderer(tmp_path: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The Results page states the renderer's verdict and lists only the fit's gross reading errors (not the
+    importer's data-entry glitches, which have no part); the Archive's runs table is the renderer's."""
+    from pathlib import Path
+
+    from streamlit.testing.v1 import AppTest
+
+    import sessions as store
+    from app import services
+
+    root = Path(tmp_path) / "data"
+    monkeypatch.setenv("ROBOCAL_DATA", str(root))
+    s = services.ensure_demo_session(root)
+    rig = make_rig(seed=7, glitch_rate=0.1)
+    ds, _ = rig.dataset(30, seed=1)
+    res = jsonable(calibrate(ds, rig.nominal, CalibrationOptions(drift="none")))
+    res["data_issues"].insert(0, {"row": 5, "line": 6, "column": "q4", "message": "jumps away from its neighbours",
+                                  "excluded": False, "kind": "glitch"})
+    store.save_result(s, "lm", res)
+    r = CalibrationResult.from_json(res)
+    assert r.glitches
+    at = AppTest.from_file(str(Path(__file__).resolve().parents[1] / "app" / "main.py"), default_timeout=60)
+    at.query_params["session"] = s.id
+    at.run()
+    at.switch_page("steps/results.py")
+    at.run()
+    assert not at.exception, [e.value for e in at.exception]
+    shown = [str(e.value) for kind in ("success", "info", "error") for e in getattr(at, kind)]
+    assert outcome(r).headline in shown
+    glitch_frames = [d.value for d in at.dataframe if "× typical scatter" in d.value.columns]
+    assert len(glitch_frames) == 1 and len(glitch_frames[0]) == len(r.glitches)
+    assert not any(d.value.isna().any().any() for d in at.dataframe)  # no None cells
+    at.switch_page("steps/archive.py")
+    at.run()
+    assert not at.exception, [e.value for e in at.exception]
+    runs = [d.value for d in at.dataframe if "outcome" in d.value.columns]
+    assert len(runs) == 1 and list(runs[0]["outcome"]) == [outcome(r).label]
