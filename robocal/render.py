@@ -179,8 +179,8 @@ def to_markdown(doc: Document, level: int = 1) -> str:
 # ---------------------------------------------------------------------------------------------- HTML
 HTML_CSS = """
 .rc-doc table{border-collapse:collapse;font-size:.85rem;margin:.5rem 0;display:block;overflow-x:auto;max-width:100%}
-.rc-doc td,.rc-doc th{border:1px solid #ccc;padding:.25rem .5rem;text-align:left;white-space:nowrap}
-.rc-doc td.num,.rc-doc th.num{text-align:right}.rc-doc th{background:#f4f4f4}
+.rc-doc td,.rc-doc th{border:1px solid #ccc;padding:.25rem .5rem;text-align:left;vertical-align:top}
+.rc-doc td.num,.rc-doc th.num{text-align:right;white-space:nowrap}.rc-doc th{background:#f4f4f4}
 .rc-doc th[title]{text-decoration:underline dotted;cursor:help}
 .rc-doc .good{background:#e6f4ea;border:2px solid #34a853;padding:.8rem;font-weight:600}
 .rc-doc .bad{background:#fce8e6;border:2px solid #d93025;padding:.8rem;font-weight:600}
