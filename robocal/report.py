@@ -34,7 +34,8 @@ The verdict (:func:`outcome`) is one of three outcomes, decided in this order:
    held-out cable RMSE with nominal kinematics (``metrics.before``; the training samples when there is no test
    set).
 
-numpy/stdlib only (through :mod:`robocal.render`); no plotting.
+numpy/stdlib only (through :mod:`robocal.render`); no plotting. Longer than ~500 lines on purpose: the verdict and
+every table of a result live here, so that no consumer builds its own.
 """
 
 from __future__ import annotations
@@ -75,7 +76,8 @@ __all__ = [
     "ANCHOR_MOVED", "CORRECTED", "GLITCH_SHARE", "LABELS", "NOISE_RATIO", "NOMINAL", "SETUP", "Outcome",
     "acceptance", "accuracy_text", "anchors_table", "dh_table", "document", "facts_table", "glitch_table",
     "issues_table", "method_label", "metrics_table", "noise_table", "outcome", "parameter_table", "param_words",
-    "planes_table", "render_html", "render_markdown", "render_text", "runs_table", "solver_words",
+    "planes_table", "render_html", "render_markdown", "render_text", "runs_table", "setup_problems",
+    "solver_words",
 ]  # fmt: skip
 
 _METHOD_IDS = {v: k for k, v in PAPER_IDS.items()}

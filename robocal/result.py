@@ -16,6 +16,8 @@ existed, plus the key. Files without it (version 0) load the same way: the keys 
 records and messages from any object that has those keys (:func:`robocal.predict.check_result`).
 
 Units: mm and deg as the key names say (``_mm``, ``_deg``); residuals are cable-length residuals in mm.
+
+Longer than ~500 lines on purpose: it is the whole RESULT.json schema, one record per object, in one place.
 """
 
 from __future__ import annotations
