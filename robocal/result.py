@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 import numpy as np
 from numpy.typing import NDArray
@@ -487,6 +487,10 @@ class FittedSetup(Record):
     planes: tuple[Plane, ...] = key(min_length=1, what="a non-empty list of objects")
     drift: Drift | None = key(absent="default", what="an object or null")
 
+    @classmethod
+    def from_json(cls, obj: Any, where: str = "RESULT.json") -> Self:
+        return super().from_json(obj, where)
+
     def check(self, at: KeyPath) -> None:
         _check_setup(at, self.anchors, self.planes)
 
@@ -536,6 +540,11 @@ class CalibrationResult(Record):
     selected_rows: tuple[int, ...] | None = key(absent="omit")
     observability: Observability | None = key(absent="omit")
     stopped_by_operator: bool | None = key(absent="omit")  # the app's worker: the operator stopped the solver
+
+    @classmethod
+    def from_json(cls, obj: Any, where: str = "RESULT.json") -> Self:
+        """Validate and read a parsed RESULT.json (RecordError: one line naming ``where`` and the key path)."""
+        return super().from_json(obj, where)
 
     def check(self, at: KeyPath) -> None:
         if self.schema_version < 0 or self.schema_version > SCHEMA_VERSION:
