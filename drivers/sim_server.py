@@ -153,6 +153,7 @@ class SimPhysics:
         self._t0 = time.monotonic() - 10.0
         self._wander: tuple[float, float] | None = None  # (start, phase)
         self.unstable_moves = 0
+        self._q_error = np.zeros(6)
         self.lock = threading.Lock()
 
     def _q_at(self, t: float) -> np.ndarray:
@@ -171,6 +172,7 @@ class SimPhysics:
             self._to = np.asarray(q, dtype=float)
             self._t0 = now
             self._wander = None
+            self._q_error = self.rig.pose_error(self.rng)  # repeatability: where this move really ends
             if self.unstable_rate > 0 and self.rng.random() < self.unstable_rate:
                 self._wander = (now + self.move_time_s, float(self.rng.uniform(0, 2 * np.pi)))
                 self.unstable_moves += 1
@@ -187,7 +189,7 @@ class SimPhysics:
             q = self._q_at(now)
             wander = self._wander
             jitter = self.rng.uniform(-1.0, 1.0, 2)
-            label, L, D = self.rig.read(q, self.rng)
+            label, L, D = self.rig.read(q, self.rng, self._q_error)
         if wander is not None and self.wander_s > 0:
             t = now - wander[0]
             if 0.0 <= t < self.wander_s:

@@ -220,13 +220,19 @@ class SimRig:
                 best = (pl.label, d, -nz)
         return best[0], best[1], p
 
-    def read(self, q_reported: FloatArray, rng: np.random.Generator) -> tuple[str | None, float, float]:
+    def pose_error(self, rng: np.random.Generator) -> FloatArray:
+        """Where a move really ends against where the robot reports it (6,) deg: its repeatability, drawn once per
+        move and constant while it stands."""
+        return rng.normal(0.0, self.sigma_q_deg, 6) if self.sigma_q_deg > 0 else np.zeros(6)
+
+    def read(self, q_reported: FloatArray, rng: np.random.Generator,
+             q_error: FloatArray | None = None) -> tuple[str | None, float, float]:
         """One live reading as the devices report it for a robot reporting q (6,) deg: (plane touched or None,
-        L, D) — the robot really stands at q plus its repeatability error; sensor noise on top (D = 0 without
-        contact). Gross glitches and drift are recording effects (:meth:`measure`), not modelled here."""
+        L, D) — the robot really stands at q + ``q_error`` (:meth:`pose_error` of its last move); sensor noise on top
+        (D = 0 without contact). Gross glitches and drift are recording effects (:meth:`measure`), not modelled."""
         q = np.asarray(q_reported, dtype=float)
-        if self.sigma_q_deg > 0:
-            q = q + rng.normal(0.0, self.sigma_q_deg, 6)
+        if q_error is not None:
+            q = q + q_error
         label, D, p = self.contact(q)
         anchor = self.anchors[label or self.planes[0].label]
         noise = rng.normal(0.0, 1.0, 2)
