@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "benchmarks-planning.md"
-SIZES = (480, 3000, 10002)
+SIZES = (480, 3000, 9999)
 K = 20
 
 CHILD = r"""
@@ -85,7 +85,7 @@ def main() -> int:
         "|---|---|---|---|---|---|",
     ]
     for n, work, rss, wall, sel in rows:
-        target = "≤ 0.5 s" if n == 480 else ("≤ 2 s, ≤ 300 MB" if n >= 10000 else "")
+        target = "≤ 0.5 s" if n == 480 else ("≤ 2 s, ≤ 300 MB" if n >= 9999 else "")
         lines.append(f"| {n} | {sel} | {work:.2f} | {rss:.0f} | {wall:.2f} | {target} |")
     lines.append("")
     md = "\n".join(lines)

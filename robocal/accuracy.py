@@ -61,7 +61,7 @@ def parameter_covariance(prob: CalibrationProblem, x: FloatArray, clip: float = 
     if not scaled:
         return ParameterCovariance(tuple(prob.names[i] for i in idx), np.asarray(Ninv, dtype=float), 1.0)
     m = prob.data_rows
-    keep = robust_mask(prob, r[:m], clip)
+    keep = robust_mask(prob, r[:m], clip)  # readings left out are not kept
     h = np.sum((Jf[:m] @ Ninv) * Jf[:m], axis=1)
     red = float(np.sum(1.0 - h[keep]))
     s0 = float(np.sum(r[:m][keep] ** 2) / red) if red > 1 else 1.0

@@ -9,7 +9,8 @@
 5. Final fit (:func:`robocal.estimate.fit`): robust loss on the whitened residuals by default, the variance
    components (cable, dial, joint repeatability) and the prior spread re-estimated on this fit to their fixed
    point, then the chosen method. With ``exclude_outliers`` the samples flagged as gross glitches are left out
-   and the fit redone until no new one is flagged (at most ``max_excluded`` of the training samples).
+   and the fit redone until no new one is flagged (at most ``max_excluded`` of the training samples; a sample's
+   dial reading stays in).
 6. Report: metrics before (nominal kinematics, set-up fitted on train) / train / test, the estimated noise with
    its redundancy, the parameter covariance and the predicted TCP accuracy, glitches.
 """
@@ -223,8 +224,10 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     t1 = time.perf_counter()
     prior_ref = (opts.config.prior_len_mm, opts.config.prior_ang_deg)
 
-    def final_fit(data: Dataset, cb: Callback | None, start: Fit | None) -> Fit:
+    def final_fit(data: Dataset, cb: Callback | None, start: Fit | None,
+                  out: NDArray[np.bool_] | None = None) -> Fit:
         return fit(data, robot, cfg, choice.kinematics, solver_name, loss=opts.loss, f_scale=opts.f_scale, callback=cb,
+                   cable_out=out,
                    prior_ref=prior_ref,
                    solver_options=opts.solver_options, vce=opts.vce, prior=opts.prior,
                    noise=levels_of(start.problem) if start else choice.noise,
@@ -235,7 +238,8 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     excluded = np.zeros(len(fit_data), dtype=bool)
     exclusion: dict[str, Any] | None = None
     if opts.exclude_outliers:
-        excluded, exclusion, f = _exclude_glitches(f, fit_data, opts, lambda d, start: final_fit(d, None, start))
+        excluded, exclusion, f = _exclude_glitches(f, fit_data, opts,
+                                                   lambda out, start: final_fit(fit_data, None, start, out))
     solve_time = time.perf_counter() - t1
     x = f.result.x
     prob = f.problem
@@ -252,7 +256,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     evaluate = scored if len(scored) else fit_data.subset(~excluded & ~fit_glitch)
     rc_before, _ = f.setup_problem.predict(f.setup_result.x, evaluate)
     rc_train, rp_train = prob.predict(x)
-    rc_train = rc_train[~fit_glitch[~excluded]]
+    rc_train = rc_train[~fit_glitch]
     rc_test, _ = prob.predict(x, scored) if len(scored) else (np.zeros(0), None)
     rc_test_all, _ = prob.predict(x, test) if len(test) else (np.zeros(0), None)
     cov = parameter_covariance(prob, x)
@@ -325,9 +329,9 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         "solve_time_s": float(solve_time),
         "model_selection_time_s": float(t_choice),
         "history": [h.to_dict() for h in f.result.history],
-        "n_train": int(len(fit_data) - excluded.sum()),
+        "n_train": int(len(fit_data)),
         "n_test": int(len(test)),
-        "train_rows": _rows(fit_data.subset(~excluded)),
+        "train_rows": _rows(fit_data),
         "test_rows": _rows(scored),
         "residuals": {
             "evaluated_on": "test" if len(scored) else "train",
@@ -379,14 +383,14 @@ def _exclude_glitches(f: Fit, data: Dataset, opts: CalibrationOptions,
         if not new.any():
             break
         excluded |= new
-        f = refit(data.subset(~excluded), f)
+        f = refit(excluded, f)
         if capped:
             break
     info: dict[str, Any] = {
         "rounds": rounds, "excluded": int(excluded.sum()), "cap": cap, "cap_fraction": opts.max_excluded,
         "cap_reached": capped,
-        "rule": f"training samples beyond {opts.glitch_sigma:g} robust σ of the standardised cable residual are left "
-                "out and the fit redone until no new one is flagged",
+        "rule": f"the cable readings of the training samples beyond {opts.glitch_sigma:g} robust σ of the standardised "
+                "cable residual are left out (their dial readings stay) and the fit redone until no new one is flagged",
     }
     if capped:
         info["message"] = (f"more samples look like gross glitches than the cap allows ({cap} = "

@@ -227,6 +227,7 @@ def fit(
     quick: bool = False,
     prior_ref: tuple[float, float] | None = None,
     setup_from: tuple[CalibrationProblem, FloatArray] | None = None,
+    cable_out: NDArray[np.bool_] | None = None,
 ) -> Fit:
     """Set-up fit, identifiability, the noise model settled on the kinematic fit, then ``method``.
 
@@ -235,7 +236,8 @@ def fit(
     ``kinematics='nominal'`` skips the identifiability analysis; ``start_from`` = (problem, solution) of a related
     model on the same data warm-starts both fits (parameters mapped by name); ``prior_ref`` (len mm, ang deg) is
     the stated prior the empirical-Bayes spread is bounded around (default: ``config``'s); ``setup_from`` warm-starts
-    the set-up-only fit (e.g. from the model choice's nominal candidate); ``quick`` (model-choice
+    the set-up-only fit (e.g. from the model choice's nominal candidate); ``cable_out`` (N,) leaves the cable
+    readings of those samples out (``--exclude-outliers``; their dial readings stay); ``quick`` (model-choice
     candidates) skips the set-up-only fit when it has a warm start and stops LM at a 1e-7 relative cost change.
     """
     if prior not in PRIOR_MODES:
@@ -250,6 +252,8 @@ def fit(
     stated = levels_of(base)
     if noise is not None:
         base = base.with_noise(*noise.astuple())
+    if cable_out is not None and np.any(cable_out):
+        base = base.with_cable_readings_out(cable_out)
     sp = setup_only(base)
     x_kin: FloatArray | None = None
     x_set = base.x0

@@ -91,13 +91,13 @@ def levels_of(problem: CalibrationProblem) -> NoiseLevels:
 
 def robust_mask(problem: CalibrationProblem, r_white: FloatArray, clip: float) -> NDArray[np.bool_]:
     """Data rows within ``clip`` robust σ (1.4826·MAD) of their block's median (whitened residuals)."""
-    m = problem.data_rows
-    keep = np.ones(m, dtype=bool)
+    keep = ~problem.row_out  # a reading left out is no row of any component
     for name in ("cable", "plane", "point"):
         sl = problem.blocks.get(name)
         if sl is None:
             continue
-        keep[sl] = within_robust(r_white[sl], clip)
+        z, inside = r_white[sl], keep[sl]
+        keep[sl] &= within_robust(z, clip, z[inside] if inside.any() else z)
     return keep
 
 
@@ -138,7 +138,7 @@ def component_step(problem: CalibrationProblem, raw_r: FloatArray, raw_J: FloatA
     nr = 2 if paired else 1
     H, hdiag = _hat(Jw, problem.free, n, paired)
     rw = np.stack([r[:n], r[n:2 * n]], axis=1) if paired else r[:n, None]  # whitened pairs (N, r)
-    mask = robust_mask(problem, r[: problem.data_rows], clip)
+    mask = robust_mask(problem, r[: problem.data_rows], clip) & ~problem.row_out
     keep = mask[:n] & (mask[n:2 * n] if paired else True)
     w = keep.astype(float)
     W = problem.whitening()[:, :nr, :nr]

@@ -19,6 +19,7 @@ from .mcs import select
 from .problem import CalibrationProblem, ProblemConfig
 from .selection import predicted_parameter_std
 
+MAX_CANDIDATES = 10_000  # what selection handles in ≤ 2 s and ≤ 300 MB (benchmarks/bench_planning.py)
 MAX_BYTES = 20_000_000
 
 
@@ -30,7 +31,11 @@ def read_candidates(path: Path) -> Dataset:
     """
     from .io import load_candidates
 
-    return load_candidates(path, max_bytes=MAX_BYTES)
+    cands = load_candidates(path, max_bytes=MAX_BYTES)
+    if len(cands) > MAX_CANDIDATES:
+        raise ValueError(f"{Path(path).name}: {len(cands)} candidate poses; at most {MAX_CANDIDATES} are planned at a "
+                         "time (selection time and memory grow with the count): split the file by plane or region")
+    return cands
 
 
 def synthetic_readings(cands: Dataset, robot: RobotModel, anchor_drop_mm: float = 600.0) -> Dataset:

@@ -280,6 +280,7 @@ class CalibrationProblem:
         self.row_sigma: FloatArray = np.zeros(0)
         self._set_noise(*self.noise)
         self.row_weight: FloatArray = np.ones(self.data_rows)  # robust (IRLS) weights of the data rows
+        self.row_out: NDArray[np.bool_] = np.zeros(self.data_rows, dtype=bool)  # readings left out (weight 0 always)
 
     # ----------------------------------------------------------------- noise model
     def joint_gains(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -392,6 +393,24 @@ class CalibrationProblem:
         other.row_weight = np.clip(w, 0.0, 1.0)
         return other
 
+    @property
+    def effective_weight(self) -> FloatArray:
+        """The weight each data row enters with: the robust weight, 0 for a reading left out."""
+        return np.where(self.row_out, 0.0, self.row_weight)
+
+    def with_cable_readings_out(self, samples: NDArray[np.bool_]) -> CalibrationProblem:
+        """Same problem with the cable readings of the samples ``samples`` (N,) left out (the sample's dial reading
+        stays): the gross cable glitches ``--exclude-outliers`` removes."""
+        samples = np.asarray(samples, dtype=bool)
+        if samples.shape != (self.n_samples,):
+            raise ValueError(f"samples: expected shape ({self.n_samples},), got {samples.shape}")
+        other = CalibrationProblem.__new__(CalibrationProblem)
+        other.__dict__.update(self.__dict__)
+        out = self.row_out.copy()
+        out[: self.n_samples] |= samples
+        other.row_out = out
+        return other
+
     def row_sample(self) -> NDArray[np.int64]:
         """Sample index (N) of every data row (cable, plane and point rows)."""
         n = self.n_samples
@@ -455,6 +474,10 @@ class CalibrationProblem:
         if other.n_points:
             w.append(self.row_weight[self.blocks["point"]].reshape(-1, 3)[keep].reshape(-1))
         other.row_weight = np.concatenate(w)
+        out = [self.row_out[:n0][idx]] + ([self.row_out[n0:2 * n0][idx]] if self.config.use_plane else [])
+        if other.n_points:
+            out.append(self.row_out[self.blocks["point"]].reshape(-1, 3)[keep].reshape(-1))
+        other.row_out = np.concatenate(out)
         return other
 
     def robot_of(self, x: FloatArray) -> RobotModel:
@@ -593,7 +616,7 @@ class CalibrationProblem:
             contact = p - d.D_mm[:, None] * z
             parts.append(np.einsum("mnj,mnj->mn", nrm[:, j], contact) - t[:, j, 2])
             parts[0] = parts[0] - self.cross * parts[1]
-        parts = [np.concatenate(parts, axis=1) * (np.sqrt(self.row_weight) / sig)]
+        parts = [np.concatenate(parts, axis=1) * (np.sqrt(self.effective_weight) / sig)]
         free_dh = self.free[:24]
         parts.append((X[:, :24] - self.x_nominal_dh)[:, free_dh] / self.prior_sigma[free_dh])
         parts.append(X[:, self.i_drift:self.i_drift + K * npl] / cfg.sigma_drift_mm)
@@ -716,7 +739,7 @@ class CalibrationProblem:
         each cable/plane pair, times √ of the robust row weight), σ_prior on the prior rows, σ_drift on the drift
         prior. Copies; (n_rows,), (n_rows, P)."""
         n, m = self.n_samples, self.data_rows
-        scale = np.concatenate([np.sqrt(self.row_weight) / self.row_sigma, 1.0 / self.prior_sigma[self.free[:24]],
+        scale = np.concatenate([np.sqrt(self.effective_weight) / self.row_sigma, 1.0 / self.prior_sigma[self.free[:24]],
                                 np.full(self.n_rows - m - int(self.free[:24].sum()), 1.0 / self.config.sigma_drift_mm)])
         r = r.copy()
         if self.config.use_plane:

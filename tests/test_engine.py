@@ -62,13 +62,13 @@ def test_exclude_outliers_leaves_the_glitches_out(glitchy: tuple) -> None:
     rig, ds, glitch = glitchy
     res = calibrate(ds, rig.nominal, CalibrationOptions(exclude_outliers=True))
     excluded = {i["row"] for i in res["data_issues"] if i["kind"] == "glitch" and i["excluded"] and i["part"] == "train"}
-    train_rows = {r["row"] for r in res["train_rows"]} | excluded
+    train_rows = {r["row"] for r in res["train_rows"]}
     g_rows = {int(r) for r in ds.row[glitch]} & train_rows
     c_rows = {int(r) for r in ds.row[~glitch]} & train_rows
     assert len(excluded & g_rows) >= 0.9 * len(g_rows) and len(excluded & c_rows) <= 0.01 * len(c_rows)
     ex = res["exclusion"]
     assert ex["excluded"] == len(excluded) and not ex["cap_reached"] and ex["cap"] == int(0.1 * len(train_rows))
-    assert res["n_train"] == len(train_rows) - len(excluded)
+    assert res["n_train"] == len(train_rows) and excluded <= train_rows  # the cable readings out, the dial ones in
 
 
 def test_exclusion_cap_is_stated_when_hit() -> None:
@@ -210,3 +210,13 @@ def test_split_is_per_plane_and_seeded() -> None:
     a = split_indices(ds, 0.2, 3)
     b = split_indices(ds, 0.2, 3)
     assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True)) and len(a[1]) == 12
+
+
+def test_candidate_count_is_bounded(tmp_path: Path) -> None:
+    from robocal.planning import MAX_CANDIDATES
+
+    p = tmp_path / "many.csv"
+    q = np.tile([1.0, -50.0, 177.0, 0.0, 52.0, 20.0], (MAX_CANDIDATES + 1, 1))
+    p.write_text("q1,q2,q3,q4,q5,q6\n" + "\n".join(",".join(f"{v:.3f}" for v in row) for row in q) + "\n")
+    r = robocal("select", str(p), "--k", "5")
+    assert r.returncode == 2 and f"at most {MAX_CANDIDATES}" in r.stderr and len(r.stderr.strip().splitlines()) == 1
