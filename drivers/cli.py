@@ -43,6 +43,8 @@ def add_subparsers(subparsers: Any) -> None:
     p.add_argument("--fault-kinds", default=",".join(FAULT_KINDS), help=f"comma list of {', '.join(FAULT_KINDS)}")
     p.add_argument("--dir", default=None, help="folder for the device symlinks (default: a temporary folder)")
     p.add_argument("--move-time", type=float, default=0.05, metavar="S", help="simulated robot move time (s)")
+    p.add_argument("--repeatability", type=float, default=None, metavar="DEG",
+                   help="the simulated robot's repeatability per joint (deg; default 0.002, 0: exact)")
     p.set_defaults(drivers_command="rig simulate")
     p = rsub.add_parser("poses", help="plan N reachable poses over the rig's planes")
     p.add_argument("--config", required=True, metavar="RIG.toml", help="rig configuration")
@@ -126,6 +128,7 @@ def _rig_simulate(args: argparse.Namespace) -> int:
         fault_kinds=kinds,
         config_path=args.config_out,
         move_time_s=args.move_time,
+        repeatability_deg=args.repeatability,
     )
     stop = threading.Event()
 

@@ -396,7 +396,9 @@ class SimulatedRigServer:
     """The simulated rig on ptys; ``start()`` writes ``config_path`` (RIG.toml) pointing at stable symlinks.
 
     ``dir``: folder for the symlinks (and RIG.toml unless ``config_path``); a temporary folder (removed by
-    ``stop``) when None. ``rig`` is the hidden truth (``robocal.sim.SimRig``); ``injected`` counts faults by kind.
+    ``stop``) when None. ``rig`` is the hidden truth (``robocal.sim.SimRig``; default ``make_rig(seed)``, whose robot
+    has a realistic repeatability — ``repeatability_deg`` sets it, 0 for a robot that stands exactly where it
+    reports); ``injected`` counts faults by kind.
     """
 
     def __init__(
@@ -417,6 +419,7 @@ class SimulatedRigServer:
         timeout_s: float = 0.2,
         start_q: Sequence[float] | None = None,
         rig: SimRig | None = None,
+        repeatability_deg: float | None = None,
     ) -> None:
         for k in fault_kinds:
             if k not in FAULT_KINDS:
@@ -438,7 +441,7 @@ class SimulatedRigServer:
         self.dial_protocol = dial_protocol
         self.capture_settings = capture
         self.timeout_s = timeout_s
-        self.rig = rig or make_rig(seed)
+        self.rig = rig or make_rig(seed, sigma_q_deg=repeatability_deg)
         self.injected: Counter[str] = Counter()
         self.physics = SimPhysics(
             self.rig,

@@ -22,8 +22,8 @@ The verdict (:func:`outcome`) is one of three outcomes, decided in this order:
      than :data:`NOISE_RATIO` times the sensor's stated noise: the residuals after the fit are far above what the
      sensor does — something in the set-up changed during the recording.
 
-   The two noise rules do not apply when the nominal kinematics were kept by hand (``--kinematics nominal``):
-   then the kinematic error is expected scatter.
+   The two noise rules do not apply when the nominal kinematics were kept (by hand, or because no correction was
+   supported): then the robot's kinematic error is in the residuals, expected scatter, not a set-up fault.
 
 2. **kinematics corrected (expected gain X mm, band …)** when the kinematics are not nominal and there is a gain:
    chosen by cross-validation, X is ``model_selection.evidence.expected_change_mm`` (the expected drop of the
@@ -191,14 +191,12 @@ def setup_problems(r: CalibrationResult) -> tuple[tuple[str, str], ...]:
     """The set-up problems found in ``r`` (module docstring, rule 1), each as (short name, sentence)."""
     out: list[tuple[str, str]] = []
     ms = r.model_selection
-    kin_ev = ms.evidence.kinematics
-    nominal_by_hand = ms.kinematics == "nominal" and kin_ev is not None and not kin_ev.cv_rmse_mm
     if r.exclusion is not None and r.exclusion.cap_reached:
         out.append(("too many gross reading errors",
                     f"more readings look like gross errors than the limit allows ({r.exclusion.excluded} left out, "
                     f"limit {r.exclusion.cap}): so many usually mean a set-up problem, not bad luck"))
     g = r.metrics.glitches_left_out
-    n = r.n_train + r.n_test + (r.exclusion.excluded if r.exclusion is not None else 0)
+    n = r.n_train + r.n_test  # every sample (--exclude-outliers leaves only their cable readings out)
     if g is not None and n and (g.train + g.test) > GLITCH_SHARE * n and not out:
         out.append(("too many gross reading errors",
                     f"{g.train + g.test} of {n} samples are gross reading errors (more than {GLITCH_SHARE:.0%}): "
@@ -208,7 +206,9 @@ def setup_problems(r: CalibrationResult) -> tuple[tuple[str, str], ...]:
         out.append(("anchor moved between planes", moved + ", so the data cannot separate the kinematics from the "
                                                            "set-up: keep the sensor fixed for all planes"))
     nz = r.noise
-    if nz is not None and not nominal_by_hand:  # with nominal kinematics forced, kinematic error is expected scatter
+    # with the nominal kinematics (forced, or kept because no correction was supported) the residuals hold the
+    # robot's own kinematic error: scatter above the sensor noise is expected then, not a set-up problem
+    if nz is not None and ms.kinematics != "nominal":
         if nz.stated.sigma_D_mm > 0 and nz.sigma_D_mm > NOISE_RATIO * nz.stated.sigma_D_mm:
             out.append(("plane orientation mismatch",
                         f"the dial readings do not lie on flat planes: they scatter {nz.sigma_D_mm:.3f} mm, "
@@ -290,8 +290,7 @@ def outcome(r: CalibrationResult) -> Outcome:
 
 # -------------------------------------------------------------------------------------------- tables
 def _count_train(r: CalibrationResult) -> int:
-    kept = sum(1 for i in r.glitches if i.part == "train" and not i.excluded)
-    return r.n_train - kept
+    return r.n_train - sum(1 for i in r.glitches if i.part == "train")  # metrics.train leaves every glitch out
 
 
 def metrics_table(r: CalibrationResult) -> Table:
@@ -560,7 +559,8 @@ def document(r: CalibrationResult, *, run: str | None = None, threshold_mm: floa
     if counts is not None:
         issues: list[Block] = [Paragraph(counts)]
         if r.exclusion is not None:
-            issues.append(Paragraph(f"Left out as gross errors: {r.exclusion.excluded} training samples (limit "
+            issues.append(Paragraph(f"Left out as gross errors: the cable readings of {r.exclusion.excluded} training "
+                                    f"samples, their dial readings kept (limit "
                                     f"{r.exclusion.cap}, {r.exclusion.cap_fraction:.0%})."
                                     + (" " + r.exclusion.message if r.exclusion.message else ""),
                                     "warn" if r.exclusion.cap_reached else "plain"))

@@ -20,7 +20,7 @@ NEAR_NOMINAL = {"dh_error_mm": 0.2, "dh_error_deg": 0.02}
 
 
 def test_screen_flags_a_gross_reading_only() -> None:
-    rig = make_rig(seed=3, **NEAR_NOMINAL)
+    rig = make_rig(seed=3, glitch_rate=0.0, **NEAR_NOMINAL)  # the only gross readings are the three added below
     ds, _ = rig.dataset(40, seed=1)
     screen = GlitchScreen(rig.nominal)
     flagged = []

@@ -21,7 +21,7 @@ from robocal.sim import make_rig
 
 @pytest.mark.parametrize("protocol", ["ascii", "ascii-stream"])
 def test_ascii_indicator_reads_truth(protocol: str) -> None:
-    truth = make_rig(0, sigma_L_mm=0.0, sigma_D_mm=0.0)
+    truth = make_rig(0, sigma_L_mm=0.0, sigma_D_mm=0.0, sigma_q_deg=0.0)
     with SimulatedRigServer(seed=0, rig=truth, dial_protocol=protocol) as srv:
         assert srv.config is not None
         assert srv.config.dial.request == ("?" if protocol == "ascii" else "")
@@ -48,7 +48,7 @@ def test_ascii_indicator_reads_truth(protocol: str) -> None:
 
 
 def test_capture_with_ascii_stream_dial(tmp_path: Path) -> None:
-    with SimulatedRigServer(seed=1, dial_protocol="ascii-stream") as srv:
+    with SimulatedRigServer(seed=1, dial_protocol="ascii-stream", repeatability_deg=0.0) as srv:
         assert srv.config is not None
         poses = plan_poses_for_config(srv.config, 4)
         rig = build_rig(srv.config)
@@ -65,7 +65,7 @@ def test_capture_with_ascii_stream_dial(tmp_path: Path) -> None:
 
 
 def test_line_controller_move_and_read() -> None:
-    with SimulatedRigServer(seed=2, move_time_s=0.6) as srv:
+    with SimulatedRigServer(seed=2, move_time_s=0.6, repeatability_deg=0.0) as srv:
         assert srv.config is not None and srv.config.joints.serial is not None
         ser = srv.config.joints.serial
         ctl = LineJointController("robot", ser, answer_regex=r"(\S+)\s+(\S+)\s+(\S+)\s+(\S+)\s+(\S+)\s+(\S+)")
@@ -133,7 +133,7 @@ def test_pose_csv_round_trip_and_errors(tmp_path: Path) -> None:
 
 def test_capture_with_pendant_csv(tmp_path: Path) -> None:
     """Joint values from a pendant export; the operator moves the robot (here: the simulator) and presses Enter."""
-    with SimulatedRigServer(seed=3) as srv:
+    with SimulatedRigServer(seed=3, repeatability_deg=0.0) as srv:
         assert srv.config is not None
         poses = plan_poses_for_config(srv.config, 3)
         pendant = tmp_path / "pendant.csv"

@@ -167,7 +167,7 @@ def test_csv_sink_is_durable_and_tolerates_a_torn_last_line(tmp_path: Path) -> N
 
 def test_captured_session_matches_hidden_truth(tmp_path: Path) -> None:
     """60 poses captured through the real drivers; the samples agree with rig.true_readings within the noise."""
-    sess = capture_simulated_session(tmp_path / "session", n_poses=60, seed=11)
+    sess = capture_simulated_session(tmp_path / "session", n_poses=60, seed=11, repeatability_deg=0.0)
     ds = sess.dataset
     assert len(ds) == 60 and sess.report.captured == 60 and not sess.report.failed
     assert ds.planes == ("P1", "P2", "P3") and all(int((ds.plane == p).sum()) == 20 for p in ds.planes)
@@ -190,7 +190,7 @@ def test_captured_session_matches_hidden_truth(tmp_path: Path) -> None:
 
 
 def test_resume_in_process(tmp_path: Path) -> None:
-    with SimulatedRigServer(seed=12) as srv:
+    with SimulatedRigServer(seed=12, repeatability_deg=0.0) as srv:
         assert srv.config is not None
         poses = plan_poses_for_config(srv.config, 9)
         rig = build_rig(srv.config)
@@ -210,7 +210,7 @@ def test_resume_in_process(tmp_path: Path) -> None:
 
 def test_manual_joints_operator_path(tmp_path: Path) -> None:
     """Manual joint entry: the operator moves the robot (here: the simulator) and types or confirms the joints."""
-    with SimulatedRigServer(seed=13) as srv:
+    with SimulatedRigServer(seed=13, repeatability_deg=0.0) as srv:
         assert srv.config is not None
         cfg = replace(srv.config, joints=JointsConfig("manual"))
         poses = plan_poses_for_config(cfg, 3)

@@ -48,7 +48,7 @@ def data_lines(path: Path) -> int:
 def test_simulate_read_plan_capture_and_clean_stop(tmp_path: Path) -> None:
     cfg = tmp_path / "RIG.toml"
     devdir = tmp_path / "dev"
-    sim = popen("rig", "simulate", "--seed", "7", "--config-out", str(cfg), "--dir", str(devdir))
+    sim = popen("rig", "simulate", "--seed", "7", "--repeatability", "0", "--config-out", str(cfg), "--dir", str(devdir))
     try:
         wait_for(cfg.exists, 30, "RIG.toml from rig simulate")
         r = cli("devices", "read", "--rig", str(cfg))

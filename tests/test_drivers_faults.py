@@ -101,7 +101,7 @@ def test_unplug_and_replug(device: str) -> None:
 
 def test_unstable_readings_are_waited_out(tmp_path: Path) -> None:
     """Every move is followed by 0.3 s of wandering readings (±0.5 mm on L): the samples must be the settled ones."""
-    with SimulatedRigServer(seed=4, faults=1.0, fault_kinds=["unstable"], wander_s=0.3) as srv:
+    with SimulatedRigServer(seed=4, faults=1.0, fault_kinds=["unstable"], wander_s=0.3, repeatability_deg=0.0) as srv:
         assert srv.config is not None
         poses = plan_poses_for_config(srv.config, 6)
         rig = _rig(srv)
@@ -128,7 +128,7 @@ def test_unstable_readings_are_waited_out(tmp_path: Path) -> None:
 
 
 def test_capture_with_all_faults_loses_and_duplicates_nothing(tmp_path: Path) -> None:
-    with SimulatedRigServer(seed=5, faults=0.1, timeout_s=0.1, unplug_s=0.2) as srv:
+    with SimulatedRigServer(seed=5, faults=0.1, timeout_s=0.1, unplug_s=0.2, repeatability_deg=0.0) as srv:
         assert srv.config is not None
         poses = plan_poses_for_config(srv.config, 12)
         rig = _rig(srv)

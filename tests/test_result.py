@@ -237,7 +237,7 @@ def test_set_up_problems(results: dict[str, dict[str, Any]]) -> None:
     ex = jsonable(results["exclude-outliers"])
     cap = _typed(ex, exclusion__cap_reached=True)
     assert outcome(cap).kind == SETUP and outcome(cap).headline == "set-up problem (too many gross reading errors)"
-    n = ex["n_train"] + ex["n_test"] + ex["exclusion"]["excluded"]
+    n = ex["n_train"] + ex["n_test"]
     many = _typed(ex, metrics__glitches_left_out={"train": n // 10 + 1, "test": 0})
     assert outcome(many).reasons[0].startswith(f"{n // 10 + 1} of {n} samples are gross reading errors")
     auto = jsonable(results["auto"])
