@@ -20,6 +20,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from robocal.fileio import parse_json  # noqa: E402
 from robocal.jsonutil import json_default as _json_default  # noqa: E402
 
 EXIT_BAD_INPUT = 2
@@ -297,13 +298,9 @@ def _read_json(path: str) -> Any:
     except OSError as exc:
         raise CliError(f"{path}: cannot read file ({exc.strerror or exc})") from None
     try:
-        return json.loads(data.decode("utf-8-sig"))
-    except UnicodeDecodeError as exc:
-        raise CliError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); not a RESULT.json?") from None
-    except json.JSONDecodeError as exc:
-        raise CliError(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
-    except RecursionError:
-        raise CliError(f"{path}: not valid JSON (nested too deeply)") from None
+        return parse_json(data, path, hint="; not a RESULT.json?")
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
 
 
 CORE_COMMANDS = ("calibrate", "select", "predict")

@@ -60,23 +60,51 @@ def temp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
 
 
+def _umask() -> int:
+    """The process umask, read without changing it (Linux /proc); 0o022 where that is not available."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    return 0o022
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically: temp file in the same folder, fsync, rename, fsync the folder."""
-    path = Path(path)
-    tmp = temp_name(path)
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    """Write ``data`` to ``path`` so that a reader sees either the old file or the complete new one.
+
+    A temporary file in the destination's folder is written and fsync'ed, then renamed over the destination
+    (``os.replace``) and the folder fsync'ed; a symlink is written through to its target. The new file keeps an
+    existing file's permissions, else gets 0o666 minus the umask (as ``open(path, "w")`` would). On any error
+    the destination is untouched and the temporary file removed. The one atomic writer of the project.
+    """
+    dest = Path(os.path.realpath(path))
+    try:
+        mode = os.stat(dest).st_mode & 0o7777
+    except FileNotFoundError:
+        mode = 0o666 & ~_umask()
+    tmp = temp_name(dest)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     try:
         try:
             write_all(fd, data)
             os.fsync(fd)
         finally:
             os.close(fd)
-        os.replace(tmp, path)
+        os.chmod(tmp, mode)
+        os.replace(tmp, dest)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
-    fsync_dir(path.parent)
+    fsync_dir(dest.parent)
+
+
+def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> None:
+    """:func:`atomic_write_bytes` of ``text`` (no newline translation)."""
+    atomic_write_bytes(path, text.encode(encoding))
 
 
 def atomic_write_json(path: str | Path, obj: Any) -> None:
@@ -85,19 +113,28 @@ def atomic_write_json(path: str | Path, obj: Any) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def parse_json(data: bytes, where: str, hint: str = "") -> Any:
+    """Parse JSON bytes (UTF-8, optional BOM); every problem is one ValueError line starting with ``where``.
+
+    ``hint`` is appended to the not-UTF-8 message (e.g. "; save the robot JSON as UTF-8").
+    """
+    try:
+        return json.loads(data.decode("utf-8-sig"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{where}: not UTF-8 text ({exc.reason} at byte {exc.start}){hint}") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{where}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except RecursionError:
+        raise ValueError(f"{where}: not valid JSON (nested too deeply)") from None
+
+
 def read_json(path: str | Path) -> Any:
     """Parse a JSON file; ValueError names the file and the position of a syntax error.
 
     FileNotFoundError is passed through.
     """
     p = Path(path)
-    raw = p.read_bytes()
-    try:
-        return json.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"{p.name}: not valid UTF-8 ({exc.reason} at byte {exc.start})") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{p.name}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    return parse_json(p.read_bytes(), p.name)
 
 
 # ------------------------------------------------------------------------------------------------------- locks

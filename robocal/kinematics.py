@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .fileio import atomic_write_text, parse_json
+
 FloatArray = NDArray[np.float64]
 
 N_JOINTS = 6
@@ -244,20 +246,13 @@ def load_robot(path: str | Path) -> RobotModel:
         raise ValueError(f"{p}: is a directory, not a robot JSON file") from None
     except OSError as exc:
         raise ValueError(f"{p}: cannot read file ({exc.strerror or exc})") from None
-    try:
-        obj = json.loads(data.decode("utf-8-sig"))
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start}); save the robot JSON as UTF-8") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{p}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
-    except RecursionError:
-        raise ValueError(f"{p}: not valid JSON (nested too deeply)") from None
+    obj = parse_json(data, str(p), hint="; save the robot JSON as UTF-8")
     return RobotModel.from_dict(obj, where=str(p))
 
 
 def save_robot(model: RobotModel, path: str | Path) -> None:
     """Save a robot JSON file."""
-    Path(path).write_text(json.dumps(model.to_dict(), indent=2) + "\n", encoding="utf-8")
+    atomic_write_text(path, json.dumps(model.to_dict(), indent=2) + "\n")
 
 
 ROBOTS_DIR = Path(__file__).resolve().parent / "robots"

@@ -17,13 +17,13 @@ import csv
 import io
 import os
 import re
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from .compensate import JOINT_COLUMNS, POSE_COLUMNS, Targets
+from .fileio import atomic_write_text
 
 MAX_BYTES = 50_000_000
 
@@ -168,20 +168,7 @@ def check_writable(path: str | Path) -> None:
 
 
 def write_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same directory and os.replace: readers never see
-    a partial file, and on any error no file (and no temporary) is left behind."""
-    p = Path(path)
-    check_writable(p)
-    fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        # mkstemp makes the file 0600; give it the mode of the file it replaces, else rw-r--r--
-        os.chmod(tmp, (p.stat().st_mode & 0o777) if p.exists() else 0o644)
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    """Check that ``path`` can be written (clear messages), then write ``text`` atomically: readers never see a
+    partial file, and on any error no file (and no temporary) is left behind."""
+    check_writable(path)
+    atomic_write_text(path, text)

@@ -606,7 +606,7 @@ def test_listing_reports_corrupt_sessions(root: Path, session: store.Session) ->
     assert entries["c-partial"]["error"].startswith("manifest.json: not valid JSON")
     assert entries["c-list"]["error"] == "manifest.json: expected a JSON object"
     assert entries["c-status"]["error"].startswith("manifest.json: unknown status 'exploded'")
-    assert entries["c-binary"]["error"].startswith("manifest.json: not valid UTF-8")
+    assert entries["c-binary"]["error"].startswith("manifest.json: not UTF-8 text")
     assert entries["c-missing"]["error"] == "session 'c-missing': manifest.json missing"
     assert entries["bad name"]["error"].startswith("invalid session id 'bad name'")
     for name in ("c-garbage", "c-list"):

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import math
-import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -17,52 +14,13 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from ..data import Dataset
+from ..fileio import atomic_write_text
 from ._common import _PLANE, _SEQ, _TIMESTAMP, NUMERIC
 
 
-def _umask() -> int:
-    """The process umask, read without changing it (Linux /proc); 0o022 where that is not available."""
-    try:
-        with open("/proc/self/status", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError):
-        pass
-    return 0o022
-
-
 def write_text_atomic(path: str | Path, text: str, encoding: str = "utf-8") -> None:
-    """Write ``text`` to ``path`` so that a reader sees either the old file or the complete new one.
-
-    A temporary file in the destination's directory is written, flushed and fsync'ed, then renamed over the
-    destination (``os.replace``); a symlink is written through to its target. The new file keeps an existing
-    file's permissions, else gets 0o666 minus the umask (as ``open(path, "w")`` would). On any error the
-    destination is untouched and the temporary file removed.
-    """
-    dest = Path(os.path.realpath(path))
-    try:
-        mode = os.stat(dest).st_mode & 0o7777
-    except FileNotFoundError:
-        mode = 0o666 & ~_umask()
-    fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=f".{dest.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding=encoding, newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, mode)
-        os.replace(tmp, dest)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    with contextlib.suppress(OSError):  # make the rename itself durable (best effort: not every FS allows it)
-        dfd = os.open(dest.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
+    """Write ``text`` to ``path`` atomically (see :func:`robocal.fileio.atomic_write_bytes`)."""
+    atomic_write_text(path, text, encoding)
 
 
 def write_csv(ds: Dataset, path: str | Path) -> None:
