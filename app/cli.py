@@ -20,7 +20,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from robocal.fileio import parse_json  # noqa: E402
+from robocal.fileio import parse_json, read_input  # noqa: E402
 from robocal.jsonutil import json_default as _json_default  # noqa: E402
 
 EXIT_BAD_INPUT = 2
@@ -290,14 +290,7 @@ def _predict_tcp(res: Any, args: argparse.Namespace) -> str:
 def _read_json(path: str) -> Any:
     """A JSON file (UTF-8, optional BOM) with one-line messages naming the file."""
     try:
-        data = Path(path).read_bytes()
-    except FileNotFoundError:
-        raise CliError(f"{path}: file not found") from None
-    except IsADirectoryError:
-        raise CliError(f"{path}: is a directory, not a JSON file") from None
-    except OSError as exc:
-        raise CliError(f"{path}: cannot read file ({exc.strerror or exc})") from None
-    try:
+        data = read_input(path, "JSON file")
         return parse_json(data, path, hint="; not a RESULT.json?")
     except ValueError as exc:
         raise CliError(str(exc)) from None

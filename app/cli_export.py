@@ -11,7 +11,6 @@ all on an error). Bad input (a RESULT.json without calibrated kinematics, a malf
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -78,19 +77,15 @@ def run(args: argparse.Namespace) -> int:
 def load_kinematics(result_path: str, robot: str | None) -> Any:
     """RESULT.json (and optionally the robot file) → CalibratedKinematics, or ExportError with one line."""
     from robocal.export import NoCalibratedKinematics, ResultError, check_robot, parse_result, with_robot
+    from robocal.fileio import parse_json, read_input
     from robocal.kinematics import PRESETS
 
     p = Path(result_path)
     try:
-        if p.stat().st_size > MAX_RESULT_BYTES:
-            raise ExportError(f"{p}: file larger than {MAX_RESULT_BYTES // 1_000_000} MB; not a RESULT.json?")
-        obj = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ExportError(f"{p}: file not found") from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
-        raise ExportError(f"{p}: cannot read ({type(exc).__name__})") from None
-    except json.JSONDecodeError as exc:
-        raise ExportError(f"{p}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+        obj = parse_json(read_input(p, "RESULT.json file", max_bytes=MAX_RESULT_BYTES,
+                                    size_hint="; not a RESULT.json?"), str(p), hint="; not a RESULT.json?")
+    except ValueError as exc:
+        raise ExportError(str(exc)) from None
     try:
         kin = parse_result(obj, where=str(p))
         if robot:
@@ -99,13 +94,12 @@ def load_kinematics(result_path: str, robot: str | None) -> Any:
                 check_robot(kin, preset, f"robot {robot}")
             else:
                 rp = Path(robot)
+                if not rp.exists():
+                    raise ExportError(f"{rp}: robot file not found (and not a preset: {', '.join(PRESETS)})")
                 try:
-                    robj = json.loads(rp.read_text(encoding="utf-8"))
-                except FileNotFoundError:
-                    raise ExportError(f"{rp}: robot file not found (and not a preset: {', '.join(PRESETS)})") from None
-                except json.JSONDecodeError as exc:
-                    raise ExportError(f"{rp}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") \
-                        from None
+                    robj = parse_json(read_input(rp, "robot JSON file", max_bytes=1_000_000), str(rp))
+                except ValueError as exc:
+                    raise ExportError(str(exc)) from None
                 if not isinstance(robj, dict):
                     raise ExportError(f"{rp}: expected a robot JSON object with 'dh'")
                 kin = with_robot(kin, robj, str(rp))

@@ -50,6 +50,8 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, NoReturn
 
+from robocal.fileio import InputFileError, read_input
+
 from .ascii import DEFAULT_VALUE_REGEX, AsciiLineSensor, LineJointController
 from .joints import CsvJointSource, ManualJointSource
 from .modbus import ModbusBus, ModbusRegisterSensor
@@ -441,9 +443,11 @@ def load_rig_config(path: str | Path) -> RigConfig:
     p = Path(path)
     where = str(p)
     try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise RigConfigError(f"{where}: file not found") from None
+        text = read_input(p, "RIG.toml file", max_bytes=1_000_000).decode("utf-8")
+    except InputFileError as exc:
+        raise RigConfigError(str(exc)) from None
+    except UnicodeDecodeError as exc:
+        raise RigConfigError(f"{where}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -13,6 +13,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from robocal.fileio import read_input
+
 from .base import DeviceError, Reading, check_q
 
 POSE_COLUMNS = ("q1", "q2", "q3", "q4", "q5", "q6", "plane", "pose_id")
@@ -31,12 +33,9 @@ class Pose:
 def read_poses(path: str | Path, require_plane: bool = True) -> list[Pose]:
     """Read a pose CSV; exact messages name the file, row (1-based data row) and column."""
     p = Path(path)
-    if not p.exists():
-        raise ValueError(f"{p}: file not found")
-    if p.is_dir():
-        raise ValueError(f"{p}: is a folder, not a pose file")
+    data = read_input(p, "pose file")  # InputFileError is a ValueError naming the file
     try:
-        text = p.read_bytes().decode("utf-8-sig")
+        text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise ValueError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     try:

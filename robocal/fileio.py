@@ -113,6 +113,37 @@ def atomic_write_json(path: str | Path, obj: Any) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+class InputFileError(ValueError):
+    """A user's input file cannot be read: one line naming the file and what is wrong."""
+
+
+def read_input(path: str | Path, what: str = "file", *, where: str | None = None, max_bytes: int | None = None,
+               size_hint: str = "") -> bytes:
+    """The bytes of a user's input file; every problem is one :class:`InputFileError` line starting with ``where``
+    (default: the path): not found, a directory (not ``what``), permission denied, other read errors, or larger
+    than ``max_bytes`` (``size_hint`` appended, e.g. "; not a RESULT.json?"). The one reader of input files."""
+    p = Path(path)
+    w = str(p) if where is None else where
+    at = "" if w == str(p) else f" ({p})"
+    try:
+        if p.is_dir():
+            raise InputFileError(f"{w}: is a directory, not a {what}")
+        if max_bytes is not None:
+            size = p.stat().st_size
+            if size > max_bytes:
+                raise InputFileError(
+                    f"{w}: file is {size / 1e6:.1f} MB, larger than the limit of {max_bytes / 1e6:.1f} MB "
+                    f"({max_bytes} bytes){size_hint}"
+                )
+        return p.read_bytes()
+    except FileNotFoundError:
+        raise InputFileError(f"{w}: file not found{at}") from None
+    except PermissionError:
+        raise InputFileError(f"{w}: permission denied{at}") from None
+    except OSError as exc:
+        raise InputFileError(f"{w}: cannot read file ({exc.strerror or exc})") from None
+
+
 def parse_json(data: bytes, where: str, hint: str = "") -> Any:
     """Parse JSON bytes (UTF-8, optional BOM); every problem is one ValueError line starting with ``where``.
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .fileio import atomic_write_text, parse_json
+from .fileio import atomic_write_text, parse_json, read_input
 
 FloatArray = NDArray[np.float64]
 
@@ -236,16 +236,7 @@ class RobotModel:
 def load_robot(path: str | Path) -> RobotModel:
     """Load a robot JSON file (UTF-8, at most 1 MB); every problem is one ValueError line naming the file."""
     p = Path(path)
-    try:
-        if p.stat().st_size > 1_000_000:
-            raise ValueError(f"{p}: larger than 1 MB; a robot JSON is a few hundred bytes")
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise ValueError(f"robot file not found: {p}") from None
-    except IsADirectoryError:
-        raise ValueError(f"{p}: is a directory, not a robot JSON file") from None
-    except OSError as exc:
-        raise ValueError(f"{p}: cannot read file ({exc.strerror or exc})") from None
+    data = read_input(p, "robot JSON file", max_bytes=1_000_000, size_hint="; a robot JSON is a few kB")
     obj = parse_json(data, str(p), hint="; save the robot JSON as UTF-8")
     return RobotModel.from_dict(obj, where=str(p))
 

@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from .compensate import JOINT_COLUMNS, POSE_COLUMNS, Targets
-from .fileio import atomic_write_text
+from .fileio import InputFileError, atomic_write_text, read_input
 
 MAX_BYTES = 50_000_000
 
@@ -45,16 +45,9 @@ def read_targets(path: str | Path, max_bytes: int = MAX_BYTES) -> Targets:
     """Read and validate a TARGETS.csv file."""
     p = Path(path)
     try:
-        size = p.stat().st_size
-        if size > max_bytes:
-            raise TargetsError(f"{p}: file is {size / 1e6:.1f} MB, larger than the limit of {max_bytes / 1e6:.0f} MB")
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise TargetsError(f"{p}: file not found") from None
-    except IsADirectoryError:
-        raise TargetsError(f"{p}: is a directory, not a CSV file") from None
-    except PermissionError:
-        raise TargetsError(f"{p}: permission denied") from None
+        data = read_input(p, "CSV file", max_bytes=max_bytes)
+    except InputFileError as exc:
+        raise TargetsError(str(exc)) from None
     return parse_targets(data, str(p))
 
 

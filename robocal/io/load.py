@@ -11,6 +11,7 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from ..data import DataIssue, Dataset
+from ..fileio import InputFileError, read_input
 from ._common import (
     _KEYS,
     _Q_KEYS,
@@ -104,20 +105,10 @@ def load_candidates_bytes(
 
 def _read_file(path: str | Path, max_bytes: int) -> tuple[str, bytes]:
     p = Path(path)
-    name = p.name
     try:
-        size = p.stat().st_size
-    except FileNotFoundError:
-        raise DataFormatError(f"{name}: file not found ({p})") from None
-    except OSError as e:
-        raise DataFormatError(f"{name}: cannot read file ({e.strerror or e})") from None
-    if p.is_dir():
-        raise DataFormatError(f"{name}: is a directory, not a data file")
-    _check_size(name, size, max_bytes)
-    try:
-        return name, p.read_bytes()
-    except OSError as e:
-        raise DataFormatError(f"{name}: cannot read file ({e.strerror or e})") from None
+        return p.name, read_input(p, "data file", where=p.name, max_bytes=max_bytes)
+    except InputFileError as exc:
+        raise DataFormatError(str(exc)) from None
 
 
 def _parse(
