@@ -8,15 +8,13 @@ import json
 import os
 import shlex
 import shutil
-import signal
 import socket
 import subprocess
 import sys
-import time
-import urllib.request
 from pathlib import Path
 
 import pytest
+from procutil import stop_group, wait_healthy
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -164,25 +162,11 @@ def test_same_install_steps_in_a_fresh_venv(tmp_path: Path) -> None:
     with open(log, "wb") as fh:
         proc = subprocess.Popen(argv, cwd=work, env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        deadline = time.monotonic() + 90
-        while True:
-            try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{port}/_stcore/health", timeout=1) as r:
-                    if r.status == 200:
-                        break
-            except OSError:
-                pass
-            assert proc.poll() is None and time.monotonic() < deadline, log.read_text(errors="replace")[-3000:]
-            time.sleep(0.2)
+        wait_healthy(f"http://127.0.0.1:{port}/_stcore/health", proc, log)
         hc = [a for k, a in instructions() if k == "HEALTHCHECK"][0]
         hc_argv = json.loads(hc[hc.index("CMD") + 3:].strip())
         hc_argv = [str(py) if a == "python" else a.replace(":8501/", f":{port}/") for a in hc_argv]
         assert subprocess.run(hc_argv, timeout=30, env=env).returncode == 0, shlex.join(hc_argv)
         assert (tmp_path / "data" / "sessions" / "demo-simulated-rig" / "manifest.json").exists()
     finally:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=15)
+        stop_group(proc)
