@@ -416,7 +416,7 @@ class SimulatedRigServer:
         dial_register: RegisterMap = DEFAULT_DIAL_REGISTER,
         dial_protocol: str = "modbus",
         capture: CaptureSettings = SIM_CAPTURE,
-        timeout_s: float = 0.2,
+        timeout_s: float | None = None,
         start_q: Sequence[float] | None = None,
         rig: SimRig | None = None,
         repeatability_deg: float | None = None,
@@ -440,7 +440,9 @@ class SimulatedRigServer:
         self.dial_register = dial_register
         self.dial_protocol = dial_protocol
         self.capture_settings = capture
-        self.timeout_s = timeout_s
+        # the simulator answers within ms but is a Python thread that a loaded machine can stall: without injected
+        # faults a generous serial timeout costs nothing; with them, a short one keeps injected timeouts quick
+        self.timeout_s = timeout_s if timeout_s is not None else (0.2 if faults > 0 else 1.0)
         self.rig = rig or make_rig(seed, sigma_q_deg=repeatability_deg)
         self.injected: Counter[str] = Counter()
         self.physics = SimPhysics(
