@@ -17,6 +17,9 @@ draws a transport fault with probability RATE (kind uniform among the enabled on
 for Modbus); each robot move is followed, with probability RATE, by ``wander_s`` seconds of unstable cable and
 dial readings (a decaying 0.08 s-period oscillation plus jitter, 0.5 mm / 0.2 mm) before they settle; a capture
 hold shorter than about one period can mistake a crest for a settled value (the default hold here is 0.08 s).
+
+(Over 500 lines on purpose: the wire side of three simulated devices — Modbus RTU framing and CRC, the joint line
+protocol, the ASCII dial, fault injection — shares the pty plumbing; the physics is robocal.sim.SimRig.)
 """
 
 from __future__ import annotations
