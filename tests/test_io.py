@@ -499,6 +499,29 @@ def test_fast_and_exact_csv_readers_agree() -> None:
     assert _fast_floats(pd.Series(["1", "x"], dtype=str)) is None
 
 
+@pytest.mark.parametrize("dtype", ["string[pyarrow]", object])
+def test_number_parsing_prefilter_keeps_pandas_semantics(dtype: object) -> None:
+    """The quick "cannot be a number" filter in front of pd.to_numeric changes no value (issue 14.9)."""
+    import pandas as pd
+
+    from robocal.io._common import _Ctx
+    from robocal.io.parsing import _nonblank, _numbers, _strip
+
+    cells = ["1", "1.5", "-2e3", "+.5", "5.", "inf", "-inf", "Infinity", "-Infinity", "nan", "NaN", "1_000", "１２",
+             "1,5", "0x10", "1e", "e5", "1d3", "٣", "1.5f", "INF", "+nan", "1e+05", "--1", ".", "", "null", "true",
+             "½", "𝟙", "12x345", "a", "-0"]
+    rng = np.random.default_rng(0)
+    cells += ["".join(rng.choice(list("0123456789.+-eEinfatyx _"), size=rng.integers(1, 7))) for _ in range(500)]
+    txt = pd.Series(cells, dtype=dtype)
+    ctx = _Ctx(filename="t.csv", decimal_comma=False, ranges=Ranges(), default_plane="P1")
+    vals, empty = _numbers(txt, ctx)
+    ref = pd.to_numeric(pd.Series(cells, dtype=object), errors="coerce").to_numpy(dtype=float) + 0.0
+    np.testing.assert_array_equal(vals, ref)
+    assert (empty == (np.asarray(cells) == "")).all()
+    raw = pd.Series(["", " ", "\t", " x ", "1", "\u3000"], dtype=dtype)
+    assert (_nonblank(raw) == (_strip(raw) != "").to_numpy()).all()
+
+
 def test_latin1_file_is_read_with_a_notice(tmp_path: Path) -> None:
     rows = [[*r, "café"] for r in smooth_rows(10)]
     p = tmp_path / "lat.csv"

@@ -88,8 +88,28 @@ def _numbers(txt: pd.Series, ctx: _Ctx) -> tuple[FloatArray, BoolArray]:
     empty = (txt == "").to_numpy(dtype=bool)
     vals = _fast_floats(txt)
     if vals is None:
-        vals = pd.to_numeric(txt, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+        vals = np.full(len(txt), np.nan)
+        maybe = _maybe_number(txt)  # a cell with e.g. a letter other than those of 'e', 'inf', 'nan' is no number
+        if maybe.any():
+            sub = txt[maybe] if not maybe.all() else txt
+            vals[maybe] = pd.to_numeric(sub, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
     return vals + 0.0, empty  # + 0.0: -0 reads as 0
+
+
+_MAYBE_NUMBER = r"^[0-9.+\-eEiInNfFtTyYaA_ ]+$"  # every character pandas' number parser can accept (a superset)
+
+
+def _maybe_number(txt: pd.Series) -> BoolArray:
+    """Cells that may parse as a number (a superset of them): the slow exact parser only sees these."""
+    try:
+        import pyarrow as pa
+        import pyarrow.compute as pc
+
+        m = pc.match_substring_regex(pa.array(txt), _MAYBE_NUMBER)
+        out: BoolArray = m.to_numpy(zero_copy_only=False).astype(bool)
+        return out
+    except Exception:  # pyarrow missing or a non-string column: let the exact parser see every cell
+        return np.ones(len(txt), dtype=bool)
 
 
 def _fast_floats(txt: pd.Series) -> FloatArray | None:
@@ -147,6 +167,20 @@ def _issue_builder(
     return build
 
 
+def _nonblank(s: pd.Series) -> BoolArray:
+    """Cells with a non-whitespace character (``_strip(s) != ""``) without building the stripped text."""
+    try:
+        import pyarrow as pa
+        import pyarrow.compute as pc
+
+        arr = pa.array(s)
+        blank = pc.or_(pc.equal(pc.utf8_length(arr), 0), pc.utf8_is_space(arr))
+        out: BoolArray = ~blank.to_numpy(zero_copy_only=False).astype(bool)
+        return out
+    except Exception:  # not arrow-backed text (e.g. an XLSX sheet of objects): the exact way
+        return (_strip(s) != "").to_numpy(dtype=bool)
+
+
 def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _Parsed:
     """Numbers, validity, plane and order of one table; bad cells as lazily described ``_Problems``.
 
@@ -167,7 +201,7 @@ def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _
     nonempty = np.zeros(n, dtype=bool)
     if n:
         for j in range(frame.shape[1]):
-            nonempty |= (col(j) != "").to_numpy(dtype=bool)
+            nonempty |= _nonblank(frame[j]) if j not in cache else (cache[j] != "").to_numpy(dtype=bool)
         last = int(np.flatnonzero(nonempty)[-1]) + 1 if nonempty.any() else 0
         if last < n:
             n = last
