@@ -120,6 +120,36 @@ def rigid_tcp_error(model: RobotModel, truth: RobotModel, q: np.ndarray) -> floa
     return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
 
 
+def predicted_band(res: dict, model: RobotModel, q: np.ndarray, draws: int = 4000) -> tuple[float, float, float, float]:
+    """What the result's own covariance says about the realized error at poses ``q`` (rigid fit over ``q``
+    removed, linearised): (predicted RMS, 5 % and 95 % quantiles of the realized RMS, effective degrees of freedom).
+
+    RMS² = Σ λ_i χ²₁ with λ the eigenvalues of the gauge-free TCP error covariance: with few effective degrees of
+    freedom, a realized error far from the predicted RMS is expected, and this band says how far.
+    """
+    from robocal.accuracy import rigid_basis, tcp_jacobian
+    from robocal.kinematics import DH_NAMES
+
+    cov = res.get("covariance") or {}
+    names = cov.get("names") or []
+    sel = [i for i, n in enumerate(names) if n in DH_NAMES]
+    if not sel:
+        return float("nan"), float("nan"), float("nan"), float("nan")
+    C = np.asarray(cov["matrix"], dtype=float)[np.ix_(sel, sel)]
+    p, A = tcp_jacobian(model, q, [DH_NAMES.index(names[i]) for i in sel])
+    R = rigid_basis(p - p.mean(axis=0)).reshape(-1, 6)
+    A2 = A.reshape(-1, len(sel))
+    B = A2 - R @ np.linalg.lstsq(R, A2, rcond=None)[0]
+    w, V = np.linalg.eigh(C)
+    half = V * np.sqrt(np.maximum(w, 0.0))
+    lam = np.linalg.eigvalsh(half.T @ (B.T @ B) @ half) / len(q)
+    lam = np.maximum(lam, 0.0)
+    chi = np.random.default_rng(0).chisquare(1.0, size=(draws, lam.size))
+    rms = np.sqrt(chi @ lam)
+    return float(np.sqrt(lam.sum())), float(np.percentile(rms, 5)), float(np.percentile(rms, 95)), \
+        float(lam.sum() ** 2 / max((lam**2).sum(), 1e-300))
+
+
 def model_of(res: dict, nominal: RobotModel) -> RobotModel:
     return RobotModel.from_dict({"name": nominal.name, "dh": res["dh"]})
 
@@ -218,11 +248,13 @@ def main() -> int:
             m, mx = model_of(res, rig.nominal), model_of(res_x, rig.nominal)
             g_ex, c_ex = exclusion_stats(res_x, ds, glitch)
             acc = res.get("accuracy") or {}
+            band = predicted_band(res, m, q_hold)
             row = {
                 "seed": seed, "plain": distance_ratio(m_plain, rig, q_hold), "default": distance_ratio(m, rig, q_hold),
                 "exclude": distance_ratio(mx, rig, q_hold), "t_plain": t_plain, "t_cli": t_cli, "t_x": t_x,
                 "t_choice": res["model_selection_time_s"], "t_calibrate": res["time_s"],
                 "pred": acc.get("tcp_rms_mm"), "real": rigid_tcp_error(m, rig.true, q_hold),
+                "pred_hold": band[0], "band_lo": band[1], "band_hi": band[2], "dof": band[3],
                 "glitch_excluded": g_ex, "clean_excluded": c_ex, "n_glitch": int(glitch.sum()),
                 "kinematics": res["model_selection"]["kinematics"],
                 "noise": (res["noise"] or {}).get("sigma_q_deg", [None])[0],
@@ -309,6 +341,18 @@ def report(rows: dict[str, list[dict]], args: argparse.Namespace) -> str:
         "",
         f"Predicted vs realized TCP error (realized / predicted, after the best rigid fit): median {med(pr):.2f}, "
         f"range {min(pr):.2f}–{max(pr):.2f} over {len(pr)} runs (target 0.6–1.6 on every seed).",
+        "",
+        "How far a realized error may fall from its prediction follows from the covariance itself: the squared RMS "
+        "error is a sum of χ²₁ terms weighted by the eigenvalues of the gauge-free TCP error covariance at the "
+        "held-out poses, so few effective degrees of freedom mean a wide band. "
+        f"Effective degrees of freedom: median {med([r['dof'] for r in allr if r['pred']]):.1f}; the covariance's "
+        "own 90 % band for realized / predicted (held-out poses): median "
+        f"{med([r['band_lo'] / r['pred_hold'] for r in allr if r['pred']]):.2f}–"
+        f"{med([r['band_hi'] / r['pred_hold'] for r in allr if r['pred']]):.2f}; realized inside its run's band: "
+        f"{sum(r['band_lo'] <= r['real'] <= r['band_hi'] for r in allr if r['pred'])} of "
+        f"{sum(1 for r in allr if r['pred'])} runs (90 % expected if the prediction is calibrated); "
+        f"realized / predicted at the held-out poses: median "
+        f"{med([r['real'] / r['pred_hold'] for r in allr if r['pred']]):.2f}.",
         "",
         "| wall time, median (s) | plain least_squares | robocal calibrate (command) | of which calibrate() | "
         "of which model choice | --exclude-outliers (command) |",
