@@ -73,4 +73,5 @@ def test_capture_remeasures_the_glitch(tmp_path: Path) -> None:
     ds = load_captured_dataset(tmp_path)
     assert len(ds) == 90
     L_true, _ = truth.true_readings(ds.q_deg, ds.plane)
-    assert np.max(np.abs(ds.L_mm - L_true)) < 0.2  # the stored reading is the re-measured one
+    # the stored reading is the re-measured one: off by the repeatability (σ 0.002° per joint: < 0.3 mm), not by 3 mm
+    assert np.max(np.abs(ds.L_mm - L_true)) < 1.0
