@@ -26,6 +26,7 @@ BENCHES = [
     ("bench_io.py", "benchmarks-io.md"),
     ("bench_accuracy.py", "benchmarks-accuracy.md"),
     ("bench_planning.py", "benchmarks-planning.md"),
+    ("bench_suite.py", "benchmarks-suite.md"),  # last: it runs the whole test suite on a fresh clone
 ]
 
 HEADER = """# Benchmarks
