@@ -228,6 +228,7 @@ def fit(
     prior_ref: tuple[float, float] | None = None,
     setup_from: tuple[CalibrationProblem, FloatArray] | None = None,
     cable_out: NDArray[np.bool_] | None = None,
+    history: bool = True,
 ) -> Fit:
     """Set-up fit, identifiability, the noise model settled on the kinematic fit, then ``method``.
 
@@ -238,7 +239,8 @@ def fit(
     the stated prior the empirical-Bayes spread is bounded around (default: ``config``'s); ``setup_from`` warm-starts
     the set-up-only fit (e.g. from the model choice's nominal candidate); ``cable_out`` (N,) leaves the cable
     readings of those samples out (``--exclude-outliers``; their dial readings stay); ``quick`` (model-choice
-    candidates) skips the set-up-only fit when it has a warm start and stops LM at a 1e-7 relative cost change.
+    candidates) skips the set-up-only fit when it has a warm start and stops LM at a 1e-7 relative cost change;
+    ``history=False`` leaves the per-block RMS out of the LM history (a fit whose history nobody reads).
     """
     if prior not in PRIOR_MODES:
         raise ValueError(f"prior must be one of {', '.join(PRIOR_MODES)}, got {prior!r}")
@@ -288,6 +290,8 @@ def fit(
 
     is_lm = method.lower() in ("lm", "m3")
     lm_opts: dict[str, Any] = {"ftol": ftol, **(solver_options or {})} if is_lm else {"ftol": ftol}
+    if not history:  # e.g. a model-choice candidate: nobody reads its iteration history
+        lm_opts["block_rms"] = False
 
     def lm(p: CalibrationProblem, x0: FloatArray) -> SolverResult:
         return solve_lm(p, x0, loss=loss, f_scale=f_scale, callback=weights_cb, **lm_opts)

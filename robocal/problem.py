@@ -33,6 +33,8 @@ pure constraint Φ/σ_p (what AMPC's multipliers act on) while the pair is exact
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -48,6 +50,47 @@ BoolArray = NDArray[np.bool_]
 
 SHARED = "shared"
 
+
+
+class _FkCache(threading.local):
+    """The last few forward-kinematics evaluations of this thread, by (joint data, DH vector, tool).
+
+    Fits re-evaluate the same kinematics often: a set-up-only fit keeps the DH at nominal (every iteration has
+    the same FK), LM evaluates the Jacobian at the point whose residual it just computed, and the model choice
+    refits candidates that share kinematics. Keys hash the joint data's bytes (and the entry keeps a copy to
+    compare with), so a reused or modified array can never return stale numbers.
+    """
+
+    SIZE = 8
+
+    def __init__(self) -> None:
+        self.entries: OrderedDict[tuple[int, bytes, bytes], tuple[FloatArray, FloatArray, FloatArray,
+                                                                  FloatArray | None, FloatArray | None]] = OrderedDict()
+
+    def get(self, robot: RobotModel, q_deg: FloatArray, tool_T: FloatArray | None,
+            jac: bool) -> tuple[FloatArray, FloatArray, FloatArray | None, FloatArray | None]:
+        """TCP p (N, 3), tool axis z (N, 3) and, with ``jac``, their DH Jacobians (N, 3, 24) for ``robot`` at q."""
+        dh = robot.params
+        key = (hash(q_deg.tobytes()), dh.tobytes(), b"" if tool_T is None else tool_T.tobytes())
+        e = self.entries.get(key)
+        if e is not None and (not jac or e[3] is not None) and np.array_equal(e[0], q_deg):
+            self.entries.move_to_end(key)
+            return e[1], e[2], e[3], e[4]
+        if jac:
+            p, z, Jp, Jz = fk_jacobian(robot, q_deg)
+        else:  # residual only: the vectorised FK without the DH Jacobian (same numbers, several times faster)
+            pb, zb = fk_batch(dh[None, :], q_deg, tool_T)
+            p, z, Jp, Jz = pb[0], zb[0], None, None
+        for a in (p, z, Jp, Jz):
+            if a is not None:
+                a.flags.writeable = False  # shared between callers: read-only
+        self.entries[key] = (q_deg.copy(), p, z, Jp, Jz)
+        while len(self.entries) > self.SIZE:
+            self.entries.popitem(last=False)
+        return p, z, Jp, Jz
+
+
+_FK = _FkCache()
 
 @dataclass(frozen=True)
 class ProblemConfig:
@@ -663,12 +706,7 @@ class CalibrationProblem:
         cfg = self.config
         d = self.data
         n, P = self.n_samples, self.n_params
-        robot = self.robot_of(x)
-        if jac:
-            p, z, Jp, Jz = fk_jacobian(robot, d.q_deg)
-        else:  # residual only: the vectorised FK without the DH Jacobian (same numbers, several times faster)
-            pb, zb = fk_batch(x[None, :24], d.q_deg, self.tool_T)
-            p, z = pb[0], zb[0]
+        p, z, Jp_, Jz_ = _FK.get(self.robot_of(x), d.q_deg, self.tool_T, jac)
         gi = self.group_index
         ia = self.i_anchor + 4 * gi
         a = x[ia[:, None] + np.arange(3)]
@@ -700,6 +738,8 @@ class CalibrationProblem:
         r = np.concatenate(parts + [r_prior, r_dp])
         if not jac:
             return (self.whiten(r, None)[0], None) if scaled else (r, None)
+        assert Jp_ is not None and Jz_ is not None
+        Jp, Jz = Jp_, Jz_
         J = np.zeros((self.n_rows, P))
         rows = np.arange(n)
         # cable block

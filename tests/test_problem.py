@@ -103,3 +103,21 @@ def test_config_validation() -> None:
         ProblemConfig(anchor="both")
     with pytest.raises(ValueError, match="sigma_L_mm must be a positive number"):
         ProblemConfig(sigma_L_mm=0)
+
+
+def test_fk_cache_never_returns_stale_kinematics() -> None:
+    """The per-thread FK cache (repeated evaluations of one DH vector) keys on the joint data's content."""
+    from robocal.kinematics import fk_jacobian
+    from robocal.problem import _FK
+
+    rig = make_rig(seed=5)
+    q = rig.plan_poses(10, np.random.default_rng(0))[0].copy()
+    p1, _, J1, _ = _FK.get(rig.nominal, q, None, jac=True)
+    assert not p1.flags.writeable and J1 is not None and not J1.flags.writeable
+    q[3, 2] += 1.0  # the same array, changed in place: must not hit the entry of its old content
+    p2, _, _, _ = _FK.get(rig.nominal, q, None, jac=False)
+    want = fk_jacobian(rig.nominal, q)[0]
+    np.testing.assert_allclose(p2, want, atol=1e-12)
+    assert np.abs(p2[3] - p1[3]).max() > 1e-3
+    other = rig.nominal.with_params(rig.nominal.params + 0.01)
+    np.testing.assert_allclose(_FK.get(other, q, None, jac=True)[0], fk_jacobian(other, q)[0], atol=1e-12)

@@ -40,7 +40,7 @@ METHODS = available()
 GRADIENT = ("lm", "ls", "ekf", "ukf", "ampc")
 STOCHASTIC = ("pso", "sa", "pf")
 CFG = ProblemConfig(anchor="shared", sigma_L_mm=0.02, sigma_D_mm=0.005, auto_weights=False, sigma_q_deg=0.0)
-COMMON = ("f_scale", "loss", "max_iter", "seed")
+COMMON = ("f_scale", "loss", "max_iter", "seed", "block_rms")
 # the options each solver takes (user-facing: solver_options of the CLI / RESULT.json)
 OPTIONS: dict[str, tuple[str, ...]] = {
     "lm": ("ftol", "gtol", "mu0", "xtol"),

@@ -50,12 +50,14 @@ def _lm(view: ScaledView, opts: LMOptions, loop: IterationLoop) -> None:
         step = box_qp(H + mu * np.diag(d), g, view.lower - u, view.upper - u)
         u_new = view.clip(u + step)
         step = u_new - u
-        cost_new, r_new, J_new = view.linearize(u_new)
+        cost_new = view.cost(u_new)  # the Jacobian only where the step is taken (a rejected step needs none)
         predicted = -(g @ step + 0.5 * step @ (H @ step))
         rho = float((cost - cost_new) / predicted) if predicted > 0 else -1.0
         snorm = float(np.linalg.norm(step))
         if rho > 0 and cost_new < cost:
             conv = converged(cost, cost_new, snorm, u_new, opts.ftol, opts.xtol)
+            cost_new, r_new, J_new = view.linearize(u_new)
+            view.nfev -= 1  # the same evaluation point as the cost above
             u, cost, r, J = u_new, cost_new, r_new, J_new
             mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
             nu = 2.0

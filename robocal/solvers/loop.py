@@ -36,8 +36,10 @@ FloatArray = NDArray[np.float64]
 class IterationLoop:
     """History, callback, stop requests and timing of one solver run."""
 
-    def __init__(self, problem: CalibrationProblem, method: str, max_iter: int, callback: Callback | None) -> None:
+    def __init__(self, problem: CalibrationProblem, method: str, max_iter: int, callback: Callback | None,
+                 block_rms: bool = True) -> None:
         self.problem = problem
+        self.block_rms = block_rms
         self.method = method
         self.max_iter = int(max_iter)
         self.callback = callback
@@ -58,7 +60,7 @@ class IterationLoop:
     def push(self, x: FloatArray, cost: float, step: float = 0.0, **extra: float) -> bool:
         """Record the iterate ``x`` (full parameter vector) as the next history entry and call the callback;
         True when the run is stopped."""
-        rec = IterationRecord(nit=len(self.history), cost=float(cost), block_rms=self.problem.block_rms(x),
+        rec = IterationRecord(nit=len(self.history), cost=float(cost), block_rms=self.problem.block_rms(x) if self.block_rms else {},
                               step=float(step), time_s=self.watch(), extra={k: float(v) for k, v in extra.items()})
         self.history.append(rec)
         self._x = np.array(x, dtype=float)
@@ -121,7 +123,7 @@ class Solver(Generic[O]):
         except ValueError as exc:
             raise ValueError(f"{self.name}: {exc}") from None
         view = ScaledView(problem, x_start, loss=opts.loss, f_scale=opts.f_scale)
-        loop = IterationLoop(problem, self.name, opts.max_iter, callback)
+        loop = IterationLoop(problem, self.name, opts.max_iter, callback, block_rms=opts.block_rms)
         self.body(view, opts, loop)
         return loop.result(view.nfev)
 

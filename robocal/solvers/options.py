@@ -81,13 +81,16 @@ class SolverOptions:
     sensor σ): robust loss on the data rows (prior rows stay quadratic); every solver applies it — the gradient
     solvers and the Kalman filters as per-row IRLS weights, the population methods through the robust cost or
     likelihood. ``seed``: random seed of the stochastic solvers (pso, sa, pf); the deterministic ones accept and
-    ignore it, so one seed can be passed to any method.
+    ignore it, so one seed can be passed to any method. ``block_rms``: record the unweighted RMS of each data
+    block in every history entry (the live plot, RESULT.json ``history``); internal fits whose history nobody
+    reads (the model choice's candidates) turn it off and save a residual evaluation per iteration.
     """
 
     max_iter: int = 100
     loss: str = "linear"
     f_scale: float = 3.0
     seed: int | None = 0
+    block_rms: bool = True
 
     def __post_init__(self) -> None:
         self.validate()
@@ -102,6 +105,8 @@ class SolverOptions:
         check_loss(self.loss, self.f_scale)
         if self.seed is not None:
             check_int("seed", self.seed, 0)
+        if not isinstance(self.block_rms, bool):
+            raise ValueError(f"block_rms must be true or false, got {self.block_rms!r}")
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
