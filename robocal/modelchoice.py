@@ -179,7 +179,7 @@ def choose_model(train: Dataset, robot: RobotModel, *, anchor: str = "auto", dri
     pre_cfg = replace(cfg, anchor=pre_anchor, drift_order=drift or 0)
     # two rounds: the candidates need the levels roughly (the final fit settles them to their fixed point)
     pre = fit(train, robot, pre_cfg, kin_for_structure, "lm", loss=loss, f_scale=f_scale, vce=vce, prior=prior,
-              report=kin_for_structure != "nominal", max_rounds=2, history=False)
+              report=kin_for_structure != "nominal", max_rounds=2, history=False, quick=True)
     noise = levels_of(pre.problem)
     cfg = replace(cfg, prior_len_mm=pre.problem.config.prior_len_mm, prior_ang_deg=pre.problem.config.prior_ang_deg)
     evidence["noise"] = {"sigma_L_mm": noise.sigma_L_mm, "sigma_D_mm": noise.sigma_D_mm,
