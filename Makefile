@@ -1,35 +1,49 @@
-# Two commands do all set-up on a fresh machine: `make run` and `make test`.
+# Two commands do all set-up on a fresh machine: `make run` (the app and what it needs) and `make test` (adds the
+# test tools and Debian's chromium, then lint + type check + the whole suite: the one command CI runs).
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
 # small dense linear algebra: one BLAS thread per process is several times faster on 2 cores
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: install run test lint typecheck bench browser clean
+.PHONY: install install-test run test lint typecheck bench browser screenshots clean
 
+# the app's own dependencies only (no pytest, ruff, mypy, playwright)
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e .
 	touch $(STAMP)
 
+$(TEST_STAMP): $(STAMP)
+	$(PY) -m pip install -q -e '.[test]'
+	touch $(TEST_STAMP)
+
 install: $(STAMP)
+
+install-test: $(TEST_STAMP)
 
 # Debian's chromium for the Playwright end-to-end tests (no browser download).
 browser:
 	@command -v chromium >/dev/null 2>&1 || { apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium; }
 
-lint: install
+lint: install-test
 	$(VENV)/bin/ruff check robocal drivers sessions app tests benchmarks
 	$(VENV)/bin/mypy robocal
 
-test: install browser lint
+test: install-test browser lint
 	$(PY) -m pytest -q -p no:cacheprovider
 
+# The wizard on 127.0.0.1: the first free port from 8501 on, or `make run PORT=8600`; the URL is printed.
 run: install
-	$(PY) -m app.launch
+	$(PY) -m app.launch $(if $(PORT),--server.port $(PORT))
+
+# Refresh docs/screenshots/*.png from the browser walk (make test writes its screenshots to a temporary folder).
+screenshots: install-test browser
+	ROBOCAL_SCREENSHOTS=$(CURDIR)/docs/screenshots $(PY) -m pytest tests/e2e -q -p no:cacheprovider
 
 bench: install
 	$(PY) benchmarks/run_all.py

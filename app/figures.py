@@ -79,23 +79,58 @@ def tcp_figure(ds: Dataset, robot: RobotModel, planes: Sequence[PlaneSpec] = (),
     return fig
 
 
-def convergence_figure(records: Mapping[str, Sequence[Mapping[str, Any]]], height: int = 360) -> go.Figure:
-    """Cost (log) and cable RMS (mm) per iteration, one line per run."""
-    fig = make_subplots(rows=1, cols=2, subplot_titles=("cost ½Σr² (weighted)", "cable RMS (mm, training)"))
+PHASE_NAMES = {"setup": "set-up fit", "weights": "noise model", "solve": "final solve"}
+PHASE_FILL = {"setup": "rgba(31,119,180,0.07)", "weights": "rgba(255,127,14,0.08)", "solve": "rgba(44,160,44,0.08)"}
+
+
+def _phase_spans(recs: Sequence[Mapping[str, Any]]) -> list[tuple[str, int, int]]:
+    """(phase, first step, last step) runs of consecutive records with the same phase."""
+    spans: list[tuple[str, int, int]] = []
+    for r in recs:
+        ph, k = str(r.get("phase") or "solve"), int(r.get("step", r.get("nit", 0)))
+        if spans and spans[-1][0] == ph:
+            spans[-1] = (ph, spans[-1][1], k)
+        else:
+            spans.append((ph, k, k))
+    return spans
+
+
+def convergence_figure(records: Mapping[str, Sequence[Mapping[str, Any]]], height: int = 380) -> go.Figure:
+    """Weighted misfit (log) and training cable RMS (mm) per step, one line per run. A step is one solver
+    iteration of any phase of the run (set-up fit, noise model, final solve: shaded and labelled for the first
+    run), numbered across the phases. Records: the worker's (``step``, ``phase``, ``cost``, ``cable_rms_mm``) or
+    RESULT.json ``history`` entries (``nit``, ``cost``, ``block_rms``)."""
+    fig = make_subplots(rows=1, cols=2, horizontal_spacing=0.1,
+                        subplot_titles=("weighted misfit (log scale)", "cable-length error on the training samples, "
+                                        "RMS (mm)"))
+    shaded = False
     for i, (run, recs) in enumerate(records.items()):
         if not recs:
             continue
-        it = [int(r["nit"]) for r in recs]
+        it = [int(r.get("step", r.get("nit", 0))) for r in recs]
         cost = [max(float(r["cost"]), 1e-300) for r in recs]
-        rms = [float((r.get("block_rms") or {}).get("cable", np.nan)) for r in recs]
+        rms = [float(r["cable_rms_mm"]) if "cable_rms_mm" in r else
+               float((r.get("block_rms") or {}).get("cable", np.nan)) for r in recs]
         col = _color(i)
         fig.add_trace(go.Scatter(x=it, y=cost, mode="lines+markers", name=run, line={"color": col},
-                                 marker={"size": 4}), row=1, col=1)
+                                 marker={"size": 4}, hovertemplate="step %{x}: %{y:.4g}<extra>" + run + "</extra>"),
+                      row=1, col=1)
         fig.add_trace(go.Scatter(x=it, y=rms, mode="lines+markers", name=run, line={"color": col},
-                                 marker={"size": 4}, showlegend=False), row=1, col=2)
+                                 marker={"size": 4}, showlegend=False,
+                                 hovertemplate="step %{x}: %{y:.4f} mm<extra>" + run + "</extra>"), row=1, col=2)
+        if not shaded and any("phase" in r for r in recs):
+            shaded = True
+            for ph, a, b in _phase_spans(recs):
+                for c in (1, 2):
+                    fig.add_vrect(x0=a - 0.5, x1=b + 0.5, fillcolor=PHASE_FILL.get(ph, "rgba(0,0,0,0.04)"),
+                                  line_width=0, layer="below", row=1, col=c,
+                                  annotation_text=PHASE_NAMES.get(ph, ph) if c == 1 else None,
+                                  annotation_position="top left", annotation_font_size=11)
     fig.update_yaxes(type="log", row=1, col=1)
-    fig.update_xaxes(title_text="iteration")
-    fig.update_layout(height=height, margin={"l": 10, "r": 10, "t": 40, "b": 10}, uirevision="convergence")
+    fig.update_yaxes(title_text="mm", row=1, col=2)
+    fig.update_xaxes(title_text="step (all phases of the run)")
+    fig.update_layout(height=height, margin={"l": 10, "r": 10, "t": 50, "b": 10}, uirevision="convergence",
+                      legend={"orientation": "h", "y": -0.2})
     return fig
 
 

@@ -1,10 +1,11 @@
-"""The model choice (anchors, drift, kinematic subset by cross-validation) computed once per data set and settings,
-in the background, and shared by the selection preview and every calibration run.
+"""The model choice (anchors, drift, kinematic subset by cross-validation) made once per data set and settings and
+shared by the selection preview (step 4) and the calibration runs (step 5) of this app process.
 
-``robocal.calibrate.choose_model`` is deterministic for a given training split and options, and it is the slow
-part of a run with automatic choices. The calibrate page asks for it as soon as it is drawn (``prefetch``), so by
-the time the operator clicks "Run" it is usually ready; a run started earlier waits for the same computation. The
-capture and selection pages prefetch too, once there are enough samples.
+``robocal.calibrate.choose_model`` is deterministic for a given training split and options. Computing it once
+matters for two reasons: the selection preview and the calibration must use the same model (the same rows are
+selected), and a calibration started after the preview does not wait for it again. It is computed in the
+caller's thread, with the caller's ``progress(done, total, label)`` (a progress bar); a second caller asking for
+the same choice meanwhile waits for the first one instead of computing it twice.
 """
 
 from __future__ import annotations
@@ -12,16 +13,18 @@ from __future__ import annotations
 import hashlib
 import threading
 from collections import OrderedDict
-from concurrent.futures import Future, ThreadPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import replace
 
 import numpy as np
 
-from robocal.calibrate import CalibrationOptions, ModelChoice, choose_model, split_indices
+from robocal.calibrate import CalibrationOptions, ModelChoice, choose_model, screen_planes, split_indices
 from robocal.data import Dataset
 from robocal.kinematics import RobotModel
 
-_EXEC = ThreadPoolExecutor(max_workers=1, thread_name_prefix="robocal-model-choice")
+Progress = Callable[[int, int, str], None]
+
 _FUTURES: OrderedDict[str, Future[ModelChoice]] = OrderedDict()
 _LOCK = threading.Lock()
 _SIZE = 8
@@ -33,45 +36,60 @@ def key(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> str:
     for a in (ds.q_deg, ds.L_mm, ds.D_mm, ds.order, ds.row):
         h.update(np.ascontiguousarray(a).tobytes())
     h.update("\0".join(map(str, ds.plane.tolist())).encode())
+    h.update("\0".join(map(str, ds.sheet.tolist())).encode())
     h.update(robot.params.tobytes())
-    relevant = replace(opts, method="lm", select_k=None, index="O6", selector="exchange", solver_options={})
+    relevant = replace(opts, method="lm", select_k=None, index="O6", selector="exchange", solver_options={},
+                       exclude_outliers=False)
     h.update(repr(relevant).encode())
     return h.hexdigest()
 
 
-def _compute(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> ModelChoice:
-    train_idx, _ = split_indices(ds, opts.test_fraction, opts.seed, opts.per_plane)
-    return choose_model(ds.subset(train_idx), robot, opts)
+def training_split(ds: Dataset, opts: CalibrationOptions) -> Dataset:
+    """The training samples calibrate() fits on (planes screened as it screens them, then its split)."""
+    screened, _ = screen_planes(ds)
+    train_idx, _ = split_indices(screened, opts.test_fraction, opts.seed, opts.per_plane)
+    return screened.subset(train_idx)
 
 
-def future(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> Future[ModelChoice]:
-    """The (running or finished) computation of this model choice; a failed one is retried."""
+def known(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> bool:
+    """True when this choice is computed (or being computed) in this process."""
+    with _LOCK:
+        fut = _FUTURES.get(key(ds, robot, opts))
+    return fut is not None and not (fut.done() and fut.exception() is not None)
+
+
+def get(ds: Dataset, robot: RobotModel, opts: CalibrationOptions, progress: Progress | None = None,
+        timeout: float | None = None) -> tuple[ModelChoice, bool]:
+    """(the model choice, whether it was already known). Computes it here, with ``progress``, unless it is known
+    or another thread is computing it (then waits for that one). Raises what choose_model raised (a failed
+    computation is not kept)."""
     k = key(ds, robot, opts)
     with _LOCK:
         fut = _FUTURES.get(k)
-        if fut is None or (fut.done() and fut.exception() is not None):
-            fut = _EXEC.submit(_compute, ds, robot, opts)
+        mine = fut is None or (fut.done() and fut.exception() is not None)
+        if mine:
+            fut = Future()
+            fut.set_running_or_notify_cancel()
             _FUTURES[k] = fut
         _FUTURES.move_to_end(k)
         while len(_FUTURES) > _SIZE:
             _FUTURES.popitem(last=False)
-        return fut
-
-
-def prefetch(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> None:
-    """Start computing the model choice in the background (no-op when known or running); queued prefetches for
-    other settings (the operator changed them since) are dropped. Never raises."""
+    assert fut is not None
+    if not mine:
+        return fut.result(timeout), True
     try:
-        k = key(ds, robot, opts)
+        choice = choose_model(training_split(ds, opts), robot, opts, progress)
+    except BaseException as exc:
+        fut.set_exception(exc)
         with _LOCK:
-            for other in [o for o, f in _FUTURES.items() if o != k and not f.running() and not f.done()]:
-                if _FUTURES[other].cancel():
-                    del _FUTURES[other]
-        future(ds, robot, opts)
-    except (ValueError, RuntimeError):
-        pass
+            if _FUTURES.get(k) is fut:
+                del _FUTURES[k]
+        raise
+    fut.set_result(choice)
+    return choice, False
 
 
-def get(ds: Dataset, robot: RobotModel, opts: CalibrationOptions, timeout: float | None = None) -> ModelChoice:
-    """The model choice (waits for it); raises what choose_model raised."""
-    return future(ds, robot, opts).result(timeout)
+def clear() -> None:
+    """Forget every cached choice (tests)."""
+    with _LOCK:
+        _FUTURES.clear()

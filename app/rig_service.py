@@ -36,12 +36,16 @@ from drivers import (
     parse_rig_config,
 )
 from drivers.rig import Rig, Sample
+from robocal.kinematics import DEFAULT_ROBOT, RobotModel
+from robocal.sim import SimRig
 from sessions.capture_sink import SessionSink
 
-RIG_TEMPLATE = """# RIG.toml: the serial devices of the rig (see docs/rig-config.md)
+from .state import WizardState
+
+_TEMPLATE = """# RIG.toml: the serial devices of the rig (see docs/rig-config.md)
 [rig]
 name = "workcell 1"
-robot = "HSR-JR680"
+robot = "ROBOT"
 
 [cable]            # drawstring displacement sensor, Modbus RTU
 driver = "modbus"
@@ -72,6 +76,19 @@ driver = "manual"
 label = "P1"
 tilt_deg = 0.0
 """
+
+
+def toml_string(s: str) -> str:
+    """``s`` as a TOML basic string."""
+    return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def rig_template(robot: str = DEFAULT_ROBOT) -> str:
+    """A RIG.toml to start from, for ``robot`` (the session's robot name)."""
+    return _TEMPLATE.replace('"ROBOT"', toml_string(robot))
+
+
+RIG_TEMPLATE = rig_template()
 
 
 @dataclass(frozen=True)
@@ -121,11 +138,12 @@ def _job_hook(job: CaptureJob) -> Any:
 class RigService:
     """An open rig. ``kind`` "sim" (owns a SimulatedRigServer) or "serial"."""
 
-    def __init__(self, kind: str, cfg: RigConfig, rig: Rig, server: Any = None) -> None:
+    def __init__(self, kind: str, cfg: RigConfig, rig: Rig, server: Any = None, sim: SimRig | None = None) -> None:
         self.kind = kind
         self.cfg = cfg
         self.rig = rig
         self.server = server
+        self.sim = sim  # the simulated rig's hidden truth and its nominal robot (kind "sim")
         self.lock = threading.Lock()
         self.readings: collections.deque[tuple[float, np.ndarray]] = collections.deque(maxlen=8)
         self.job: CaptureJob | None = None
@@ -172,10 +190,10 @@ class RigService:
         return self.last
 
     def plan(self, n: int, seed: int) -> list[Pose]:
-        """N poses over the rig's planes (simulated planner, or taught corners from RIG.toml)."""
+        """N poses over the rig's planes (the simulated rig's planner on its robot, or taught corners from RIG.toml)."""
         from drivers.poses import plan_poses_for_config
 
-        return plan_poses_for_config(self.cfg, n, seed=seed)
+        return plan_poses_for_config(self.cfg, n, seed=seed, rig=self.sim)
 
     def capture_here(self, session: store.Session, plane: str, q_manual: tuple[float, ...] | None = None) -> Sample:
         """Capture one settled sample at the robot's current pose (typed joint values for manual joints)."""
@@ -265,13 +283,22 @@ def _register(session: store.Session, svc: RigService) -> RigService:
     return svc
 
 
-def connect_sim(session: store.Session, seed: int = 0, faults: float = 0.0) -> RigService:
-    """Start the simulated rig (ptys, real Modbus/line drivers) and open it."""
+def connect_sim(session: store.Session, seed: int = 0, faults: float = 0.0,
+                robot: RobotModel | None = None) -> RigService:
+    """Start the simulated rig (ptys, real Modbus/line drivers) of the session's robot (``robot`` overrides it) and
+    open it: ``robocal.sim.make_rig(seed, robot=...)`` is its hidden truth, its work zone and planes come from that
+    robot's FK, and the simulated arm starts at a pose on its first plane."""
     from drivers.sim_server import SimulatedRigServer
+    from robocal.sim import make_rig
 
     if not 0.0 <= faults <= 0.5:
         raise ValueError(f"fault rate must be between 0 and 0.5, got {faults:g}")
-    server = SimulatedRigServer(seed=int(seed), faults=float(faults)).start()
+    if robot is None:
+        robot = WizardState.from_manifest(store.read_manifest(session)).robot_model()
+    sim = make_rig(int(seed), robot=robot)
+    first = sim.planes[0].label
+    server = SimulatedRigServer(seed=int(seed), faults=float(faults), rig=sim,
+                                start_q=[float(v) for v in sim.seed_q[first]]).start()
     try:
         assert server.config_path is not None
         cfg = load_rig_config(server.config_path)
@@ -279,7 +306,7 @@ def connect_sim(session: store.Session, seed: int = 0, faults: float = 0.0) -> R
     except Exception:
         server.stop()
         raise
-    return _register(session, RigService("sim", cfg, rig, server))
+    return _register(session, RigService("sim", cfg, rig, server, sim))
 
 
 def parse_rig_text(text: str, where: str = "RIG.toml") -> RigConfig:
@@ -304,12 +331,10 @@ def connect_serial(session: store.Session, text: str) -> RigService:
 
 
 def rig_toml_from_form(cable_port: str, dial_port: str, baudrate: int, joints: str, robot_port: str = "",
-                       robot: str = "HSR-JR680", planes: list[tuple[str, float]] | None = None) -> str:
+                       robot: str = DEFAULT_ROBOT, planes: list[tuple[str, float]] | None = None) -> str:
     """RIG.toml text for the common set-up: cable and dial on Modbus RTU, joints typed or from a line controller."""
-    def q(s: str) -> str:
-        return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-    out = RIG_TEMPLATE.split("[cable]")[0].replace('"HSR-JR680"', q(robot))
+    q = toml_string
+    out = rig_template(robot).split("[cable]")[0]
     out += (f"[cable]\ndriver = \"modbus\"\nport = {q(cable_port)}\nbaudrate = {int(baudrate)}\ndevice_id = 1\n"
             "register = 0\nregister_type = \"holding\"\ndata_type = \"int32\"\nscale = 0.001\nrange_mm = [0.0, 2500.0]\n\n"
             f"[dial]\ndriver = \"modbus\"\nport = {q(dial_port)}\nbaudrate = {int(baudrate)}\ndevice_id = 2\n"

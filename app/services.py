@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 import sessions as store
-from robocal.calibrate import CalibrationOptions, split_indices
+from robocal.calibrate import CalibrationOptions, screen_planes, split_indices
 from robocal.data import DataIssue, Dataset
 from robocal.io import DataFormatError, load_dataset_bytes
 from robocal.kinematics import PRESETS, RobotModel, fk_jacobian
@@ -278,18 +278,33 @@ def progress(session: store.Session | None, state: WizardState) -> Progress:
     return Progress(n_valid=n_valid, n_runs=len(store.list_runs(session)), plane_mismatch=mismatch)
 
 
+_WHERE = re.compile(r"^(sheet '[^']*' )?(line \d+ \(data row \d+\)|row \d+)(, |: )?(column [^:]+: )?")
+ISSUE_WORDS = {
+    "invalid": "invalid value", "duplicate": "duplicate pose", "outlier": "outlier reading",
+    "glitch": "sudden jump (typing error?)", "out_of_range": "out of range", "unit": "unit", "format": "format",
+    "plane_left_out": "plane left out",
+}
+
+
+def issue_text(i: DataIssue) -> str:
+    """An import issue's message without its location prefix (the table shows sheet and line)."""
+    return _WHERE.sub("", i.message, count=1)
+
+
 def row_flags(ds: Dataset) -> dict[tuple[str, int], list[str]]:
     """(sheet, row) → messages of the import issues on rows that are in ``ds`` (kept outliers, duplicates)."""
     out: dict[tuple[str, int], list[str]] = {}
     for i in ds.issues:
         if i.excluded or i.row <= 0:
             continue
-        out.setdefault((i.sheet or "", int(i.row)), []).append(f"{i.kind}: {i.message}")
+        out.setdefault((i.sheet or "", int(i.row)), []).append(
+            f"{ISSUE_WORDS.get(i.kind, i.kind)} in {i.column}: {issue_text(i)}")
     return out
 
 
 def sample_table(loaded: LoadedData, state: WizardState) -> pd.DataFrame:
-    """One row per valid sample: exclude toggle, validation flags, key, sheet, row, plane, q1..q6, L, D."""
+    """One row per valid sample: exclude toggle, validation flags, key, sheet, line (as the user's spreadsheet or
+    editor shows it), plane, q1..q6 (deg), L, D (mm)."""
     ds = loaded.ds
     flags = row_flags(ds)
     configured = set(state.plane_labels())
@@ -304,7 +319,7 @@ def sample_table(loaded: LoadedData, state: WizardState) -> pd.DataFrame:
         "flags": msgs,
         "key": loaded.keys,
         "sheet": ds.sheet,
-        "row": ds.row,
+        "line": ds.line,
         "plane": ds.plane,
         **{f"q{i + 1}": ds.q_deg[:, i] for i in range(6)},
         "L": ds.L_mm,
@@ -315,11 +330,26 @@ def sample_table(loaded: LoadedData, state: WizardState) -> pd.DataFrame:
     return df
 
 
+def import_issue_table(ds: Dataset) -> pd.DataFrame:
+    """What import found, one row per issue: sheet, line, column, what, rejected or kept, message (no empty cells)."""
+    rows = []
+    for i in ds.issues:
+        if i.row <= 0:
+            continue
+        rows.append({"sheet": i.sheet or "", "line": int(i.line), "column": i.column,
+                     "what": ISSUE_WORDS.get(i.kind, i.kind),
+                     "kept?": "rejected" if i.excluded else "kept (flagged)", "details": issue_text(i)})
+    df = pd.DataFrame(rows, columns=["sheet", "line", "column", "what", "kept?", "details"])
+    if not df["sheet"].astype(bool).any():
+        df = df.drop(columns=["sheet"])
+    return df
+
+
 def issue_summary(ds: Dataset) -> dict[str, int]:
-    """Import issue counts by kind (rows rejected vs kept-but-flagged)."""
+    """Import issue counts by kind in words (rows rejected vs kept-but-flagged)."""
     out: dict[str, int] = {}
     for i in ds.issues:
-        k = f"{i.kind} ({'rejected' if i.excluded else 'kept, flagged'})"
+        k = f"{ISSUE_WORDS.get(i.kind, i.kind)} ({'rejected' if i.excluded else 'kept, flagged'})"
         out[k] = out.get(k, 0) + 1
     return out
 
@@ -339,26 +369,63 @@ def tcp_points(ds: Dataset, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
     return p, p - ds.D_mm[:, None] * z
 
 
-def plane_check(ds: Dataset, robot: RobotModel, planes: tuple[PlaneSpec, ...]) -> pd.DataFrame:
-    """Per configured plane: samples, fitted tilt of the contact points (nominal kinematics) vs nominal tilt."""
+FLATNESS_CONFLICT_MM = 2.0  # contact points farther than this (RMS) from one plane: not one plane's samples
+TILT_OFFER_DEG = 10.0  # a fitted tilt this far from the configured one is offered as the plane's orientation
+NARROW_PATCH = 0.05  # second/first singular value of the contact points below this: the orientation is undetermined
+
+
+@dataclass(frozen=True)
+class PlaneCheck:
+    """The plane check of the capture step: ``table`` per configured plane; ``fitted`` the plane list with the
+    tilts fitted from the data (None when nothing differs enough to offer); ``conflicts`` the real problems."""
+
+    table: pd.DataFrame
+    fitted: tuple[PlaneSpec, ...] | None
+    conflicts: tuple[str, ...]
+
+
+def plane_check(ds: Dataset, robot: RobotModel, planes: tuple[PlaneSpec, ...]) -> PlaneCheck:
+    """Per configured plane: samples, the tilt fitted to the dial contact points (TCP − D·z, nominal kinematics)
+    next to the configured tilt, and how flat the points are. A different tilt is offered, not warned about (the
+    configured tilt is only a starting value); a conflict is points that do not lie on one plane."""
     _, contact = tcp_points(ds, robot)
     rows = []
+    fitted: list[PlaneSpec] = []
+    offer = False
+    conflicts: list[str] = []
     for p in planes:
         sel = ds.plane == p.label
         n = int(sel.sum())
-        tilt = float("nan")
-        rms = float("nan")
+        tilt = rms = float("nan")
+        narrow = False
         if n >= 3:
-            nrm, c = fit_plane_svd(contact[sel], np.array(p.normal()))
+            pts = contact[sel]
+            nrm, c = fit_plane_svd(pts, np.array(p.normal()))
+            sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+            narrow = bool(sv[1] < NARROW_PATCH * max(sv[0], 1e-12))
             tilt = float(np.degrees(np.arccos(np.clip(abs(nrm[2]), 0.0, 1.0))))
-            rms = float(np.sqrt(np.mean((contact[sel] @ nrm - c) ** 2)))
-        dev = abs(tilt - p.tilt_deg) if np.isfinite(tilt) else float("nan")
-        rows.append({"plane": p.label, "samples": n, "nominal tilt (deg)": p.tilt_deg,
-                     "fitted tilt (deg)": round(tilt, 2) if np.isfinite(tilt) else None,
-                     "flatness RMS (mm)": round(rms, 3) if np.isfinite(rms) else None,
-                     "check": "no samples" if n == 0 else ("too few samples" if n < 3 else
-                              ("tilt differs by more than 10°: label or orientation wrong?" if dev > 10 else "ok"))})
-    return pd.DataFrame(rows)
+            rms = float(np.sqrt(np.mean((pts @ nrm - c) ** 2)))
+        if n == 0:
+            check = "no samples on this plane yet"
+        elif n < 3:
+            check = "too few samples to fit the plane"
+        elif rms > FLATNESS_CONFLICT_MM:
+            check = (f"the contact points are {rms:.1f} mm (RMS) off one plane: some samples are from another plane "
+                     "(label) or the plane moved during the recording")
+            conflicts.append(f"plane {p.label}: {check}")
+        elif narrow:
+            check = "ok (the touched patch is too narrow to fit its orientation)"
+        elif abs(tilt - p.tilt_deg) > TILT_OFFER_DEG:
+            check = f"the data say {tilt:.1f}°, not the {p.tilt_deg:g}° set in step 2"
+            offer = True
+        else:
+            check = "ok"
+        fitted.append(PlaneSpec(p.label, round(tilt, 1)) if np.isfinite(tilt) and not narrow and
+                      rms <= FLATNESS_CONFLICT_MM else p)
+        rows.append({"plane": p.label, "samples": n, "tilt set in step 2 (deg)": p.tilt_deg,
+                     "tilt fitted to the data (deg)": round(tilt, 1) if np.isfinite(tilt) else "—",
+                     "flatness RMS (mm)": round(rms, 3) if np.isfinite(rms) else "—", "check": check})
+    return PlaneCheck(pd.DataFrame(rows), tuple(fitted) if offer else None, tuple(conflicts))
 
 
 # --------------------------------------------------------------------------------------- calibration set-up
@@ -369,9 +436,31 @@ def methods() -> list[str]:
     return [first] + [m for m in names if m != first]
 
 
+METHOD_WORDS = {
+    "ampc": "adaptive multi-plane constraint fit (recommended)",
+    "lm": "Levenberg–Marquardt least squares",
+    "ls": "iterated linear least squares",
+    "ekf": "extended Kalman filter",
+    "ukf": "unscented Kalman filter",
+    "pf": "particle filter",
+    "pso": "particle swarm search",
+    "sa": "simulated annealing search",
+}
+METHOD_HELP = ("How the final fit is solved. AMPC (the paper's method M8: ADMM with the plane constraints) is the "
+               "default; LM is plain damped least squares; the Kalman, particle and search methods are the paper's "
+               "baselines (M1–M7), slower and kept for comparison.")
+
+
 def method_label(name: str) -> str:
     pid = METHOD_LABELS.get(name)
     return f"{name.upper()} ({pid})" if pid else name.upper()
+
+
+def method_choice_label(name: str) -> str:
+    """The method in the method picker: ``AMPC — adaptive multi-plane constraint fit (recommended)`` (the code
+    first: it names the run)."""
+    words = METHOD_WORDS.get(name)
+    return f"{name.upper()} — {words}" if words else name.upper()
 
 
 def resolve_method(name: str) -> str:
@@ -392,39 +481,78 @@ def build_options(state: WizardState, method: str, select: bool | None = None) -
 
 
 def run_name(method: str, state: WizardState) -> str:
+    """The base name of a run (the worker makes it unique: ``ampc``, ``ampc-2``…)."""
     return f"{method}-mcs" if state.select_enabled else method
 
 
+def run_specs(state: WizardState, exclude_outliers: bool = False) -> list[Any]:
+    """The runs one click starts: the chosen method (with MCS when enabled), the comparison methods, and — when
+    MCS selects from samples already recorded — the same method on all samples, so the Results page can say what
+    the selection cost or gained. ``exclude_outliers``: leave the flagged gross glitches out and refit."""
+    from .worker import RunSpec
+
+    chosen = resolve_method(state.method)
+    names = methods()
+    out = [RunSpec(run_name(chosen, state), replace(build_options(state, chosen), exclude_outliers=exclude_outliers))]
+    if state.select_enabled:
+        out.append(RunSpec(chosen, replace(build_options(state, chosen, select=False),
+                                           exclude_outliers=exclude_outliers), role="all samples"))
+    for m in state.compare:
+        if m != chosen and m in names:
+            out.append(RunSpec(run_name(m, state), replace(build_options(state, m), exclude_outliers=exclude_outliers),
+                               role="compare"))
+    return out
+
+
 # ------------------------------------------------------------------------------------------------ selection
-def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_points: int = 8) -> dict[str, Any]:
+def training_positions(ds: Dataset, opts: CalibrationOptions) -> np.ndarray:
+    """Positions in ``ds`` of the training samples calibrate() will fit on (its plane screening and split)."""
+    screened, _ = screen_planes(ds)
+    base = np.flatnonzero(np.isin(ds.plane, list(screened.planes))) if len(screened) != len(ds) else np.arange(len(ds))
+    train_idx, _ = split_indices(screened, opts.test_fraction, opts.seed, opts.per_plane)
+    return np.asarray(base[train_idx], dtype=np.int64)
+
+
+def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_points: int = 8,
+                      progress: model_cache.Progress | None = None) -> dict[str, Any]:
     """MCS preview on the training split: robocal.mcs.select with the model calibrate() will use (the same model
-    choice, noise levels and fit, so the same rows — glitches skipped alike). Returns the selected sample positions
-    in ``ds``, their rows/keys, the index value, and the index-vs-k curve."""
+    choice — computed here once, with ``progress``, and reused by the calibration — the same noise levels and
+    fit, so the same rows, glitches skipped alike). Returns the selected sample positions in ``ds``, their
+    rows/lines/keys, the index value, and the index-vs-k curve."""
+    import time
+
     from robocal.mcs import select
 
+    t0 = time.perf_counter()
     opts = build_options(state, "lm", select=True)
-    train_idx, _ = split_indices(ds, opts.test_fraction, opts.seed)
-    train = ds.subset(train_idx)
-    choice = model_cache.get(ds, robot, opts)  # the model calibrate() will use (deterministic, same split)
     k = int(state.select_k)
     if k < 1:
         raise ValueError(f"k must be at least 1, got {k}")
+    choice, _ = model_cache.get(ds, robot, opts, progress=progress)
+    t_choice = time.perf_counter() - t0
+    train_pos = training_positions(ds, opts)
+    train = ds.subset(train_pos)
     smallest = min(int(np.sum(train.plane == p)) for p in train.planes)
     n_pl = len(train.planes)
     start = choice.starts.get("kinematic")
     kmax = max(2, min(smallest, 3 * k))
     ks_per = sorted({int(round(v)) for v in np.geomspace(2, kmax, curve_points)} | {min(k, smallest)})
+    if progress is not None:
+        progress(1, 1, f"selecting {k} poses per plane from {len(train)} training samples")
     sel = select(train, robot, choice.config, choice.kinematics, k, index=state.select_index, selector=state.selector,
                  seed=state.seed, noise=choice.noise, start=start if start is not None and start[0].n_samples == len(train)
                  else None, curve_k=ks_per)
-    pos = train_idx[sel.indices]
+    pos = train_pos[sel.indices]
     keys = sample_keys(ds)
     curve_k, curve_v = sel.curve or ([], [])
+    glitch_pos = train_pos[sel.glitches]
     return {
         "indices": [int(v) for v in ds.row[pos] - 1] if not ds.sheet.astype(bool).any() else [int(v) for v in pos],
         "positions": [int(v) for v in pos],
         "keys": [str(v) for v in keys[pos]],
         "rows": [int(v) for v in ds.row[pos]],
+        "lines": [int(v) for v in ds.line[pos]],
+        "sheets": [str(v) for v in ds.sheet[pos]],
         "planes": [str(v) for v in ds.plane[pos]],
         "k_per_plane": k,
         "index": state.select_index,
@@ -435,9 +563,11 @@ def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_
         "k": [int(v) for v in curve_k],
         "values": [float(v) for v in curve_v],
         "curve_method": "round-robin greedy build (a lower bound of the exchange optimum; the chosen k is exchanged)",
-        "glitches_skipped": [int(v) for v in ds.row[train_idx[sel.glitches]]],
+        "glitches_skipped": [int(v) for v in ds.row[glitch_pos]],
+        "glitches_skipped_lines": [int(v) for v in ds.line[glitch_pos]],
         "n_train": len(train),
         "n_planes": n_pl,
+        "time_s": {"model_choice": t_choice, "total": time.perf_counter() - t0},
         "settings": {"anchor": choice.config.anchor, "kinematics": choice.kinematics, "seed": state.seed,
                      "test_fraction": state.test_fraction},
     }

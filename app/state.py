@@ -9,12 +9,13 @@ planes in its own fields and everything else the wizard needs under the key ``"w
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 
-from robocal.kinematics import PRESETS, RobotModel
+from robocal.kinematics import DEFAULT_ROBOT, PRESETS, RobotModel
 
 STEPS: tuple[str, ...] = ("session", "planes", "capture", "select", "calibrate", "results", "archive")
 STEP_TITLES: dict[str, str] = {
@@ -72,7 +73,7 @@ class WizardState:
     session_id: str | None = None
     operator: str = ""
     robot: dict[str, Any] | None = None  # robot JSON (RobotModel.to_dict)
-    robot_source: str = "preset:HSR-JR680"
+    robot_source: str = f"preset:{DEFAULT_ROBOT}"
     status: str = "new"
     # 2 planes
     planes: tuple[PlaneSpec, ...] = field(default_factory=lambda: tuple(default_planes()))
@@ -106,9 +107,9 @@ class WizardState:
 
     # ------------------------------------------------------------------------------------------ (de)serialise
     def robot_model(self) -> RobotModel:
-        """The session's robot (preset HSR-JR680 when none is set)."""
+        """The session's robot (the preset ``DEFAULT_ROBOT`` when none is set)."""
         if self.robot is None:
-            return PRESETS["HSR-JR680"]
+            return PRESETS[DEFAULT_ROBOT]
         return RobotModel.from_dict(self.robot, where="session robot")
 
     def plane_labels(self) -> tuple[str, ...]:
@@ -235,7 +236,8 @@ class Progress:
 
 
 def step_status(state: WizardState, progress: Progress) -> dict[str, StepStatus]:
-    """Which steps are unlocked/done. A step is unlocked once every earlier required step is valid."""
+    """Which steps are unlocked/done. A step is unlocked once every earlier required step is valid; a locked
+    step's ``reason`` names the first thing that blocks it (and the step where it is fixed)."""
     st: dict[str, StepStatus] = {}
     has_session = state.session_id is not None
     robot_ok = True
@@ -244,16 +246,34 @@ def step_status(state: WizardState, progress: Progress) -> dict[str, StepStatus]
     except ValueError:
         robot_ok = False
     s_ok = has_session and robot_ok
+    if not has_session:
+        blocker = "no session is open: create a new one or resume one in step 1"
+    elif not robot_ok:
+        blocker = "the session's robot description is not valid: choose the robot again in step 1"
+    else:
+        blocker = ""
     st["session"] = StepStatus(True, s_ok, "")
     planes_ok = s_ok and state.planes_confirmed and not planes_problems(state.planes) and not settings_problems(state)
-    st["planes"] = StepStatus(s_ok, planes_ok, "" if s_ok else "open or create a session first (step 1)")
+    st["planes"] = StepStatus(s_ok, planes_ok, blocker)
+    if s_ok and not planes_ok:
+        blocker = ("the planes and settings have a problem: correct them in step 2" if state.planes_confirmed else
+                   "the planes and settings are not confirmed yet: confirm them in step 2")
     cap_ok = planes_ok and progress.n_valid >= MIN_SAMPLES and not progress.plane_mismatch
-    st["capture"] = StepStatus(planes_ok, cap_ok, "" if planes_ok else "confirm the planes first (step 2)")
-    reason = "" if cap_ok else f"capture or upload at least {MIN_SAMPLES} valid samples first (step 3)"
-    st["select"] = StepStatus(cap_ok, cap_ok and (state.selection_done or not state.select_enabled), reason)
-    st["calibrate"] = StepStatus(cap_ok, cap_ok and progress.n_runs > 0, reason)
-    st["results"] = StepStatus(has_session and progress.n_runs > 0, progress.n_runs > 0,
-                               "" if progress.n_runs else "run a calibration first (step 5)")
+    st["capture"] = StepStatus(planes_ok, cap_ok, blocker)
+    if planes_ok and not cap_ok:
+        if progress.n_valid < MIN_SAMPLES:
+            blocker = (f"no valid samples yet: upload a file or capture at least {MIN_SAMPLES} samples in step 3"
+                       if progress.n_valid == 0 else
+                       f"{progress.n_valid} valid sample{'s' if progress.n_valid != 1 else ''} in use; at least "
+                       f"{MIN_SAMPLES} are needed: capture or upload more (or include excluded ones) in step 3")
+        else:
+            names = ", ".join(progress.plane_mismatch)
+            blocker = (f"the samples on plane{'s' if len(progress.plane_mismatch) > 1 else ''} {names} are on no "
+                       "configured plane: add the plane in step 2, or exclude those samples in step 3")
+    st["select"] = StepStatus(cap_ok, cap_ok and (state.selection_done or not state.select_enabled), blocker)
+    st["calibrate"] = StepStatus(cap_ok, cap_ok and progress.n_runs > 0, blocker)
+    res_reason = blocker if not has_session else "" if progress.n_runs else "no calibration has been run yet: run one in step 5"
+    st["results"] = StepStatus(has_session and progress.n_runs > 0, progress.n_runs > 0, res_reason)
     st["archive"] = StepStatus(True, False, "")
     return st
 
@@ -264,6 +284,36 @@ def first_open_step(status: dict[str, StepStatus]) -> str:
         if status[s].unlocked and not status[s].done:
             return s
     return "results"
+
+
+def test_rmse(result: Mapping[str, Any]) -> float | None:
+    """Held-out cable RMSE (mm) of a RESULT.json (glitches left out), None when there is none."""
+    try:
+        v = float(result["metrics"]["test"]["rmse_mm"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def acceptance_record(result: Mapping[str, Any], threshold_mm: float) -> dict[str, Any]:
+    """RESULT.json ``acceptance`` (written by the wizard when a run finishes): the verdict with the threshold it was
+    graded against, so a later change of the threshold does not re-grade the run."""
+    t = test_rmse(result)
+    ok, sentence = verdict(t, threshold_mm)
+    return {"threshold_mm": float(threshold_mm), "test_rmse_mm": t, "passed": ok, "sentence": sentence,
+            "meaning": "acceptance test at the time of the run: held-out cable RMSE ≤ threshold_mm"}
+
+
+def run_verdict(result: Mapping[str, Any], threshold_mm: float) -> tuple[bool | None, str, float]:
+    """(passed, sentence, threshold) of a run: the stored verdict and its threshold, or — for a run written before
+    the wizard stored them (or by the CLI) — graded now against ``threshold_mm``."""
+    acc = result.get("acceptance")
+    if isinstance(acc, Mapping) and isinstance(acc.get("threshold_mm"), (int, float)):
+        thr = float(acc["threshold_mm"])
+        ok, sentence = verdict(test_rmse(result), thr)
+        return ok, sentence, thr
+    ok, sentence = verdict(test_rmse(result), threshold_mm)
+    return ok, sentence, float(threshold_mm)
 
 
 def verdict(test_rmse_mm: float | None, threshold_mm: float) -> tuple[bool | None, str]:

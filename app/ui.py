@@ -14,6 +14,7 @@ from typing import Any
 import streamlit as st
 
 import sessions as store
+from robocal.kinematics import DEFAULT_ROBOT
 
 from . import services
 from .state import STEP_TITLES, STEPS, Progress, StepStatus, WizardState, first_open_step, step_status
@@ -190,7 +191,7 @@ def sidebar(c: Ctx) -> None:
             st.caption("No session open: start one in step 1.")
             return
         s = c.state
-        robot = s.robot.get("name") if isinstance(s.robot, dict) else "HSR-JR680"
+        robot = s.robot.get("name") if isinstance(s.robot, dict) else DEFAULT_ROBOT
         st.markdown(f"**Session** `{c.session.id}`  \n{s.operator or '—'} · {robot} · *{s.status}*")
         st.caption(f"{c.progress.n_valid} valid samples · {c.progress.n_runs} calibration run(s)")
 

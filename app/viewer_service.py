@@ -1,7 +1,10 @@
 """The Rerun web viewer for the archive step: rebuild a session's recording.rrd, serve it on 127.0.0.1
 (``$ROBOCAL_VIEWER_BIND`` and fixed ports in Docker: see :mod:`sessions.viewer`).
 
-One viewer process per app process (opening another session stops the previous one); it is stopped at exit.
+One viewer process per app process (opening another session stops the previous one). The web viewer keeps
+about half a core busy while it serves, so it is stopped when nobody looks at it: the archive page that embeds
+it calls :func:`touch` every few seconds while it is open in a browser, and a watchdog thread stops the viewer
+``IDLE_S`` seconds after the last touch (the tab was closed or the operator left the page); also at exit.
 Uploaded data sets are not in samples.csv, so their samples are logged on top of the store's replay.
 """
 
@@ -9,6 +12,7 @@ from __future__ import annotations
 
 import atexit
 import threading
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -22,6 +26,9 @@ from .services import LoadedData
 
 _LOCK = threading.Lock()
 _CURRENT: dict[str, Any] = {}
+IDLE_S = 60.0  # stop the viewer this long after the page showing it stopped touching it
+TOUCH_EVERY_S = 10.0  # how often the archive page touches a shown viewer
+_WATCH_EVERY_S = 2.0
 
 
 def recorder_indices(ds: Dataset) -> np.ndarray:
@@ -63,27 +70,80 @@ def open_viewer(session: store.Session, loaded: LoadedData | None = None, upload
 
     rrd = build_recording(session, loaded, uploaded)
     with _LOCK:
-        stop_viewer()
+        _stop_locked()
         proc, url = start_viewer(rrd)
-        _CURRENT.update(proc=proc, url=url, session=session.id)
+        _CURRENT.update(proc=proc, url=url, session=session.id, touched=time.monotonic())
+        _ensure_watchdog()
     return str(url)
 
 
 def current() -> tuple[str, str] | None:
     """(session id, url) of the running viewer, if any."""
-    proc = _CURRENT.get("proc")
-    if proc is None or proc.poll() is not None:
-        return None
-    return str(_CURRENT["session"]), str(_CURRENT["url"])
+    with _LOCK:
+        proc = _CURRENT.get("proc")
+        if proc is None or proc.poll() is not None:
+            return None
+        return str(_CURRENT["session"]), str(_CURRENT["url"])
 
 
-def stop_viewer() -> None:
+def touch() -> bool:
+    """The page showing the viewer is still open; False when no viewer is running (stopped while idle)."""
+    with _LOCK:
+        proc = _CURRENT.get("proc")
+        if proc is None or proc.poll() is not None:
+            return False
+        _CURRENT["touched"] = time.monotonic()
+        return True
+
+
+def stop_if_idle(idle_s: float = IDLE_S, now: float | None = None) -> bool:
+    """Stop the viewer when it was not touched for ``idle_s`` seconds; True when it was stopped."""
+    with _LOCK:
+        if _CURRENT.get("proc") is None:
+            return False
+        t = time.monotonic() if now is None else now
+        if t - float(_CURRENT.get("touched", t)) < idle_s:
+            return False
+        _stop_locked()
+        return True
+
+
+def _watch() -> None:
+    while True:
+        time.sleep(_WATCH_EVERY_S)
+        stop_if_idle()
+        with _LOCK:
+            if _CURRENT.get("proc") is None:
+                _WATCHDOG.clear()
+                return
+
+
+_WATCHDOG: list[threading.Thread] = []
+
+
+def _ensure_watchdog() -> None:
+    """Start the idle watchdog (caller holds _LOCK); it ends once no viewer runs."""
+    if _WATCHDOG and _WATCHDOG[0].is_alive():
+        return
+    _WATCHDOG.clear()
+    t = threading.Thread(target=_watch, name="robocal-viewer-idle", daemon=True)
+    _WATCHDOG.append(t)
+    t.start()
+
+
+def _stop_locked() -> None:
     from sessions.viewer import stop_viewer as _stop
 
     proc = _CURRENT.pop("proc", None)
     _CURRENT.clear()
     if proc is not None:
         _stop(proc)
+
+
+def stop_viewer() -> None:
+    """Stop the running viewer (if any)."""
+    with _LOCK:
+        _stop_locked()
 
 
 atexit.register(stop_viewer)

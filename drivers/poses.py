@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robocal.kinematics import RobotModel, fk_jacobian, get_robot
-from robocal.sim import ik_position_z, make_rig
+from robocal.sim import SimRig, ik_position_z, make_rig
 
 from .config import PlaneConfig, RigConfig
 from .joints import Pose
@@ -56,11 +56,11 @@ def _cable_ok(cfg: RigConfig, p: FloatArray, anchor: FloatArray | None, offset: 
     return np.asarray((L >= lo) & (L <= hi))
 
 
-def plan_simulated(cfg: RigConfig, n: int, seed: int = 0) -> list[Pose]:
-    """Poses for a simulated rig (``make_rig([simulation] seed)``), planned on its nominal model."""
+def plan_simulated(cfg: RigConfig, n: int, seed: int = 0, rig: SimRig | None = None) -> list[Pose]:
+    """Poses for a simulated rig (``rig``; default ``make_rig([simulation] seed)``), planned on its nominal model."""
     if cfg.simulation is None:
         raise ValueError("not a simulated rig: RIG.toml has no [simulation] section")
-    rig = make_rig(cfg.simulation.seed)
+    rig = rig if rig is not None else make_rig(cfg.simulation.seed)
     labels = cfg.plane_labels or rig.plane_labels
     unknown = [lab for lab in labels if lab not in rig.plane_labels]
     if unknown:
@@ -132,8 +132,9 @@ def plan_from_corners(
     return np.asarray(allq[:n])
 
 
-def plan_poses_for_config(cfg: RigConfig, n: int, seed: int = 0) -> list[Pose]:
-    """N poses for a rig: taught corners when every plane has them, else the simulated rig's planner."""
+def plan_poses_for_config(cfg: RigConfig, n: int, seed: int = 0, rig: SimRig | None = None) -> list[Pose]:
+    """N poses for a rig: taught corners when every plane has them, else the simulated rig's planner (on ``rig``,
+    the simulated rig the server runs, when given: e.g. one built for the session's robot)."""
     if n < 1:
         raise ValueError(f"--n must be a positive number of poses, got {n}")
     if not cfg.planes and cfg.simulation is None:
@@ -147,7 +148,7 @@ def plan_poses_for_config(cfg: RigConfig, n: int, seed: int = 0) -> list[Pose]:
                 out += _ids(plane.label, plan_from_corners(model, plane, c, rng, cfg))
         return out
     if cfg.simulation is not None:
-        return plan_simulated(cfg, n, seed)
+        return plan_simulated(cfg, n, seed, rig)
     missing = [p.label for p in cfg.planes if p.corners is None]
     raise ValueError(
         f"{cfg.path or 'RIG.toml'}: plane(s) {', '.join(missing)} have no taught corners "

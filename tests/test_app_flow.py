@@ -89,7 +89,7 @@ def test_upload_select_calibrate_export(root: Path, tmp_path: Path) -> None:
     at.run()
     click(at, "Compute the selection")
     metrics = {m.label: m.value for m in at.metric}
-    assert metrics["configurations selected"] == "30 (10 per plane)"
+    assert metrics["poses selected"] == "30 (10 per plane)"
     assert "Download the poses to measure (POSES.csv)" in downloads(at)
     goto(at, "calibrate")
     first = services.methods()[0]
@@ -99,9 +99,10 @@ def test_upload_select_calibrate_export(root: Path, tmp_path: Path) -> None:
     click(at, "Run calibration")
     w = wait_for_worker(at)
     snap = w.snapshot()
-    assert snap.state == "done" and snap.finished == [f"{first}-mcs", f"{other}-mcs"], snap.error
-    assert all(len(v) >= 2 for v in snap.records.values())  # live records: start point + iterations
-    assert any("Finished" in str(s.value) for s in at.success)
+    assert snap.state == "done" and snap.finished == [f"{first}-mcs", first, f"{other}-mcs"], snap.error
+    assert [snap.roles[r] for r in snap.finished] == ["main", "all samples", "compare"]
+    assert all(len(v) >= 2 for v in snap.records.values())  # live records of every run
+    assert any(str(s.value).startswith("Calibration finished in") for s in at.success)
     goto(at, "results")
     verdicts = [str(e.value) for e in (*at.success, *at.error) if "test RMSE" in str(e.value)]
     assert verdicts and verdicts[0].startswith(("PASS: test RMSE", "FAIL: test RMSE"))

@@ -58,7 +58,7 @@ def demo_with_run(root: Path) -> store.Session:
     st = services.load_state(s)
     loaded = services.load_session_data(s, st)
     assert loaded is not None
-    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("lm", services.build_options(st, "lm"))])
+    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("lm", services.build_options(st, "lm"))], st.threshold_mm)
     w.join(60)
     return s
 

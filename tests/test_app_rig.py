@@ -97,3 +97,37 @@ def test_serial_connect_to_a_missing_port_is_a_message(session: store.Session) -
         assert store.sample_count(session) == 0
     finally:
         rig_service.disconnect(session)
+
+
+@pytest.mark.parametrize("robot_name", ["UR5", "PUMA560"])
+def test_simulated_rig_uses_the_sessions_robot_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                          robot_name: str) -> None:
+    """Issue 12.3: the wizard's simulated rig ignored the session's robot — a UR5 session captured HSR-JR680 data and
+    calibrated it against UR5 nominal values. Now the rig is make_rig(seed, robot=<the session's robot>): capture
+    on it, then calibrate through the worker, as the wizard does."""
+    from app import worker
+
+    monkeypatch.setenv("ROBOCAL_DATA", str(tmp_path / "data"))
+    s, _ = services.create_wizard_session(WizardState(operator="rig", robot=PRESETS[robot_name].to_dict(),
+                                                      source="sim", planes_confirmed=True))
+    svc = rig_service.connect_sim(s, seed=0, faults=0.0)
+    try:
+        assert svc.cfg.robot == robot_name and svc.sim is not None and svc.sim.nominal.name == robot_name
+        assert svc.poll().error == ""
+        job = svc.start_capture(s, svc.plan(36, seed=0))
+        wait(lambda: job.finished, 120)
+        assert job.captured == 36 and job.failed == 0, job.summary
+    finally:
+        rig_service.disconnect(s)
+    st = services.save_fields(s, planes=tuple(services.PlaneSpec(p.label, float(p.tilt_deg or 0.0))
+                                              for p in svc.cfg.planes))
+    loaded = services.load_session_data(s, st)
+    assert loaded is not None and len(loaded.ds) == 36
+    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("lm", services.build_options(st, "lm"))],
+                            st.threshold_mm)
+    w.join(120)
+    assert w.snapshot().state == "done", w.snapshot().error
+    res = store.load_result(s, "lm")
+    assert res["robot"] == robot_name
+    # the readings are this robot's: held-out cable lengths are predicted to the sensor noise, not metres off
+    assert res["metrics"]["test"]["rmse_mm"] < 0.1 and res["metrics"]["before"]["rmse_mm"] < 5.0

@@ -19,9 +19,9 @@ import sessions as store
 from app import report, services, viewer_service, worker
 from app.state import PlaneSpec, WizardState
 from drivers.joints import read_poses
+from robocal.data import Dataset
 from robocal.io import DataFormatError, write_csv
 from robocal.kinematics import PRESETS, RobotModel
-from robocal.data import Dataset
 from robocal.sim import make_rig
 
 
@@ -113,8 +113,12 @@ def test_exclusions_flags_and_table(root: Path) -> None:
     act = services.active_dataset(loaded, state.excluded)
     assert len(act) == len(loaded.ds) - 1 and 9 not in act.row.tolist()
     table = services.sample_table(loaded, replace(state, planes=(PlaneSpec("P1"), PlaneSpec("P2"))))
-    row9 = table[table["row"] == 9].iloc[0]
-    assert bool(row9["exclude"]) and "duplicate: line 10 (data row 9): exact duplicate of line 5 (data row 4)" in row9["flags"]
+    row9 = table[table["line"] == 10].iloc[0]  # data row 9 is line 10 of the file (header = line 1)
+    assert "row" not in table.columns  # the UI shows lines (issue 13.5)
+    assert bool(row9["exclude"]) and "duplicate pose in" in row9["flags"]
+    assert "exact duplicate of line 5 (data row 4)" in row9["flags"] and "data row 9" not in row9["flags"]
+    issues = services.import_issue_table(loaded.ds)
+    assert issues.to_dict("records")[0]["line"] == 10 and issues.notna().all().all()
     assert table[table["plane"] == "P3"]["flags"].str.contains("'P3' is not one of the configured planes").all()
     assert "sheet" not in table.columns
 
@@ -179,7 +183,7 @@ def test_selection_preview_is_what_calibrate_uses(root: Path, sim_csv: bytes) ->
     assert v[8] == pytest.approx(sel["value"], rel=1e-9) and sel["values"] == sorted(sel["values"])
     services.save_selection(s, sel)
     assert services.load_state(s).selection_done
-    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("lm-mcs", services.build_options(st, "lm"))])
+    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("lm-mcs", services.build_options(st, "lm"))], st.threshold_mm)
     w.join(120)
     res = store.load_result(s, "lm-mcs")
     assert sorted(res["selected_rows"]) == sorted(sel["rows"])
@@ -205,7 +209,7 @@ def test_selection_preview_skips_glitches_like_calibrate(root: Path, tmp_path: P
     glitch_rows = set(ds.row[glitch].tolist())
     assert len(glitch_rows) >= 4 and not glitch_rows & set(sel["rows"])
     assert set(sel["glitches_skipped"]) & glitch_rows
-    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("lm-mcs", services.build_options(st, "lm"))])
+    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("lm-mcs", services.build_options(st, "lm"))], st.threshold_mm)
     w.join(120)
     res = store.load_result(s, "lm-mcs")
     assert sorted(res["selected_rows"]) == sorted(sel["rows"])
@@ -214,9 +218,9 @@ def test_selection_preview_skips_glitches_like_calibrate(root: Path, tmp_path: P
 def test_worker_live_records_stop_and_single_job(root: Path, sim_csv: bytes) -> None:
     s, st, loaded = upload_session(root, sim_csv)
     specs = [worker.RunSpec("sa", services.build_options(st, "sa")), worker.RunSpec("lm", services.build_options(st, "lm"))]
-    w = worker.start_worker(s, loaded.ds, st.robot_model(), specs)
+    w = worker.start_worker(s, loaded.ds, st.robot_model(), specs, st.threshold_mm)
     with pytest.raises(ValueError, match="already running for this session"):
-        worker.start_worker(s, loaded.ds, st.robot_model(), specs)
+        worker.start_worker(s, loaded.ds, st.robot_model(), specs, st.threshold_mm)
     deadline = time.monotonic() + 60
     while not w.snapshot().records["sa"] and time.monotonic() < deadline:
         time.sleep(0.01)
@@ -226,14 +230,71 @@ def test_worker_live_records_stop_and_single_job(root: Path, sim_csv: bytes) -> 
     assert snap.state == "stopped" and snap.finished == ["sa"]  # lm never started
     res = store.load_result(s, "sa")
     assert res["stopped_by_operator"] is True and res["status"] == -1
-    assert len(res["history"]) >= 1 and all(set(r) >= {"nit", "cost", "block_rms"} for r in snap.records["sa"])
+    assert len(res["history"]) >= 1
+    assert all(set(r) >= {"step", "phase", "cost", "cable_rms_mm"} for r in snap.records["sa"])
     assert worker.get_worker(s) is w and not w.running
+
+
+@pytest.mark.parametrize("method", ["ampc", "lm"])
+def test_live_series_is_one_monotone_run_and_counts_like_the_result(root: Path, sim_csv: bytes, method: str) -> None:
+    """Issue 13.1: the live plot got no iterations when the nominal kinematics were kept, and jumped back to 0
+    between phases. Now every phase reports, the steps rise across the phases, and the final phase counts what
+    RESULT.json reports as ``iterations``."""
+    s, st, loaded = upload_session(root, sim_csv)
+    for kin in ("auto", "identifiable"):
+        st2 = replace(st, kinematics=kin)
+        w = worker.start_worker(s, loaded.ds, st2.robot_model(), [worker.RunSpec(method, services.build_options(st2, method))],
+                                st2.threshold_mm)
+        w.join(120)
+        snap = w.snapshot()
+        assert snap.state == "done", snap.error
+        recs = snap.records[method]
+        steps = [r["step"] for r in recs]
+        assert steps == list(range(1, len(steps) + 1))  # one monotone series across the phases
+        assert recs[0]["phase"] == "setup" and {r["phase"] for r in recs} <= {"setup", "weights", "solve"}
+        saved = snap.finished[-1]
+        res = store.load_result(s, saved)
+        assert worker.final_iterations(recs) == res["iterations"] == snap.iterations[saved]
+        assert snap.choice is not None and snap.choice[0] == snap.choice[1]  # the model choice's progress ended
+
+
+def test_rerun_is_a_new_run_and_keeps_its_verdict(root: Path, sim_csv: bytes) -> None:
+    """Issue 13.7: a re-run replaced the earlier run, and a later threshold re-graded old runs."""
+    s, st, loaded = upload_session(root, sim_csv, threshold_mm=10.0)
+    spec = [worker.RunSpec("lm", services.build_options(st, "lm"))]
+    worker.start_worker(s, loaded.ds, st.robot_model(), spec, 10.0).join(120)
+    worker.start_worker(s, loaded.ds, st.robot_model(), spec, 0.0001).join(120)
+    assert store.list_runs(s) == ["lm", "lm-2"]
+    first, second = store.load_result(s, "lm"), store.load_result(s, "lm-2")
+    assert first["acceptance"]["threshold_mm"] == 10.0 and first["acceptance"]["passed"] is True
+    assert second["acceptance"]["threshold_mm"] == 0.0001 and second["acceptance"]["passed"] is False
+    from app.state import run_verdict
+
+    assert run_verdict(first, 0.0001)[:1] == (True,) and run_verdict(first, 0.0001)[2] == 10.0
+    assert run_verdict({k: v for k, v in first.items() if k != "acceptance"}, 0.0001)[0] is False  # old runs
+
+
+def test_mcs_run_is_compared_with_all_samples(root: Path, sim_csv: bytes) -> None:
+    """Issue 13.3: an MCS run on recorded samples comes with the same method on all samples."""
+    s, st, loaded = upload_session(root, sim_csv, select_enabled=True, select_k=8, method="lm")
+    sel = services.compute_selection(loaded.ds, st.robot_model(), st)
+    services.save_selection(s, sel)
+    specs = services.run_specs(st)
+    assert [(x.run, x.role, x.options.select_k) for x in specs] == [("lm-mcs", "main", 8), ("lm", "all samples", None)]
+    w = worker.start_worker(s, loaded.ds, st.robot_model(), specs, st.threshold_mm, store.load_selection(s))
+    w.join(120)
+    snap = w.snapshot()
+    assert snap.finished == ["lm-mcs", "lm"] and snap.choice_reused  # the model choice of the preview
+    main, ref = store.load_result(s, "lm-mcs"), store.load_result(s, "lm")
+    assert main["all_samples_run"] == "lm" and ref["reference_for"] == "lm-mcs" and "selected_rows" not in ref
+    assert main["selection_check"] == {"same": True, "preview": 24, "run": 24}
+    assert ref["n_train"] > main["n_train"] == 24 and ref["n_test"] == main["n_test"]
 
 
 def test_worker_reports_bad_input_without_raising(root: Path, sim_csv: bytes) -> None:
     s, st, loaded = upload_session(root, sim_csv)
     tiny = loaded.ds.subset(np.arange(6))
-    w = worker.start_worker(s, tiny, st.robot_model(), [worker.RunSpec("lm", services.build_options(st, "lm"))])
+    w = worker.start_worker(s, tiny, st.robot_model(), [worker.RunSpec("lm", services.build_options(st, "lm"))], st.threshold_mm)
     w.join(60)
     snap = w.snapshot()
     assert snap.state == "failed" and "each plane needs at least 10 distinct poses" in snap.error
@@ -241,7 +302,7 @@ def test_worker_reports_bad_input_without_raising(root: Path, sim_csv: bytes) ->
 
 def test_exports_and_report(root: Path, sim_csv: bytes) -> None:
     s, st, loaded = upload_session(root, sim_csv, threshold_mm=0.3)
-    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("ampc", services.build_options(st, "ampc"))])
+    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("ampc", services.build_options(st, "ampc"))], st.threshold_mm)
     w.join(120)
     res = store.load_result(s, "ampc")
     assert json.loads(services.result_json_bytes(res))["dh_table"] == res["dh_table"]
@@ -280,6 +341,8 @@ def test_methods_default_first() -> None:
     assert names[0] == ("ampc" if "ampc" in names else "lm")
     assert services.resolve_method("no-such-solver") == names[0]
     assert services.method_label("ampc") == "AMPC (M8)" and services.method_label("lm") == "LM (M3)"
+    assert services.method_choice_label("ampc").startswith("AMPC — ") and "recommended" in \
+        services.method_choice_label("ampc")
 
 
 def test_model_choice_is_computed_once_and_shared(root: Path, sim_csv: bytes) -> None:
@@ -292,12 +355,18 @@ def test_model_choice_is_computed_once_and_shared(root: Path, sim_csv: bytes) ->
     assert model_cache.key(loaded.ds, robot, lm) == model_cache.key(loaded.ds, robot, ampc)  # method-independent
     assert model_cache.key(loaded.ds, robot, lm) != model_cache.key(loaded.ds, robot, replace(lm, seed=1))
     assert model_cache.key(loaded.ds, robot, lm) != model_cache.key(loaded.ds.subset(np.arange(59)), robot, lm)
-    model_cache.prefetch(loaded.ds, robot, lm)
-    fut = model_cache.future(loaded.ds, robot, ampc)
-    assert model_cache.future(loaded.ds, robot, lm) is fut
+    model_cache.clear()
+    seen: list[tuple[int, int, str]] = []
+    results: list[object] = []
+    waiter = threading.Thread(target=lambda: results.append(model_cache.get(loaded.ds, robot, ampc)))
+    got, known = model_cache.get(loaded.ds, robot, lm, progress=lambda d, t, label: (seen.append((d, t, label)),
+                                                                                      waiter.start() if d == 1 else None))
+    waiter.join(60)
+    assert not known and seen and seen[-1][0] == seen[-1][1]  # computed here, with progress to the end
+    assert results == [(got, True)]  # the second caller waited for the same computation
+    assert model_cache.get(loaded.ds, robot, replace(lm, method="pso")) == (got, True)
     tr, _ = split_indices(loaded.ds, lm.test_fraction, lm.seed)
     direct = choose_model(loaded.ds.subset(tr), robot, lm)
-    got = fut.result(60)
     assert (got.kinematics, got.config) == (direct.kinematics, direct.config)
 
 

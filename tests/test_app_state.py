@@ -62,7 +62,11 @@ def test_steps_unlock_in_order() -> None:
     st = WizardState()
     s = step_status(st, Progress())
     assert [k for k, v in s.items() if v.unlocked] == ["session", "archive"]
-    assert s["planes"].reason == "open or create a session first (step 1)"
+    assert s["planes"].reason == "no session is open: create a new one or resume one in step 1"
+    # issue 13.6: with no session every later step names the missing session, not missing samples
+    assert {k: v.reason for k, v in s.items() if not v.unlocked} == {
+        k: "no session is open: create a new one or resume one in step 1"
+        for k in ("planes", "capture", "select", "calibrate", "results")}
     st = replace(st, session_id="x")
     s = step_status(st, Progress())
     assert s["session"].done and s["planes"].unlocked and not s["capture"].unlocked
@@ -70,9 +74,14 @@ def test_steps_unlock_in_order() -> None:
     st = replace(st, planes_confirmed=True)
     s = step_status(st, Progress(n_valid=MIN_SAMPLES - 1))
     assert s["capture"].unlocked and not s["capture"].done and not s["select"].unlocked
-    assert s["select"].reason == f"capture or upload at least {MIN_SAMPLES} valid samples first (step 3)"
-    s = step_status(st, Progress(n_valid=50, plane_mismatch=("Q",)))
-    assert not s["capture"].done  # samples on planes that are not configured
+    assert s["select"].reason == (f"{MIN_SAMPLES - 1} valid samples in use; at least {MIN_SAMPLES} are needed: "
+                                  "capture or upload more (or include excluded ones) in step 3")
+    assert step_status(st, Progress())["calibrate"].reason.startswith("no valid samples yet")
+    s = step_status(st, Progress(n_valid=18, plane_mismatch=("P3",)))
+    assert not s["capture"].done  # samples on planes that are not configured: the reason says so
+    assert s["calibrate"].reason == ("the samples on plane P3 are on no configured plane: add the plane in step 2, "
+                                     "or exclude those samples in step 3")
+    assert "not confirmed" in step_status(replace(st, planes_confirmed=False), Progress(n_valid=50))["capture"].reason
     s = step_status(st, Progress(n_valid=50))
     assert s["select"].done and s["calibrate"].unlocked and not s["results"].unlocked
     assert not step_status(replace(st, select_enabled=True), Progress(n_valid=50))["select"].done

@@ -6,11 +6,10 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import pandas as pd
 import streamlit as st
 
 import sessions as store
-from app import figures, model_cache, rig_service, services, ui
+from app import figures, rig_service, services, ui
 from app.state import MIN_SAMPLES, PlaneSpec
 from drivers import RigConfigError
 from robocal.io import DataFormatError
@@ -22,6 +21,7 @@ assert c.session is not None
 session = c.session
 s = c.state
 
+LINE_HELP = "the row as your spreadsheet or editor shows it (header counted; the Excel row number for workbooks)"
 SOURCE_LABELS = {"upload": "File upload (CSV / HSR-P XLSX)", "sim": "Simulated rig", "serial": "Serial devices"}
 ui.bound(st.radio, "Data source", "source", options=list(SOURCE_LABELS), format_func=lambda k: SOURCE_LABELS[k],
          horizontal=True)
@@ -157,7 +157,8 @@ elif s.source == "sim":
     svc = rig_service.get_rig(session)
     if svc is None or svc.kind != "sim":
         st.markdown("A simulated rig: the real Modbus RTU and line drivers talk to simulated devices on "
-                    "pseudo-terminals; the hidden true robot is `robocal.sim.make_rig(seed)`.")
+                    "pseudo-terminals; the hidden true robot is the session's robot with random "
+                    "kinematic errors (`robocal.sim.make_rig(seed, robot)`).")
         a, b = st.columns(2)
         with a:
             ui.bound(st.number_input, "Simulator seed", "sim_seed", min_value=0, max_value=10_000, step=1, cast=int)
@@ -194,10 +195,10 @@ else:
                         [(p.label, p.tilt_deg) for p in s.planes])
                     services.save_fields(session, rig_toml=text)
                     st.rerun()
-        ui.bound(st.text_area, "RIG.toml", "rig_toml", value=s.rig_toml or rig_service.RIG_TEMPLATE, height=300)
+        ui.bound(st.text_area, "RIG.toml", "rig_toml", value=s.rig_toml or rig_service.rig_template(s.robot_model().name), height=300)
         if st.button("Connect", key="rig.connect_serial", type="primary", icon=":material/cable:", disabled=c.readonly):
             try:
-                text = ui.ctx().state.rig_toml or rig_service.RIG_TEMPLATE
+                text = ui.ctx().state.rig_toml or rig_service.rig_template(s.robot_model().name)
                 svc = rig_service.connect_serial(session, text)
                 adopt_rig_planes(svc)
                 st.rerun()
@@ -235,9 +236,6 @@ else:
             st.rerun()
     if len(act) < MIN_SAMPLES:
         st.warning(services.min_samples_message(len(act)))
-    elif not c.readonly and not c.progress.plane_mismatch and not (
-            (rs := rig_service.get_rig(session)) is not None and rs.job is not None and rs.job.running):
-        model_cache.prefetch(act, s.robot_model(), services.build_options(s, services.resolve_method(s.method)))
     summary = services.issue_summary(ds)
     units = [i for i in ds.issues if i.row == 0]
     for i in units:
@@ -245,8 +243,9 @@ else:
     if summary:
         with st.expander(f"Import report: {sum(summary.values())} issue(s) — "
                          + ", ".join(f"{v} {k}" for k, v in summary.items())):
-            rej = [i.to_dict() for i in ds.issues if i.row > 0]
-            st.dataframe(pd.DataFrame(rej), hide_index=True, width="stretch", height=240)
+            st.dataframe(services.import_issue_table(ds), hide_index=True, width="stretch", height=240,
+                         column_config={"line": st.column_config.NumberColumn("line", help=LINE_HELP, pinned=True),
+                                        "details": st.column_config.TextColumn("details", width="large")})
     flagged = services.flagged_keys(loaded)
     b1, b2, _ = st.columns([2, 2, 4])
     ver = st.session_state.get("capture.table.v", 0)
@@ -260,14 +259,24 @@ else:
         st.session_state["capture.table.v"] = ver + 1
         st.rerun()
     df = services.sample_table(loaded, s)
+    num = {f"q{i}": st.column_config.NumberColumn(f"q{i} (deg)", format="%.3f", width="small") for i in range(1, 7)}
     edited = st.data_editor(
         df, key=f"capture.table.{loaded.origin}.{len(ds)}.{ver}", hide_index=True, width="stretch", height=360,
         disabled=[col for col in df.columns if col != "exclude"],
         column_config={
-            "exclude": st.column_config.CheckboxColumn("exclude", help="leave this sample out of the calibration"),
+            "exclude": st.column_config.CheckboxColumn("exclude", help="leave this sample out of the calibration",
+                                                       pinned=True, width="small"),
+            "sheet": st.column_config.TextColumn("sheet", pinned=True, width="small"),
+            "line": st.column_config.NumberColumn("line", help=LINE_HELP, pinned=True, width="small"),
+            "plane": st.column_config.TextColumn("plane", width="small"),
+            **num,
+            "L": st.column_config.NumberColumn("L (mm)", format="%.3f", width="small", help="cable length"),
+            "D": st.column_config.NumberColumn("D (mm)", format="%.4f", width="small", help="dial reading"),
             "flags": st.column_config.TextColumn("validation flags", width="large"),
             "key": None,
         },
+        column_order=["exclude", *(["sheet"] if "sheet" in df.columns else []), "line", "plane",
+                      *[f"q{i}" for i in range(1, 7)], "L", "D", "flags"],
     )
     new_excl = tuple(sorted(str(k) for k in edited.loc[edited["exclude"], "key"].tolist()))
     if new_excl != tuple(sorted(s.excluded)) and not c.readonly:
@@ -276,7 +285,21 @@ else:
     robot = s.robot_model()
     excl_mask = np.isin(loaded.keys, np.asarray(list(s.excluded), dtype=str))
     st.plotly_chart(figures.tcp_figure(ds, robot, s.planes, excluded=excl_mask), key="capture.3d", width="stretch")
-    st.markdown("**Plane check** (contact points TCP − D·z with the nominal kinematics)")
-    st.dataframe(services.plane_check(act, robot, s.planes), hide_index=True, width="stretch")
+    st.markdown("**Plane check** — the dial's contact points (TCP − D·z with the nominal kinematics) per plane")
+    check = services.plane_check(act, robot, s.planes)
+    st.dataframe(check.table, hide_index=True, width="stretch",
+                 column_config={"check": st.column_config.TextColumn("check", width="large")})
+    for msg in check.conflicts:
+        st.warning(msg, icon=":material/warning:")
+    if check.fitted is not None:
+        diff = [f"{f.label} {f.tilt_deg:g}°" for f, p in zip(check.fitted, s.planes, strict=True)
+                if abs(f.tilt_deg - p.tilt_deg) > services.TILT_OFFER_DEG]
+        st.info("The planes' orientation fitted to the data differs from the tilts set in step 2 ("
+                + ", ".join(diff) + "). The set tilts are only starting values for the fit and the drawings; "
+                "using the fitted ones changes no result.", icon=":material/straighten:")
+        if st.button("Use the fitted tilts", key="capture.fitted_tilts", disabled=c.readonly):
+            services.save_fields(session, planes=check.fitted)
+            ui.flash("Plane tilts set from the data: " + ", ".join(diff) + ".", "success")
+            st.rerun()
 
 ui.next_button("capture")

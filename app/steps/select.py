@@ -19,15 +19,20 @@ assert c.session is not None
 session = c.session
 s = c.state
 
-INDEX_HELP = {
-    "O1": "O1 Borm–Menq: geometric mean of the singular values (D-optimality)",
-    "O2": "O2 Driels–Pathre: inverse condition number",
-    "O3": "O3 Nahvi: smallest singular value",
-    "O4": "O4 Nahvi–Hollerbach: noise amplification index",
-    "O5": "O5 Sun–Hollerbach: 1 / Σ 1/σᵢ",
-    "O6": "O6 Wang et al. eq. (8): power mean of the singular values (A-optimality, the paper's choice)",
+INDEX_LABELS = {
+    "O1": "O1 — largest information volume",
+    "O2": "O2 — best-balanced directions (condition number)",
+    "O3": "O3 — strongest weakest direction",
+    "O4": "O4 — least noise amplification",
+    "O5": "O5 — fewest weak directions",
+    "O6": "O6 — balanced over all directions (recommended)",
 }
-SELECTOR_LABELS = {"exchange": "greedy + Fedorov exchange (fast)", "de": "differential evolution (the paper's)"}
+INDEX_HELP = ("How good a set of poses is for calibration (observability index of the identification Jacobian's "
+              "singular values σᵢ). O1 Borm–Menq: geometric mean (D-optimality); O2 Driels–Pathre: inverse condition "
+              "number; O3 Nahvi: smallest σ; O4 Nahvi–Hollerbach: noise amplification σ_min²/σ_max; O5 "
+              "Sun–Hollerbach: 1/Σ(1/σᵢ); O6 Wang et al. eq. (8): power mean (A-optimality, the paper's choice).")
+SELECTOR_LABELS = {"exchange": "fast exchange search (recommended)", "de": "differential evolution (the paper's)"}
+SELECTOR_HELP = "Greedy build then Fedorov exchange (seconds), or the paper's differential evolution (slower)."
 
 loaded = services.load_session_data(session, s)
 assert loaded is not None
@@ -44,42 +49,61 @@ else:
     a, b, d = st.columns([3, 1, 3])
     with a:
         ui.bound(st.selectbox, "Observability index", "select_index", options=list(INDICES),
-                 format_func=lambda k: INDEX_HELP[k], also={"selection_done": False})
+                 format_func=lambda k: INDEX_LABELS[k], also={"selection_done": False}, help=INDEX_HELP)
     with b:
         ui.bound(st.number_input, "k per plane", "select_k", min_value=1, max_value=2000, step=1, cast=int,
                  also={"selection_done": False})
     with d:
-        ui.bound(st.radio, "Optimiser", "selector", options=list(SELECTORS), format_func=lambda k: SELECTOR_LABELS[k],
-                 also={"selection_done": False})
+        ui.bound(st.radio, "Search", "selector", options=list(SELECTORS), format_func=lambda k: SELECTOR_LABELS[k],
+                 also={"selection_done": False}, help=SELECTOR_HELP)
     s = ui.ctx().state
     st.caption("The selection is made on the training split for the model the calibration will use (with automatic "
                "choice: the one cross-validation picks), so these are exactly the poses it will be fitted on.")
     if st.button("Compute the selection", key="select.compute", type="primary", icon=":material/query_stats:",
                  disabled=c.readonly):
+        bar = st.progress(0.0, text="Model choice by cross-validation: starting")
+
+        def show(done: int, total: int, label: str) -> None:
+            bar.progress(min(done / max(total, 1), 1.0), text=f"Model choice by cross-validation: {label} "
+                         f"({done} of {total})" if not label.startswith("selecting") else label.capitalize() + " …")
+
         try:
-            with st.spinner("Selecting configurations …"):
-                sel = services.compute_selection(act, robot, s)
-                services.save_selection(session, sel)
+            sel = services.compute_selection(act, robot, s, progress=show)
+            services.save_selection(session, sel)
+            st.session_state["select.time"] = sel["time_s"]
             st.rerun()
         except ValueError as exc:
+            bar.empty()
             st.error(str(exc))
     sel = store.load_selection(session)
     if sel and s.selection_done:
         pos = services.selection_positions(sel, loaded, act)
         cols = st.columns(3)
-        cols[0].metric(f"{sel['index']} of the selection", f"{sel['value']:.4g}")
-        cols[1].metric("configurations selected", f"{len(pos)} ({sel['k_per_plane']} per plane)")
-        cols[2].metric("of training candidates", sel.get("n_train", "—"))
-        st.caption(f"model: anchors {sel['settings']['anchor']}, kinematics {sel['settings']['kinematics']}; "
-                   f"{len(sel['parameters'])} parameters")
+        cols[0].metric(f"{sel['index']} of the selection", f"{sel['value']:.4g}", help=INDEX_HELP)
+        cols[1].metric("poses selected", f"{len(pos)} ({sel['k_per_plane']} per plane)")
+        cols[2].metric("from training samples", sel.get("n_train", "—"))
+        anchor_words = {"shared": "one anchor for all planes", "per-plane": "one anchor per plane"}
+        kin_words = {"nominal": "nominal kinematics (only the set-up is fitted)", "strong": "well-determined DH "
+                     "parameters", "identifiable": "all DH parameters the data determine"}
+        took = sel.get("time_s") or {}
+        set_ = sel["settings"]
+        anchor_txt = anchor_words.get(set_["anchor"], set_["anchor"])
+        kin_txt = kin_words.get(set_["kinematics"], set_["kinematics"])
+        skipped = (f" {len(sel['glitches_skipped'])} sample(s) that look like gross reading errors were not "
+                   "candidates." if sel.get("glitches_skipped") else "")
+        took_txt = f" Computed in {took['total']:.1f} s." if "total" in took else ""
+        st.caption(f"Selected for the model the calibration will use: {anchor_txt}, {kin_txt}; "
+                   f"{len(sel['parameters'])} parameters.{skipped}{took_txt}")
         st.plotly_chart(figures.index_curve_figure(sel["k"], sel["values"], sel["index"], sel["k_per_plane"]),
                         key="select.curve", width="stretch")
         st.plotly_chart(figures.tcp_figure(act, robot, s.planes, selected=pos), key="select.3d", width="stretch")
-        table = pd.DataFrame({"plane": act.plane[pos], "row": act.row[pos],
-                              **{f"q{i + 1}": act.q_deg[pos, i] for i in range(6)}})
+        table = pd.DataFrame({"plane": act.plane[pos], "line": act.line[pos],
+                              **{f"q{i + 1} (deg)": act.q_deg[pos, i] for i in range(6)}})
         if act.sheet.astype(bool).any():
             table.insert(1, "sheet", act.sheet[pos])
-        st.dataframe(table, hide_index=True, width="stretch", height=240)
+        st.dataframe(table, hide_index=True, width="stretch", height=240,
+                     column_config={"line": st.column_config.NumberColumn("line", help="the row as your spreadsheet "
+                                                                          "or editor shows it (header counted)")})
         st.download_button("Download the poses to measure (POSES.csv)", services.poses_csv(act, pos),
                            file_name=f"{session.id}-poses.csv", mime="text/csv", key="select.poses",
                            icon=":material/download:")
