@@ -21,9 +21,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .data import Dataset
+from .geometry import tangent_basis
 from .kinematics import DEFAULT_ROBOT, DEG, PRESETS, RobotModel, fk_batch, fk_jacobian, perturbed
 
 FloatArray = NDArray[np.float64]
+
+CONTACT_ANGLE_DEG = 30.0  # the dial's spindle must face the plate within this angle to read it
+PATCH_HALF_MM = 500.0  # half the side of a reference plate
 
 # The working zone of HSR-P (TCP about here, tool pointing down), from the recorded poses: where the simulated
 # devices start.
@@ -194,6 +198,43 @@ class SimRig:
         L = L + glitch * rng.choice([-1.0, 1.0], n) * self.glitch_mm * (1.0 + 3.0 * rng.random(n))
         return L, D, glitch
 
+    def contact(self, q_deg: FloatArray) -> tuple[str | None, float, FloatArray]:
+        """Where the robot standing exactly at q (6,) deg touches: (plane label or None, true dial reading D (0
+        without contact), TCP position (3,)). The dial touches a plane when its spindle faces the plate within
+        ``CONTACT_ANGLE_DEG``, the reading is within the stroke and the contact point on the plate (within
+        ``PATCH_HALF_MM`` of its centre); of several, the one it faces most squarely."""
+        p, z, _, _ = fk_jacobian(self.true, np.asarray(q_deg, dtype=float)[None, :])
+        p, z = p[0], z[0]
+        best: tuple[str | None, float, float] = (None, 0.0, -1.0)
+        for pl in self.planes:  # loop over a handful of planes
+            nz = float(pl.normal @ z)
+            if -nz < np.cos(CONTACT_ANGLE_DEG * DEG):
+                continue
+            d = (float(pl.normal @ p) - pl.offset_mm) / nz
+            if not 0.0 < d <= self.stroke_mm[1]:
+                continue
+            c = p - d * z - pl.centre_mm
+            if np.max(np.abs(c - (c @ pl.normal) * pl.normal)) > PATCH_HALF_MM:
+                continue
+            if -nz > best[2]:
+                best = (pl.label, d, -nz)
+        return best[0], best[1], p
+
+    def read(self, q_reported: FloatArray, rng: np.random.Generator) -> tuple[str | None, float, float]:
+        """One live reading as the devices report it for a robot reporting q (6,) deg: (plane touched or None,
+        L, D) — the robot really stands at q plus its repeatability error; sensor noise on top (D = 0 without
+        contact). Gross glitches and drift are recording effects (:meth:`measure`), not modelled here."""
+        q = np.asarray(q_reported, dtype=float)
+        if self.sigma_q_deg > 0:
+            q = q + rng.normal(0.0, self.sigma_q_deg, 6)
+        label, D, p = self.contact(q)
+        anchor = self.anchors[label or self.planes[0].label]
+        noise = rng.normal(0.0, 1.0, 2)
+        L = float(np.linalg.norm(p - anchor)) - self.cable_offset_mm + self.sigma_L_mm * noise[0]
+        if label is not None:
+            D = D + self.sigma_D_mm * noise[1]
+        return label, L, float(D)
+
     def plan_poses(
         self,
         n_per_plane: int,
@@ -221,7 +262,8 @@ class SimRig:
             seed = self.seed_q.get(pl.label)
             if seed is None:
                 seed = plane_seed(model, pl)
-            e1, e2 = _plane_axes(pl.normal)
+            e1, e2 = tangent_basis(pl.normal, np.array([0.0, 1.0, 0.0]) if abs(pl.normal[1]) < 0.9
+                                   else np.array([1.0, 0.0, 0.0]))
             tries = 0
             bias = 0.0  # how far the true dial reading sits from the nominal plan: aimed off, like a taught pose
             while sum(len(g) for g in got) < n_per_plane and tries < 20:
@@ -258,11 +300,6 @@ class SimRig:
         L, D, glitch = self.measure(q, lab, rng, order=order)
         ds = Dataset.from_arrays(q, L, D, lab, order=order, source="simulated rig")
         return ds, glitch
-
-
-def _plane_axes(normal: FloatArray) -> tuple[FloatArray, FloatArray]:
-    e1 = _unit(np.cross(normal, [0.0, 1.0, 0.0]) if abs(normal[1]) < 0.9 else np.cross(normal, [1.0, 0.0, 0.0]))
-    return e1, np.cross(normal, e1)
 
 
 def plane_seed(model: RobotModel, plane: SimPlane, samples: int = 20000, near: FloatArray | None = None) -> FloatArray:

@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from robocal.geometry import tangent_basis
+
 try:
     import rerun.blueprint as rrb
 except ImportError:  # pragma: no cover - rerun-sdk is a dependency
@@ -45,13 +47,6 @@ def _unit(v: Any) -> np.ndarray:
     return a / n
 
 
-def _basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(n, helper)
-    u /= np.linalg.norm(u)
-    return u, np.cross(n, u)
-
-
 def plane_patch(
     plane: Mapping[str, Any],
     points: np.ndarray | None = None,
@@ -66,7 +61,7 @@ def plane_patch(
     raw_n = np.asarray(plane["normal"], dtype=float).reshape(3)
     n = _unit(raw_n)
     d = float(plane.get("offset_mm", 0.0)) / float(np.linalg.norm(raw_n))
-    u, v = _basis(n)
+    u, v = tangent_basis(n)
     if points is not None and len(points):
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         pu, pv = pts @ u, pts @ v
@@ -79,22 +74,6 @@ def plane_patch(
         u0, u1, v0, v1 = cu - half_size, cu + half_size, cv - half_size, cv + half_size
     base = d * n
     return np.array([base + a * u + b * v for a, b in ((u0, v0), (u1, v0), (u1, v1), (u0, v1))])
-
-
-def floats_of(values: Any) -> np.ndarray | None:
-    """Per-sample scalars from a list of numbers (or of vectors → their norms); None if not understood."""
-    if values is None:
-        return None
-    try:
-        arr = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        return None
-    if arr.ndim == 1:
-        return arr
-    if arr.ndim == 2:
-        norms: np.ndarray = np.linalg.norm(arr, axis=1)
-        return norms
-    return None
 
 
 def blueprint(runs: Sequence[str]) -> Any:
