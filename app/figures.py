@@ -11,13 +11,22 @@ import plotly.graph_objects as go
 
 from robocal.data import Dataset
 from robocal.kinematics import RobotModel
-from robocal_plots import convergence_figure, dh_delta_figure, index_curve_figure, residual_figure
+from robocal_plots import (
+    PHASE_NAMES,
+    accuracy_map_figure,
+    convergence_figure,
+    correction_figure,
+    dh_delta_figure,
+    index_curve_figure,
+    residual_figure,
+)
 from robocal_plots import tcp_figure as _tcp_figure
 
 from .services import tcp_points
 from .state import PlaneSpec
 
-__all__ = ["convergence_figure", "dh_delta_figure", "index_curve_figure", "residual_figure", "tcp_figure"]
+__all__ = ["PHASE_NAMES", "accuracy_map_figure", "convergence_figure", "correction_figure", "dh_delta_figure",
+           "index_curve_figure", "residual_figure", "tcp_figure"]
 
 
 def tcp_figure(ds: Dataset, robot: RobotModel, planes: Sequence[PlaneSpec] = (),

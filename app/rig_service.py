@@ -348,6 +348,32 @@ def rig_toml_from_form(cable_port: str, dial_port: str, baudrate: int, joints: s
     return out
 
 
+MAX_POSES_BYTES = 5_000_000
+
+
+def poses_from_upload(data: bytes, filename: str) -> list[Pose]:
+    """Poses to capture from an uploaded POSES.csv (q1..q6, plane, pose_id: the Select step's export or the next
+    measurement planned on the Results page); ValueError naming the file, row and column."""
+    import tempfile
+    from pathlib import Path
+
+    from drivers.joints import read_poses
+
+    name = Path(str(filename).replace("\\", "/")).name or "POSES.csv"
+    if len(data) > MAX_POSES_BYTES:
+        raise ValueError(f"{name}: larger than {MAX_POSES_BYTES // 1_000_000} MB; a pose file is a few kB")
+    with tempfile.TemporaryDirectory(prefix="robocal-poses-") as d:
+        p = Path(d) / "POSES.csv"
+        p.write_bytes(data)
+        try:
+            poses = read_poses(p)
+        except ValueError as exc:
+            raise ValueError(str(exc).replace(str(p), name)) from None
+    if not poses:
+        raise ValueError(f"{name}: no poses")
+    return poses
+
+
 def disconnect(session: store.Session) -> None:
     with _GUARD:
         svc = _RIGS.pop(str(session.path), None)

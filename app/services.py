@@ -35,7 +35,15 @@ from sessions.store import jsonable
 
 from . import model_cache
 from .launch import DEMO_ID
-from .state import DEFAULT_METHOD, MIN_SAMPLES, PlaneSpec, Progress, WizardState, planes_problems
+from .state import (
+    DEFAULT_METHOD,
+    MIN_SAMPLES,
+    PlaneSpec,
+    Progress,
+    WizardState,
+    graded_threshold,
+    planes_problems,
+)
 
 UPLOAD_DIR = "upload"
 DATA_EXT = (".csv", ".tsv", ".txt", ".xlsx", ".xlsm")
@@ -642,14 +650,6 @@ def table_frame(table: Table) -> pd.DataFrame:
     return pd.DataFrame(list(table.rows), columns=table.headers)
 
 
-def test_rmse(result: Mapping[str, Any] | CalibrationResult) -> float | None:
-    """Held-out cable RMSE (mm) of a result, None without one (or when the result cannot be read)."""
-    try:
-        return typed_result(result).test_rmse_mm
-    except ValueError:
-        return None
-
-
 def metrics_table(result: Mapping[str, Any] | CalibrationResult) -> pd.DataFrame:
     """Cable-length error before and after (mm) — :func:`robocal.report.metrics_table`."""
     return table_frame(rpt.metrics_table(typed_result(result)))
@@ -674,9 +674,19 @@ def load_typed_results(session: store.Session) -> tuple[list[tuple[str, Calibrat
 
 def runs_table(session: store.Session, threshold_mm: float,
                runs: Sequence[tuple[str, CalibrationResult]] | None = None) -> pd.DataFrame:
-    """One row per readable run (``runs``: already loaded ones): method, outcome, before/held-out RMSE, acceptance,
-    kinematics, solver, time — :func:`robocal.report.runs_table`."""
-    return table_frame(rpt.runs_table(load_typed_results(session)[0] if runs is None else runs, threshold_mm))
+    """One row per readable run (``runs``: already loaded ones): method, outcome, before/held-out RMSE, acceptance
+    (as graded when the run finished, against the threshold shown), kinematics, solver, time —
+    :func:`robocal.report.runs_table`."""
+    runs = load_typed_results(session)[0] if runs is None else runs
+    frames = []
+    for name, r in runs:
+        thr = graded_threshold(r, threshold_mm)
+        df = table_frame(rpt.runs_table([(name, r)], thr))
+        df.insert(list(df.columns).index("acceptance") + 1, "threshold (mm)", f"{thr:.3f}")
+        frames.append(df)
+    if not frames:
+        return table_frame(rpt.runs_table([], threshold_mm))
+    return pd.concat(frames, ignore_index=True)
 
 
 def result_json_bytes(result: Mapping[str, Any]) -> bytes:
@@ -726,7 +736,9 @@ def _run_summary(session: store.Session, run: str) -> dict[str, Any] | None:
             r = typed_result(store.load_result(session, run), run)
         except (OSError, ValueError):
             return None
-        hit = {"run": run, "method": r.method, "test_rmse_mm": r.test_rmse_mm, "before_rmse_mm": r.before_rmse_mm}
+        hit = {"run": run, "method": r.method, "test_rmse_mm": r.test_rmse_mm, "before_rmse_mm": r.before_rmse_mm,
+               "threshold_mm": r.other_keys.get("acceptance", {}).get("threshold_mm")
+               if isinstance(r.other_keys.get("acceptance"), Mapping) else None}
         _SUMMARY_CACHE[key] = hit
     return hit
 
@@ -752,11 +764,12 @@ def archive_rows(root: str | Path | None = None) -> list[dict[str, Any]]:
             f"{e.get('n_samples') or 0} captured samples"
         sums = [s for s in (_run_summary(session, r) for r in e.get("runs", [])) if s is not None]
         row["runs"] = ", ".join(str(s["run"]) for s in sums)
-        vals = [s["test_rmse_mm"] for s in sums if s["test_rmse_mm"] is not None]
-        if vals:
-            best = min(vals)
-            ok, _ = rpt.acceptance(best, state.threshold_mm)
-            row["best test RMSE (mm)"] = round(best, 4)
+        scored = [s for s in sums if s["test_rmse_mm"] is not None]
+        if scored:
+            best = min(scored, key=lambda s: float(s["test_rmse_mm"]))
+            thr = graded_threshold({"acceptance": {"threshold_mm": best["threshold_mm"]}}, state.threshold_mm)
+            ok, _ = rpt.acceptance(float(best["test_rmse_mm"]), thr)
+            row["best test RMSE (mm)"] = round(float(best["test_rmse_mm"]), 4)
             row["acceptance"] = "PASS" if ok else "FAIL"
         rows.append(row)
     return rows
@@ -806,3 +819,99 @@ def glitch_table(glitches: Sequence[Mapping[str, Any] | DataIssueRecord]) -> pd.
     issues = [g if isinstance(g, DataIssueRecord) else DataIssueRecord.from_json(g, f"data_issues[{i}]")
               for i, g in enumerate(glitches)]
     return table_frame(rpt.glitch_table(issues))
+
+
+# ------------------------------------------------------------------------------------------ results page
+def line_map(ds: Dataset) -> dict[tuple[str, int], int]:
+    """(sheet, 1-based data row) → the line the user's spreadsheet or editor shows (header counted)."""
+    return {(str(s), int(r)): int(n) for s, r, n in zip(ds.sheet.tolist(), ds.row.tolist(), ds.line.tolist(),
+                                                        strict=True)}
+
+
+def with_lines(issues: Sequence[Mapping[str, Any]], lines: Mapping[tuple[str, int], int]) -> list[dict[str, Any]]:
+    """``data_issues`` entries with ``line`` filled in from the session's data where the result has none (the
+    fit-time glitches carry only the data row)."""
+    out = []
+    for i in issues:
+        d = dict(i)
+        if d.get("line") is None and int(d.get("row") or 0) > 0:
+            n = lines.get((str(d.get("sheet") or ""), int(d["row"])))
+            if n is not None:
+                d["line"] = n
+        out.append(d)
+    return out
+
+
+def fit_glitches(result: Mapping[str, Any], lines: Mapping[tuple[str, int], int]) -> list[DataIssueRecord]:
+    """The gross reading errors found after the fit (kind glitch with a part), with the file's lines."""
+    raw = [i for i in result.get("data_issues") or [] if i.get("kind") == "glitch" and i.get("part") is not None]
+    return [DataIssueRecord.from_json(d, f"data_issues[{k}]") for k, d in enumerate(with_lines(raw, lines))]
+
+
+def import_issues(result: Mapping[str, Any], lines: Mapping[tuple[str, int], int]) -> list[DataIssueRecord]:
+    """What import and plane screening found (every issue but the fit-time glitches), with the file's lines."""
+    raw = [i for i in result.get("data_issues") or [] if not (i.get("kind") == "glitch" and i.get("part") is not None)]
+    return [DataIssueRecord.from_json(d, f"data_issues[{k}]") for k, d in enumerate(with_lines(raw, lines))]
+
+
+def remeasure_poses(glitches: Sequence[DataIssueRecord]) -> list[Any]:
+    """The poses of fit-time glitches as poses to capture again (drivers' Pose; ids ``remeasure-<plane>-<line>``)."""
+    from drivers import Pose
+
+    out = []
+    for g in glitches:
+        if g.q_deg is None or not g.plane:
+            continue
+        at = g.line if g.line is not None else g.row
+        pid = re.sub(r"[^A-Za-z0-9_.-]", "_", f"remeasure-{g.plane}-{g.sheet + '-' if g.sheet else ''}{at}")
+        out.append(Pose(pid, str(g.plane), tuple(float(v) for v in g.q_deg)))
+    return out
+
+
+@dataclass(frozen=True)
+class SelectionCost:
+    """An MCS run next to the same method on all samples: held-out cable RMSE of both (mm), the difference."""
+
+    reference_run: str
+    n_selected: int
+    n_all: int
+    selected_mm: float
+    all_mm: float
+
+    @property
+    def cost_mm(self) -> float:
+        """> 0: the selection cost accuracy; < 0: it gained."""
+        return self.selected_mm - self.all_mm
+
+    def sentence(self) -> str:
+        head = (f"With all {self.n_all} training samples (run {self.reference_run}) the held-out error is "
+                f"{self.all_mm:.3f} mm; with the {self.n_selected} selected poses it is {self.selected_mm:.3f} mm")
+        if abs(self.cost_mm) < 0.0005:
+            return head + ": the selection cost nothing here."
+        if self.cost_mm > 0:
+            return head + f": the selection cost {self.cost_mm:.3f} mm here."
+        return head + f": the selection gained {-self.cost_mm:.3f} mm here."
+
+
+def selection_cost(session: store.Session, result: Mapping[str, Any]) -> SelectionCost | None:
+    """For an MCS run with an all-samples reference run (``all_samples_run``): the comparison; else None."""
+    ref = result.get("all_samples_run")
+    if not isinstance(ref, str) or ref not in store.list_runs(session):
+        return None
+    try:
+        other = typed_result(store.load_result(session, ref), ref)
+    except (OSError, ValueError):
+        return None
+    mine = typed_result(result)
+    if mine.test_rmse_mm is None or other.test_rmse_mm is None:
+        return None
+    return SelectionCost(ref, mine.n_train, other.n_train, mine.test_rmse_mm, other.test_rmse_mm)
+
+
+def run_label(session: store.Session, run: str) -> str:
+    """``ampc-mcs-2 · AMPC (M8) · kinematics corrected`` for the run picker (the name alone if unreadable)."""
+    try:
+        r = typed_result(store.load_result(session, run), run)
+    except (OSError, ValueError):
+        return f"{run} · damaged"
+    return f"{run} · {rpt.method_label(r.method)} · {rpt.outcome(r).label}"

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 from robocal.kinematics import DEFAULT_ROBOT, PRESETS, RobotModel
+from robocal.result import CalibrationResult
 
 STEPS: tuple[str, ...] = ("session", "planes", "capture", "select", "calibrate", "results", "archive")
 STEP_TITLES: dict[str, str] = {
@@ -284,13 +285,14 @@ def first_open_step(status: dict[str, StepStatus]) -> str:
     return "results"
 
 
-def test_rmse(result: Mapping[str, Any]) -> float | None:
-    """Held-out cable RMSE (mm) of a RESULT.json (glitches left out), None when there is none."""
+def test_rmse(result: Mapping[str, Any] | CalibrationResult) -> float | None:
+    """Held-out cable RMSE (mm) of a result (glitches left out), None without one (or when the result cannot be
+    read) — :attr:`robocal.result.CalibrationResult.test_rmse_mm`."""
     try:
-        v = float(result["metrics"]["test"]["rmse_mm"])
-    except (KeyError, TypeError, ValueError):
+        typed = result if isinstance(result, CalibrationResult) else CalibrationResult.from_json(dict(result))
+    except ValueError:
         return None
-    return v if math.isfinite(v) else None
+    return typed.test_rmse_mm
 
 
 def acceptance_record(result: Mapping[str, Any], threshold_mm: float) -> dict[str, Any]:
@@ -302,16 +304,23 @@ def acceptance_record(result: Mapping[str, Any], threshold_mm: float) -> dict[st
             "meaning": "acceptance test at the time of the run: held-out cable RMSE ≤ threshold_mm"}
 
 
-def run_verdict(result: Mapping[str, Any], threshold_mm: float) -> tuple[bool | None, str, float]:
-    """(passed, sentence, threshold) of a run: the stored verdict and its threshold, or — for a run written before
-    the wizard stored them (or by the CLI) — graded now against ``threshold_mm``."""
-    acc = result.get("acceptance")
-    if isinstance(acc, Mapping) and isinstance(acc.get("threshold_mm"), (int, float)):
-        thr = float(acc["threshold_mm"])
-        ok, sentence = verdict(test_rmse(result), thr)
-        return ok, sentence, thr
-    ok, sentence = verdict(test_rmse(result), threshold_mm)
-    return ok, sentence, float(threshold_mm)
+def graded_threshold(result: Mapping[str, Any] | CalibrationResult, threshold_mm: float) -> float:
+    """The threshold a run was graded against when it finished (RESULT.json ``acceptance``, written by the wizard),
+    else ``threshold_mm`` (runs written before the wizard stored it, or by the CLI)."""
+    acc = result.other_keys.get("acceptance") if isinstance(result, CalibrationResult) else result.get("acceptance")
+    if isinstance(acc, Mapping):
+        thr = acc.get("threshold_mm")
+        if isinstance(thr, (int, float)) and not isinstance(thr, bool) and math.isfinite(thr):
+            return float(thr)
+    return float(threshold_mm)
+
+
+def run_verdict(result: Mapping[str, Any] | CalibrationResult, threshold_mm: float) -> tuple[bool | None, str, float]:
+    """(passed, sentence, threshold) of a run: graded against the threshold stored with it (see
+    :func:`graded_threshold`)."""
+    thr = graded_threshold(result, threshold_mm)
+    ok, sentence = verdict(test_rmse(result), thr)
+    return ok, sentence, thr
 
 
 def verdict(test_rmse_mm: float | None, threshold_mm: float) -> tuple[bool | None, str]:

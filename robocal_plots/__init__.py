@@ -75,22 +75,44 @@ def _patch(points: np.ndarray, normal_hint: np.ndarray) -> tuple[np.ndarray, np.
     return grid[..., 0], grid[..., 1], grid[..., 2]
 
 
+def _readable(fig: go.Figure) -> go.Figure:
+    """Axis titles and tick labels get the room they need (plotly.js clips them otherwise: ``automargin``)."""
+    fig.update_xaxes(automargin=True)
+    fig.update_yaxes(automargin=True)
+    return fig
+
+
+def _scene(points: np.ndarray) -> dict[str, Any]:
+    """A 3D scene a technician reads: mm axes with a few ticks, true proportions unless one axis would be squashed
+    flat (a plane's points have almost no extent along its normal): then each axis gets at least a third."""
+    span = np.ptp(points, axis=0) if len(points) else np.ones(3)
+    span = np.maximum(span, 1e-9)
+    ratio = np.maximum(span / span.max(), 1.0 / 3.0)
+    axis = {"nticks": 5, "tickformat": ".0f", "title_font": {"size": 12}, "tickfont": {"size": 10}}
+    return {"xaxis": {"title": {"text": "x (mm)"}, **axis}, "yaxis": {"title": {"text": "y (mm)"}, **axis},
+            "zaxis": {"title": {"text": "z (mm)"}, **axis}, "aspectmode": "manual",
+            "aspectratio": {"x": float(ratio[0]), "y": float(ratio[1]), "z": float(ratio[2])},
+            "camera": {"eye": {"x": 1.6, "y": -1.6, "z": 1.1}}}
+
+
 def tcp_figure(ds: Dataset, tcp: np.ndarray, contact: np.ndarray, normals: Mapping[str, np.ndarray] | None = None,
                selected: np.ndarray | None = None, excluded: np.ndarray | None = None,
-               height: int = 520) -> go.Figure:
+               height: int = 560) -> go.Figure:
     """TCP points ``tcp`` (N,3) mm coloured by plane, the planes fitted to the dial contact points ``contact``
     (N,3) mm (``normals``: plane label → nominal normal, the orientation hint), excluded samples as grey crosses
-    and selected poses (indices) as large rings."""
+    and selected poses (indices) as large rings. Hover: the sample's line in the user's file."""
     fig = go.Figure()
     hint = dict(normals or {})
     excl = np.zeros(len(ds), dtype=bool) if excluded is None else np.asarray(excluded, dtype=bool)
+    where = np.array([f"{s} line {n}" if s else f"line {n}" for s, n in zip(ds.sheet.tolist(), ds.line.tolist(),
+                                                                           strict=True)], dtype=object)
     for i, lab in enumerate(ds.planes):
         m = (ds.plane == lab) & ~excl
         col = colour(i)
         if m.any():
             fig.add_trace(go.Scatter3d(
                 x=tcp[m, 0], y=tcp[m, 1], z=tcp[m, 2], mode="markers", name=f"{lab} ({int(m.sum())})",
-                marker={"size": 2.5, "color": col}, hovertext=[f"row {r}" for r in ds.row[m]], hoverinfo="text",
+                marker={"size": 2.5, "color": col}, hovertext=where[m].tolist(), hoverinfo="text",
             ))
         pt = _patch(contact[m], np.asarray(hint.get(lab, (0.0, 0.0, 1.0)), dtype=float)) if m.sum() >= 3 else None
         if pt is not None:
@@ -99,18 +121,17 @@ def tcp_figure(ds: Dataset, tcp: np.ndarray, contact: np.ndarray, normals: Mappi
                                      showlegend=False))
     if excl.any():
         fig.add_trace(go.Scatter3d(x=tcp[excl, 0], y=tcp[excl, 1], z=tcp[excl, 2], mode="markers",
-                                   name=f"excluded ({int(excl.sum())})",
-                                   marker={"size": 3, "color": "#888888", "symbol": "x"}))
+                                   name=f"excluded ({int(excl.sum())})", hovertext=where[excl].tolist(),
+                                   hoverinfo="text", marker={"size": 3, "color": "#888888", "symbol": "x"}))
     if selected is not None and len(selected):
         s = np.asarray(selected, dtype=np.int64)
         fig.add_trace(go.Scatter3d(x=tcp[s, 0], y=tcp[s, 1], z=tcp[s, 2], mode="markers",
-                                   name=f"selected poses ({s.size})",
+                                   name=f"selected poses ({s.size})", hovertext=where[s].tolist(), hoverinfo="text",
                                    marker={"size": 6, "color": "rgba(0,0,0,0)",
                                            "line": {"color": "#000000", "width": 3}, "symbol": "circle-open"}))
-    fig.update_layout(height=height, margin={"l": 0, "r": 0, "t": 30, "b": 0},
-                      scene={"xaxis_title": "x (mm)", "yaxis_title": "y (mm)", "zaxis_title": "z (mm)",
-                             "aspectmode": "data"},
-                      legend={"orientation": "h"}, title="TCP points (nominal kinematics) and fitted planes")
+    fig.update_layout(height=height, margin={"l": 0, "r": 0, "t": 40, "b": 0}, scene=_scene(np.vstack([tcp, contact])),
+                      legend={"orientation": "h", "y": 0.02, "x": 0.0},
+                      title="Tool points (nominal kinematics) and the planes fitted to the dial contact points")
     return fig
 
 
@@ -120,45 +141,130 @@ def _curve(x: Sequence[float], y: Sequence[float], name: str, col: str, **kw: An
                       marker={"size": 4}, **kw)
 
 
-def convergence_figure(records: Mapping[str, Sequence[Mapping[str, Any]]], height: int = 360) -> go.Figure:
-    """Cost (log) and cable RMS (mm) per iteration, one line per run."""
-    fig = make_subplots(rows=1, cols=2, subplot_titles=("cost ½Σr² (weighted)", "cable RMS (mm, training)"))
+PHASE_NAMES = {"setup": "set-up fit", "weights": "noise model", "solve": "final solve"}
+PHASE_FILL = {"setup": "rgba(31,119,180,0.08)", "weights": "rgba(255,127,14,0.09)", "solve": "rgba(44,160,44,0.09)"}
+
+
+def phase_spans(records: Sequence[Mapping[str, Any]]) -> list[tuple[str, int, int]]:
+    """(phase, first step, last step) of each run of consecutive records with the same phase."""
+    spans: list[tuple[str, int, int]] = []
+    for r in records:
+        ph, k = str(r.get("phase") or "solve"), int(r.get("step", r.get("nit", 0)))
+        if spans and spans[-1][0] == ph:
+            spans[-1] = (ph, spans[-1][1], k)
+        else:
+            spans.append((ph, k, k))
+    return spans
+
+
+def convergence_figure(records: Mapping[str, Sequence[Mapping[str, Any]]], height: int = 380) -> go.Figure:
+    """Weighted misfit (log) and training cable RMS (mm) per step, one line per run. A step is one solver
+    iteration of any phase of the run (set-up fit, noise model, final solve — shaded and labelled for the first
+    run that has phases), numbered across the phases. Records: the wizard's live records (``step``, ``phase``,
+    ``cost``, ``cable_rms_mm``) or RESULT.json ``history`` entries (``nit``, ``cost``, ``block_rms``: the final
+    solve only)."""
+    fig = make_subplots(rows=1, cols=2, horizontal_spacing=0.1,
+                        subplot_titles=("weighted misfit (log scale)",
+                                        "cable-length error on the training samples, RMS (mm)"))
+    shaded = False
     for i, (run, recs) in enumerate(records.items()):
         if not recs:
             continue
-        it = [int(r["nit"]) for r in recs]
+        it = [int(r.get("step", r.get("nit", 0))) for r in recs]
         cost = [max(float(r["cost"]), 1e-300) for r in recs]
-        rms = [float((r.get("block_rms") or {}).get("cable", np.nan)) for r in recs]
-        fig.add_trace(_curve(it, cost, run, colour(i)), row=1, col=1)
-        fig.add_trace(_curve(it, rms, run, colour(i), showlegend=False), row=1, col=2)
+        rms = [float(r["cable_rms_mm"]) if "cable_rms_mm" in r else
+               float((r.get("block_rms") or {}).get("cable", np.nan)) for r in recs]
+        fig.add_trace(_curve(it, cost, run, colour(i), hovertemplate="step %{x}: %{y:.4g}<extra>" + run + "</extra>"),
+                      row=1, col=1)
+        fig.add_trace(_curve(it, rms, run, colour(i), showlegend=False,
+                             hovertemplate="step %{x}: %{y:.4f} mm<extra>" + run + "</extra>"), row=1, col=2)
+        if not shaded and any("phase" in r for r in recs):
+            shaded = True
+            for ph, a, b in phase_spans(recs):
+                for c in (1, 2):
+                    fig.add_vrect(x0=a - 0.5, x1=b + 0.5, fillcolor=PHASE_FILL.get(ph, "rgba(0,0,0,0.04)"),
+                                  line_width=0, layer="below", row=1, col=c,
+                                  annotation_text=PHASE_NAMES.get(ph, ph) if c == 1 else None,
+                                  annotation_position="top left", annotation_font_size=11)
     fig.update_yaxes(type="log", row=1, col=1)
-    fig.update_xaxes(title_text="iteration")
-    fig.update_layout(height=height, margin=MARGIN, uirevision="convergence")
-    return fig
+    fig.update_yaxes(title_text="mm", row=1, col=2)
+    steps = "step (all phases of the run)" if shaded else "iteration of the final solve"
+    fig.update_xaxes(title_text=steps)
+    fig.update_layout(height=height, margin={"l": 10, "r": 10, "t": 50, "b": 10}, uirevision="convergence",
+                      legend={"orientation": "h", "y": -0.25})
+    return _readable(fig)
 
 
-def residual_figure(result: Mapping[str, Any], threshold_mm: float | None = None, height: int = 380) -> go.Figure:
-    """Paper Fig. 5 of one calibration: cable-length residual per evaluation sample, before (nominal) and after."""
+def residual_figure(result: Mapping[str, Any], threshold_mm: float | None = None, height: int = 400,
+                    lines: Mapping[tuple[str, int], int] | None = None) -> go.Figure:
+    """Paper Fig. 5 of one calibration: cable-length error per evaluation sample, after (solid) and before
+    (nominal kinematics, dashed, drawn on top so that it shows where the two coincide). ``lines``: (sheet, data
+    row) → the line the user's file shows, for the hover text."""
     res = result.get("residuals") or {}
     before = np.asarray(res.get("before_mm") or [], dtype=float)
     after = np.asarray(res.get("after_mm") or [], dtype=float)
     where = res.get("evaluated_on", "test")
     rows = result.get("test_rows") if where == "test" else result.get("train_rows")
-    labels = [f"{r.get('sheet', '')}!{r['row']}".lstrip("!") for r in rows] if isinstance(rows, list) and \
-        len(rows) == after.size else [str(i + 1) for i in range(after.size)]
+
+    def label(r: Mapping[str, Any]) -> str:
+        sheet, row = str(r.get("sheet", "") or ""), int(r["row"])
+        n = (lines or {}).get((sheet, row))
+        at = f"line {n}" if n is not None else f"data row {row}"
+        return f"{sheet} {at}" if sheet else at
+
+    labels = [label(r) for r in rows] if isinstance(rows, list) and len(rows) == after.size else \
+        [str(i + 1) for i in range(after.size)]
     x = np.arange(1, after.size + 1)
+    same = before.size == after.size and before.size > 0 and bool(np.allclose(before, after, atol=1e-9))
     fig = go.Figure()
-    fig.add_trace(go.Scatter(x=x, y=before, mode="lines", name="before (nominal kinematics)",
-                             line={"color": "#d62728", "width": 1}, hovertext=labels))
     fig.add_trace(go.Scatter(x=x, y=after, mode="lines", name=f"after ({result.get('method', '')})",
-                             line={"color": "#1f77b4", "width": 1}, hovertext=labels))
+                             line={"color": "#1f77b4", "width": 1.5}, hovertext=labels))
+    fig.add_trace(go.Scatter(x=x, y=before, mode="lines", name="before (nominal kinematics)" +
+                             (" — the same: nothing was changed" if same else ""),
+                             line={"color": "#d62728", "width": 1, "dash": "dot"}, hovertext=labels))
     if threshold_mm:
         for s in (1, -1):
             fig.add_hline(y=s * threshold_mm, line={"dash": "dash", "color": "#555555", "width": 1})
-    fig.update_layout(height=height, margin=MARGIN,
-                      title=f"cable-length error per {where} sample (mm)", xaxis_title=f"{where} sample",
-                      yaxis_title="predicted − measured L (mm)", legend={"orientation": "h"})
+    fig.update_layout(height=height, margin={"l": 10, "r": 10, "t": 40, "b": 10},
+                      title=f"Cable-length error per {'held-out' if where == 'test' else 'training'} sample (mm)",
+                      xaxis_title=f"{'held-out' if where == 'test' else 'training'} sample (in file order)",
+                      yaxis_title="predicted − measured L (mm)", legend={"orientation": "h", "y": -0.2})
+    return _readable(fig)
+
+
+def accuracy_map_figure(tcp: np.ndarray, sigma: np.ndarray, plane: Sequence[str], height: int = 520) -> go.Figure:
+    """The predicted accuracy over the measured poses: calibrated TCP positions (N,3) mm coloured by their
+    predicted 1σ position error |σ| (N,3 per axis → norm, mm)."""
+    s = np.linalg.norm(np.asarray(sigma, dtype=float), axis=1)
+    text = [f"{p}: ±{v:.3f} mm (1σ)" for p, v in zip(plane, s, strict=True)]
+    fig = go.Figure(go.Scatter3d(
+        x=tcp[:, 0], y=tcp[:, 1], z=tcp[:, 2], mode="markers", hovertext=text, hoverinfo="text",
+        marker={"size": 3, "color": s, "colorscale": "Viridis", "cmin": 0.0, "showscale": True,
+                "colorbar": {"title": {"text": "1σ (mm)"}, "thickness": 14}}))
+    fig.update_layout(height=height, margin={"l": 0, "r": 0, "t": 40, "b": 0}, scene=_scene(tcp),
+                      title="Predicted tool-point error (1σ) at the measured poses")
     return fig
+
+
+def correction_figure(rows: Sequence[int], dq_deg: np.ndarray, uncorrected_mm: Sequence[float],
+                      residual_mm: Sequence[float], height: int = 380) -> go.Figure:
+    """A compensated program: per target (row of the file), the joint corrections dq1..dq6 (deg) and the tool-point
+    miss before (the taught joints on the calibrated robot) and after the correction (mm)."""
+    fig = make_subplots(rows=1, cols=2, horizontal_spacing=0.1,
+                        subplot_titles=("joint corrections (deg)", "tool-point miss of the intended pose (mm)"))
+    x = list(rows)
+    for j in range(dq_deg.shape[1]):
+        fig.add_trace(go.Scatter(x=x, y=dq_deg[:, j], mode="lines+markers", name=f"q{j + 1}",
+                                 line={"color": colour(j), "width": 1}, marker={"size": 4}), row=1, col=1)
+    floor = 1e-6  # a log axis: a miss below a nanometre is drawn at 1e-6 mm
+    fig.add_trace(go.Scatter(x=x, y=np.maximum(np.asarray(uncorrected_mm, dtype=float), floor), mode="markers",
+                             name="taught joints", marker={"color": GREY, "size": 5}), row=1, col=2)
+    fig.add_trace(go.Scatter(x=x, y=np.maximum(np.asarray(residual_mm, dtype=float), floor), mode="markers",
+                             name="corrected joints", marker={"color": colour(2), "size": 5}), row=1, col=2)
+    fig.update_xaxes(title_text="target (row of the file)")
+    fig.update_yaxes(title_text="mm", type="log", row=1, col=2)
+    fig.update_layout(height=height, margin={"l": 10, "r": 10, "t": 50, "b": 10}, legend={"orientation": "h", "y": -0.25})
+    return _readable(fig)
 
 
 def index_curve_figure(k: Sequence[int], values: Sequence[float], index: str, k_selected: int | None = None,
@@ -171,22 +277,22 @@ def index_curve_figure(k: Sequence[int], values: Sequence[float], index: str, k_
     fig.update_layout(height=height, margin=MARGIN,
                       title=f"{index} of the best k configurations per plane", xaxis_title="k (per plane)",
                       yaxis_title=index)
-    return fig
+    return _readable(fig)
 
 
 def dh_delta_figure(result: Mapping[str, Any], height: int = 320) -> go.Figure:
     """Calibrated minus nominal DH per parameter (with ±1σ error bars where known)."""
     rows = result.get("dh_table") or []
     names, vals, errs = [], [], []
-    for key, unit in (("alpha", "deg"), ("a", "mm"), ("d", "mm"), ("theta_offset", "deg")):
+    for key, unit, sym in (("alpha", "deg", "α"), ("a", "mm", "a"), ("d", "mm", "d"), ("theta_offset", "deg", "θ")):
         for r in rows:
-            names.append(f"{key.split('_')[0]}{r['joint']} ({unit})")
+            names.append(f"{sym}{r['joint']} ({unit})")
             vals.append(r.get(f"delta_{key}_{unit}", 0.0))
             s = r.get(f"std_{key}_{unit}")
             errs.append(s if isinstance(s, (int, float)) else 0.0)
     fig = go.Figure(go.Bar(x=names, y=vals, error_y={"type": "data", "array": errs, "visible": True}))
-    fig.update_layout(height=height, margin=MARGIN, title="calibrated − nominal DH (±1σ)", yaxis_title="deg or mm")
-    return fig
+    fig.update_layout(height=height, margin=MARGIN, title="Change of each DH parameter: calibrated − nominal (±1σ)", yaxis_title="deg or mm")
+    return _readable(fig)
 
 
 # --------------------------------------------------------------------------------------------- benchmark (Figs. 2–5)

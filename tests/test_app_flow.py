@@ -106,11 +106,15 @@ def test_upload_select_calibrate_export(root: Path, tmp_path: Path) -> None:
     goto(at, "results")
     verdicts = [str(e.value) for e in (*at.success, *at.error) if "test RMSE" in str(e.value)]
     assert verdicts and verdicts[0].startswith(("PASS: test RMSE", "FAIL: test RMSE"))
-    assert downloads(at) == ["RESULT.json", "Calibrated robot JSON", "Predictions CSV", "HTML report"]
     sid = at.session_state["robocal.sid"]
     s = store.open_session(sid)
     run = at.selectbox(key="results.run").value
     res = store.load_result(s, run)
+    if res["model_selection"]["kinematics"] == "nominal":  # nothing to export; the robot file says it is unchanged
+        assert downloads(at) == ["RESULT.json", "Robot JSON (nominal, unchanged)", "Predictions CSV", "HTML report"]
+    else:
+        assert downloads(at) == ["URDF (ROS, simulators)", "Joint zero offsets (CSV)", "DH table (CSV)",
+                                 "RESULT.json", "Calibrated robot JSON", "Predictions CSV", "HTML report"]
     assert len(res["selected_rows"]) == 30 and res["n_test"] == 15
     assert json.loads(services.result_json_bytes(res))["metrics"] == res["metrics"]
     goto(at, "archive")

@@ -8,7 +8,7 @@ import streamlit as st
 
 import sessions as store
 from app import figures, services, ui, viewer_service
-from app.state import first_open_step, step_status
+from app.state import first_open_step, graded_threshold, step_status
 
 c = ui.ctx()
 ui.page_header("archive")
@@ -18,8 +18,17 @@ if not rows:
     st.info("No sessions yet.")
     st.stop()
 table = pd.DataFrame(rows)
-st.dataframe(table.drop(columns=["error"]) if table["error"].isna().all() else table, hide_index=True,
-             width="stretch", height=min(420, 38 + 35 * len(rows)))
+if table["error"].isna().all():
+    table = table.drop(columns=["error"])
+else:
+    table["error"] = table["error"].fillna("")
+table = table.fillna("—")
+st.dataframe(table, hide_index=True, width="stretch", height=min(420, 38 + 35 * len(rows)),
+             column_config={"id": st.column_config.TextColumn("session", pinned=True),
+                            "created": st.column_config.TextColumn("created", width="small"),
+                            "best test RMSE (mm)": st.column_config.NumberColumn("best held-out error (mm)",
+                                                                                 format="%.3f"),
+                            "runs": st.column_config.TextColumn("runs", width="medium")})
 
 ids = [r["id"] for r in rows]
 default = c.session.id if c.session is not None and c.session.id in ids else ids[0]
@@ -78,8 +87,17 @@ if zip_ready and zip_ready[0] == sid:
 
 url = st.session_state.get("archive.viewer_url")
 if url and st.session_state.get("archive.viewer_sid") == sid and viewer_service.current() is not None:
-    st.caption(f"Rerun viewer served locally at {url.split('?')[0]} (it runs on this machine).")
+    st.caption(f"Rerun viewer served locally at {url.split('?')[0]} (it runs on this machine; it stops by itself "
+               f"about {viewer_service.IDLE_S:.0f} s after this page is closed or left).")
     st.iframe(url, height=640)
+
+    @st.fragment(run_every=viewer_service.TOUCH_EVERY_S)
+    def keep_viewer() -> None:
+        """While this page is open in a browser, the viewer is in use (see viewer_service: idle stop)."""
+        if not viewer_service.touch():
+            st.caption("The viewer was stopped while nobody looked at it; open it again above.")
+
+    keep_viewer()
 
 typed_runs, damaged = services.load_typed_results(session)
 for run, why in damaged.items():  # one damaged result file is shown as damaged; the rest of the page works
@@ -88,8 +106,10 @@ if typed_runs:
     st.dataframe(services.runs_table(session, state.threshold_mm, typed_runs), hide_index=True, width="stretch")
     best, best_result = min(typed_runs, key=lambda nr: nr[1].test_rmse_mm or float("inf"))
     try:
-        st.plotly_chart(figures.residual_figure(best_result.to_json(), state.threshold_mm), key="archive.fig",
-                        width="stretch")
+        st.caption(f"Best run: {best} (lowest held-out cable-length error).")
+        st.plotly_chart(figures.residual_figure(best_result.to_json(), graded_threshold(best_result,
+                                                                                       state.threshold_mm)),
+                        key="archive.fig", width="stretch")
     except (KeyError, TypeError, ValueError) as exc:
         st.warning(f"Run {best}: its residuals cannot be drawn ({type(exc).__name__}: {exc}).")
 elif not runs:

@@ -107,6 +107,20 @@ def rig_panel(svc: rig_service.RigService) -> None:
             if st.button("Stop capture", key="rig.stop", disabled=not running, icon=":material/stop:"):
                 assert job is not None
                 job.stop.set()
+        with st.expander("Capture poses from a POSES.csv (the selection of step 4, or the next measurement planned "
+                         "in step 6)"):
+            pf = st.file_uploader("POSES.csv: q1..q6 (deg), plane, pose_id", type=["csv", "txt"], key="rig.poses")
+            if pf is not None and st.button("Capture these poses", key="rig.capture_file", type="primary",
+                                            disabled=running or c.readonly, icon=":material/play_arrow:"):
+                try:
+                    poses = rig_service.poses_from_upload(pf.getvalue(), pf.name)
+                    unknown = sorted({p.plane for p in poses} - set(s.plane_labels()))
+                    if unknown:
+                        raise ValueError(f"{pf.name}: plane(s) {', '.join(unknown)} are not configured in step 2")
+                    svc.start_capture(session, poses)
+                    st.rerun()
+                except ValueError as exc:
+                    st.error(str(exc))
     with st.form("capture_here"):
         st.markdown("**Capture one settled sample at the current pose**")
         plane = st.selectbox("Plane touched", list(s.plane_labels()), key="rig.plane")
