@@ -33,9 +33,11 @@ def _angle(u: np.ndarray, v: np.ndarray) -> float:
     return float(np.degrees(np.arccos(min(c, 1.0))))
 
 
-def why_no_correction(result: Mapping[str, Any], ds: Dataset, robot: RobotModel) -> list[str]:
+def why_no_correction(result: Mapping[str, Any], ds: Dataset, robot: RobotModel,
+                      anchor_said: bool = False) -> list[str]:
     """Reasons, in words and with the measured numbers, why these data support no kinematic correction (the
-    causes a technician can change first; an empty list when none of the known causes applies)."""
+    causes a technician can change first; an empty list when none of the known causes applies). ``anchor_said``:
+    the verdict already says that the anchor moved (it is not repeated)."""
     out: list[str] = []
     planes = [p for p in result.get("planes") or [] if isinstance(p, Mapping)]
     used = ds.plane_subset([str(p.get("label")) for p in planes]) if planes else ds
@@ -54,8 +56,9 @@ def why_no_correction(result: Mapping[str, Any], ds: Dataset, robot: RobotModel)
                 axes = np.linalg.svd(c0, full_matrices=False)[2][:2]
                 extents.append(float(np.ptp(c0 @ axes.T, axis=0).max()))
         if spreads and max(spreads) < ONE_ORIENTATION_DEG:
+            by = f"by {max(spreads):.1f}° at most" if max(spreads) >= 0.1 else "by less than 0.1°"
             out.append(f"One tool orientation per plane: in every plane the tool pointed the same way (its axis varied "
-                       f"by {max(spreads):.1f}° or less). Poses with the tool tilted 10–20° in different directions "
+                       f"{by} over 95 % of the poses). Poses with the tool tilted 10–20° in different directions "
                        "are what separates the wrist and arm errors from the set-up.")
         reach = reach_mm(robot)
         if extents and max(extents) < SMALL_PATCH * reach:
@@ -69,7 +72,7 @@ def why_no_correction(result: Mapping[str, Any], ds: Dataset, robot: RobotModel)
                        "the dial constrains the tool tip in almost one direction only; planes at clearly different "
                        "angles (e.g. 0°, 45°, 90°) constrain it in three.")
     anchor = ((result.get("model_selection") or {}).get("evidence") or {}).get("anchor") or {}
-    if anchor.get("choice") == "per-plane":
+    if anchor.get("choice") == "per-plane" and not anchor_said:
         cv = anchor.get("cv_rmse_mm") or {}
         nums = ""
         if cv.get("per-plane") and cv.get("shared"):

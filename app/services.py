@@ -28,7 +28,7 @@ from robocal.data import DataIssue, Dataset
 from robocal.io import DataFormatError, load_dataset_bytes
 from robocal.kinematics import PRESETS, RobotModel, fk_jacobian
 from robocal.problem import ProblemConfig, fit_plane_svd
-from robocal.render import Table
+from robocal.render import Table, md_escape
 from robocal.result import CalibrationResult, DataIssueRecord
 from robocal.solvers import available
 from sessions.store import jsonable
@@ -432,9 +432,9 @@ def plane_check(ds: Dataset, robot: RobotModel, planes: tuple[PlaneSpec, ...]) -
             check = "ok"
         fitted.append(PlaneSpec(p.label, round(tilt, 1)) if np.isfinite(tilt) and not narrow and
                       rms <= FLATNESS_CONFLICT_MM else p)
-        rows.append({"plane": p.label, "samples": n, "tilt set in step 2 (deg)": p.tilt_deg,
-                     "tilt fitted to the data (deg)": round(tilt, 1) if np.isfinite(tilt) else "—",
-                     "flatness RMS (mm)": round(rms, 3) if np.isfinite(rms) else "—", "check": check})
+        rows.append({"plane": p.label, "samples": n, "tilt set in step 2 (deg)": f"{p.tilt_deg:g}",
+                     "tilt fitted to the data (deg)": f"{tilt:.1f}" if np.isfinite(tilt) else "—",
+                     "flatness RMS (mm)": f"{rms:.3f}" if np.isfinite(rms) else "—", "check": check})
     return PlaneCheck(pd.DataFrame(rows), tuple(fitted) if offer else None, tuple(conflicts))
 
 
@@ -870,11 +870,14 @@ def remeasure_poses(glitches: Sequence[DataIssueRecord]) -> list[Any]:
 
 @dataclass(frozen=True)
 class SelectionCost:
-    """An MCS run next to the same method on all samples: held-out cable RMSE of both (mm), the difference."""
+    """An MCS run next to the same method on all samples: the cable RMSE of both on every held-out sample (mm;
+    ``metrics.test_all``: the same samples for both runs — each run leaves out the held-out glitches *it* flags in
+    ``metrics.test``, so those would not compare), and the difference."""
 
     reference_run: str
     n_selected: int
     n_all: int
+    n_test: int
     selected_mm: float
     all_mm: float
 
@@ -884,8 +887,9 @@ class SelectionCost:
         return self.selected_mm - self.all_mm
 
     def sentence(self) -> str:
-        head = (f"With all {self.n_all} training samples (run {self.reference_run}) the held-out error is "
-                f"{self.all_mm:.3f} mm; with the {self.n_selected} selected poses it is {self.selected_mm:.3f} mm")
+        head = (f"With all {self.n_all} training samples (run {self.reference_run}) the error on all {self.n_test} "
+                f"held-out samples is {self.all_mm:.3f} mm; with the {self.n_selected} selected poses it is "
+                f"{self.selected_mm:.3f} mm")
         if abs(self.cost_mm) < 0.0005:
             return head + ": the selection cost nothing here."
         if self.cost_mm > 0:
@@ -903,9 +907,10 @@ def selection_cost(session: store.Session, result: Mapping[str, Any]) -> Selecti
     except (OSError, ValueError):
         return None
     mine = typed_result(result)
-    if mine.test_rmse_mm is None or other.test_rmse_mm is None:
+    a, b = mine.metrics.test_all, other.metrics.test_all
+    if a is None or b is None or a.rmse is None or b.rmse is None or mine.n_test != other.n_test:
         return None
-    return SelectionCost(ref, mine.n_train, other.n_train, mine.test_rmse_mm, other.test_rmse_mm)
+    return SelectionCost(ref, mine.n_train, other.n_train, mine.n_test, a.rmse, b.rmse)
 
 
 def run_label(session: store.Session, run: str) -> str:
@@ -915,3 +920,13 @@ def run_label(session: store.Session, run: str) -> str:
     except (OSError, ValueError):
         return f"{run} · damaged"
     return f"{run} · {rpt.method_label(r.method)} · {rpt.outcome(r).label}"
+
+
+def markdown_table(table: Table) -> str:
+    """A renderer table as a markdown table (long sentences wrap; a dataframe would cut them off)."""
+    def cell(v: str) -> str:
+        return md_escape(v).replace("\n", " ")
+
+    head = "| " + " | ".join(cell(h) for h in table.headers) + " |"
+    rule = "|" + "|".join(" ---: " if c.numeric else " --- " for c in table.columns) + "|"
+    return "\n".join([head, rule, *("| " + " | ".join(cell(v) for v in row) + " |" for row in table.rows)])

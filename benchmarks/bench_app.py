@@ -1,53 +1,145 @@
-"""App targets, measured by the Playwright end-to-end run in Debian's Chromium: launch to health, step response,
-live plot rate, HSR-P calibration after the click. Writes docs/benchmarks-app.md.
+"""App targets (issue 13.8): MCS 100 per plane on HSR-P ≤ 2 s in the app, calibration click-to-done ≤ 3 s; plus the
+step responses and the live plot's redraw rate. Writes docs/benchmarks-app.md.
 
-    .venv/bin/python benchmarks/bench_app.py
+Two measurements of the same paths:
+
+* in the app's process, without a browser: ``app.services.compute_selection`` (what "Compute the selection" runs:
+  the model choice, then ``robocal.mcs.select``) on the raw HSR-P workbook, the model cache emptied before each
+  repeat; then the calibration as "Run calibration" starts it (``app.worker`` with ``services.run_specs``: the MCS
+  run and the all-samples run of issue 13.3), once right after the selection (its model choice reused) and once
+  with the cache emptied (the choice made in the run). Median of ``--repeat`` repeats.
+* in Debian's Chromium (Playwright): the e2e HSR-P walk (click → shown / click → finished, as a user waits) and the
+  demo comparison (live plot redraw rate). ``--no-browser`` skips it.
+
+    .venv/bin/python benchmarks/bench_app.py [--repeat 3] [--no-browser]
+
+The machine is shared (2 cores, other agents): the load average is written next to the numbers.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
+from typing import Any
 
-from robocal.threads import blas_thread_env
+from robocal.threads import blas_thread_env, limit_blas_threads
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "benchmarks-app.md"
+HSRP = REPO.parent / "shared" / "data" / "HSR-P.xlsx"
 
 
-def main() -> int:
+def in_process(repeat: int) -> dict[str, Any]:
+    """Selection and calibration through the app's services and worker (no streamlit, no browser)."""
+    limit_blas_threads(1)
+    from app import model_cache, services, worker
+    from app.state import WizardState, default_planes
+    from robocal.io import load_dataset_bytes
+
+    with tempfile.TemporaryDirectory() as d:
+        os.environ["ROBOCAL_DATA"] = d
+        ds = load_dataset_bytes(HSRP.read_bytes(), "HSR-P.xlsx")
+        planes = tuple(services.PlaneSpec(lab, p.tilt_deg) for lab, p in zip(ds.planes, default_planes(), strict=True))
+        st = WizardState(operator="bench", planes=planes, planes_confirmed=True, select_enabled=True, select_k=100)
+        session, st = services.create_wizard_session(st)
+        st = services.import_upload(session, "HSR-P.xlsx", HSRP.read_bytes())[0]
+        st = services.save_fields(session, select_enabled=True, select_k=100)
+        loaded = services.load_session_data(session, st)
+        assert loaded is not None
+        act = services.active_dataset(loaded, st.excluded)
+        robot = st.robot_model()
+        sel_s, choice_s, main_s, all_s, cold_main_s, cold_all_s = [], [], [], [], [], []
+        for _ in range(repeat):
+            model_cache.clear()
+            t0 = time.perf_counter()
+            sel = services.compute_selection(act, robot, st)
+            sel_s.append(time.perf_counter() - t0)
+            choice_s.append(sel["time_s"]["model_choice"])
+            services.save_selection(session, sel)
+            for cold, main, total in ((False, main_s, all_s), (True, cold_main_s, cold_all_s)):
+                if cold:
+                    model_cache.clear()
+                w = worker.start_worker(session, act, robot, services.run_specs(st), st.threshold_mm, sel)
+                w.join(600)
+                snap = w.snapshot()
+                assert snap.state == "done", snap.error
+                assert snap.main_done_s is not None
+                main.append(snap.main_done_s)
+                total.append(snap.elapsed_s)
+    med = statistics.median
+    return {"select_s": med(sel_s), "select_choice_s": med(choice_s), "select_all": sel_s,
+            "cal_main_s": med(main_s), "cal_all_s": med(all_s), "cal_main_all": main_s,
+            "cold_main_s": med(cold_main_s), "cold_all_s": med(cold_all_s), "repeat": repeat}
+
+
+def in_browser() -> tuple[int, dict[str, Any]]:
     with tempfile.TemporaryDirectory() as d:
         tfile = Path(d) / "timings.json"
-        env = dict(blas_thread_env(1), ROBOCAL_E2E_TIMINGS=str(tfile))
-        rc = subprocess.call([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "e2e",
-                              "tests/e2e"], cwd=REPO, env=env)
-        t = json.loads(tfile.read_text()) if tfile.exists() else {}
-    load = os.getloadavg()
+        env = dict(os.environ, **blas_thread_env(1), ROBOCAL_E2E_TIMINGS=str(tfile))
+        rc = subprocess.call([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/e2e",
+                              "-k", "launch_ready or hsrp_walk or live_plot_rate"], cwd=REPO, env=env)
+        return rc, (json.loads(tfile.read_text()) if tfile.exists() else {})
 
-    def fmt(v: object) -> str:
-        if isinstance(v, dict):
-            return ", ".join(f"{k} {val}" for k, val in v.items())
-        return str(v)
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--no-browser", action="store_true")
+    args = ap.parse_args(argv)
+    if not HSRP.exists():
+        print(f"bench_app: {HSRP} not found (the public HSR-P workbook); nothing measured", file=sys.stderr)
+        return 2
+    load0 = os.getloadavg()
+    p = in_process(args.repeat)
+    rc, t = (0, {}) if args.no_browser else in_browser()
+    load1 = os.getloadavg()
+    hs = t.get("hsrp_step_response_s") or {}
+    cal = t.get("hsrp_mcs_calibration") or {}
+    demo = t.get("demo_sa_pso_pf") or {}
+
+    def s(v: Any, unit: str = " s") -> str:
+        return "not measured" if v is None else f"{v:.2f}{unit}" if isinstance(v, (int, float)) else str(v)
 
     rows = [
-        ("App ready (health ok) after launch", "≤ 10 s", t.get("launch_to_health_s")),
-        ("Each wizard step: click Next → page drawn (s)", "≤ 1 s", t.get("step_response_s")),
-        ("Live convergence plot refresh during a solve (Hz)", "≥ 2 Hz", t.get("live_plot_refresh_hz")),
-        ("Full HSR-P calibration (AMPC), click → done (s)", "≤ 5 s", t.get("hsrp_ampc_click_to_done_s")),
-        ("Full HSR-P calibration (LM), click → done (s)", "≤ 5 s", t.get("hsrp_lm_click_to_done_s")),
-        ("HSR-P upload (s)", "—", t.get("hsrp_upload_s")),
-        ("90 simulated samples, MCS + AMPC, click → done (s)", "—", t.get("calibration_90_samples_mcs_click_to_done_s")),
+        ("MCS 100 per plane on HSR-P, in the app's process: model choice + selection", "≤ 2 s",
+         f"{s(p['select_s'])} (model choice {s(p['select_choice_s'])}; repeats {', '.join(f'{v:.2f}' for v in p['select_all'])})"),
+        ("… in the browser: click “Compute the selection” → result shown", "≤ 2 s", s(hs.get("MCS 100/plane click→shown"))),
+        ("Calibration after the selection, in the app's process: click → MCS run saved", "≤ 3 s",
+         f"{s(p['cal_main_s'])} (repeats {', '.join(f'{v:.2f}' for v in p['cal_main_all'])})"),
+        ("… and the all-samples comparison run saved too (issue 13.3)", "—", s(p["cal_all_s"])),
+        ("Calibration without a prior selection (model choice in the run): MCS run saved / all saved", "—",
+         f"{s(p['cold_main_s'])} / {s(p['cold_all_s'])}"),
+        ("… in the browser: click “Run calibration” → “Calibration finished” shown (both runs)", "≤ 3 s",
+         f"{s(cal.get('browser_s'))} (server {s(cal.get('server_s'))})"),
+        ("Live plot redraws while solving (demo: SA, PSO, PF)", "≥ 1 Hz", s(demo.get("rate_hz"), " Hz")),
+        ("App ready (health ok) after launch", "≤ 10 s", s(t.get("launch_to_health_s"))),
+        ("HSR-P walk, each step (click → page drawn)", "≤ 1 s",
+         ", ".join(f"{k} {v}" for k, v in hs.items()) or "not measured"),
     ]
-    lines = ["## App (benchmarks/bench_app.py: the Playwright end-to-end run in Chromium)", "",
-             f"Command: `.venv/bin/python benchmarks/bench_app.py`; e2e exit code {rc}; load average at the end "
-             f"{load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f}. The HSR-P click-to-done time includes the model choice when "
-             "it was not finished in the background yet (it starts at upload).", "",
-             "| target | goal | measured |", "|---|---|---|"]
-    lines += [f"| {name} | {goal} | {fmt(v) if v is not None else 'not measured'} |" for name, goal, v in rows]
+    lines = [
+        "## App (benchmarks/bench_app.py)", "",
+        f"Command: `.venv/bin/python benchmarks/bench_app.py --repeat {args.repeat}`"
+        + ("" if args.no_browser else f"; browser run exit code {rc}") + ".",
+        "",
+        f"**Measured on the shared, loaded development machine** (2 cores, other agents running; load average "
+        f"{load0[0]:.1f} at the start, {load1[0]:.1f} at the end): the numbers are upper bounds, to be rerun on a "
+        "quiet machine. One BLAS thread per process, as `make run` sets it.",
+        "",
+        "What is timed: the selection = the model choice by cross-validation (once; the calibration reuses it) and "
+        "`robocal.mcs.select`; the calibration = `robocal.calibrate.calibrate` for the MCS run (it selects again "
+        "with the same model — the same rows, checked in `selection_check` — because calibrate() takes no chosen "
+        "rows yet) and for the all-samples run, written to the session.",
+        "",
+        "| target | goal | measured |", "|---|---|---|",
+        *[f"| {a} | {b} | {c} |" for a, b, c in rows],
+    ]
     OUT.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))
     return rc

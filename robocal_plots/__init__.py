@@ -87,12 +87,12 @@ def _scene(points: np.ndarray) -> dict[str, Any]:
     flat (a plane's points have almost no extent along its normal): then each axis gets at least a third."""
     span = np.ptp(points, axis=0) if len(points) else np.ones(3)
     span = np.maximum(span, 1e-9)
-    ratio = np.maximum(span / span.max(), 1.0 / 3.0)
+    ratio = 1.3 * np.maximum(span / span.max(), 1.0 / 3.0)  # 1.3: the box fills the figure at this camera
     axis = {"nticks": 5, "tickformat": ".0f", "title_font": {"size": 12}, "tickfont": {"size": 10}}
     return {"xaxis": {"title": {"text": "x (mm)"}, **axis}, "yaxis": {"title": {"text": "y (mm)"}, **axis},
             "zaxis": {"title": {"text": "z (mm)"}, **axis}, "aspectmode": "manual",
             "aspectratio": {"x": float(ratio[0]), "y": float(ratio[1]), "z": float(ratio[2])},
-            "camera": {"eye": {"x": 1.6, "y": -1.6, "z": 1.1}}}
+            "camera": {"eye": {"x": 1.15, "y": -1.15, "z": 0.85}}}
 
 
 def tcp_figure(ds: Dataset, tcp: np.ndarray, contact: np.ndarray, normals: Mapping[str, np.ndarray] | None = None,
@@ -129,8 +129,8 @@ def tcp_figure(ds: Dataset, tcp: np.ndarray, contact: np.ndarray, normals: Mappi
                                    name=f"selected poses ({s.size})", hovertext=where[s].tolist(), hoverinfo="text",
                                    marker={"size": 6, "color": "rgba(0,0,0,0)",
                                            "line": {"color": "#000000", "width": 3}, "symbol": "circle-open"}))
-    fig.update_layout(height=height, margin={"l": 0, "r": 0, "t": 40, "b": 0}, scene=_scene(np.vstack([tcp, contact])),
-                      legend={"orientation": "h", "y": 0.02, "x": 0.0},
+    fig.update_layout(height=height, margin={"l": 0, "r": 0, "t": 70, "b": 0}, scene=_scene(np.vstack([tcp, contact])),
+                      legend={"orientation": "h", "y": 1.0, "x": 0.0, "yanchor": "bottom"},
                       title="Tool points (nominal kinematics) and the planes fitted to the dial contact points")
     return fig
 
@@ -181,12 +181,12 @@ def convergence_figure(records: Mapping[str, Sequence[Mapping[str, Any]]], heigh
         if not shaded and any("phase" in r for r in recs):
             shaded = True
             for ph, a, b in phase_spans(recs):
-                for c in (1, 2):
-                    fig.add_vrect(x0=a - 0.5, x1=b + 0.5, fillcolor=PHASE_FILL.get(ph, "rgba(0,0,0,0.04)"),
-                                  line_width=0, layer="below", row=1, col=c,
-                                  annotation_text=PHASE_NAMES.get(ph, ph) if c == 1 else None,
-                                  annotation_position="top left", annotation_font_size=11)
-    fig.update_yaxes(type="log", row=1, col=1)
+                fill = PHASE_FILL.get(ph, "rgba(0,0,0,0.04)")
+                fig.add_vrect(x0=a - 0.5, x1=b + 0.5, fillcolor=fill, line_width=0, layer="below", row=1, col=1,
+                              annotation_text=PHASE_NAMES.get(ph, ph), annotation_position="top left",
+                              annotation_font_size=11)
+                fig.add_vrect(x0=a - 0.5, x1=b + 0.5, fillcolor=fill, line_width=0, layer="below", row=1, col=2)
+    fig.update_yaxes(type="log", tickformat=".2~s", row=1, col=1)
     fig.update_yaxes(title_text="mm", row=1, col=2)
     steps = "step (all phases of the run)" if shaded else "iteration of the final solve"
     fig.update_xaxes(title_text=steps)

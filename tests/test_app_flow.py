@@ -111,7 +111,7 @@ def test_upload_select_calibrate_export(root: Path, tmp_path: Path) -> None:
     run = at.selectbox(key="results.run").value
     res = store.load_result(s, run)
     if res["model_selection"]["kinematics"] == "nominal":  # nothing to export; the robot file says it is unchanged
-        assert downloads(at) == ["RESULT.json", "Robot JSON (nominal, unchanged)", "Predictions CSV", "HTML report"]
+        assert downloads(at) == ["RESULT.json", "Robot JSON (unchanged)", "Predictions CSV", "HTML report"]
     else:
         assert downloads(at) == ["URDF (ROS, simulators)", "Joint zero offsets (CSV)", "DH table (CSV)",
                                  "RESULT.json", "Calibrated robot JSON", "Predictions CSV", "HTML report"]

@@ -22,12 +22,18 @@ if table["error"].isna().all():
     table = table.drop(columns=["error"])
 else:
     table["error"] = table["error"].fillna("")
-table = table.fillna("—")
+table["created"] = [str(v)[:16].replace("T", " ") if isinstance(v, str) else v for v in table["created"]]
+table["best test RMSE (mm)"] = [f"{v:.3f}" if isinstance(v, (int, float)) and v == v else "—"
+                                for v in table["best test RMSE (mm)"]]
+table = table.astype(object).where(table.notna(), "—")
 st.dataframe(table, hide_index=True, width="stretch", height=min(420, 38 + 35 * len(rows)),
              column_config={"id": st.column_config.TextColumn("session", pinned=True),
+                            "status": st.column_config.TextColumn("status", width="small"),
                             "created": st.column_config.TextColumn("created", width="small"),
-                            "best test RMSE (mm)": st.column_config.NumberColumn("best held-out error (mm)",
-                                                                                 format="%.3f"),
+                            "operator": st.column_config.TextColumn("operator", width="small"),
+                            "robot": st.column_config.TextColumn("robot", width="small"),
+                            "acceptance": st.column_config.TextColumn("acceptance", width="small"),
+                            "best test RMSE (mm)": st.column_config.TextColumn("best held-out error (mm)"),
                             "runs": st.column_config.TextColumn("runs", width="medium")})
 
 ids = [r["id"] for r in rows]

@@ -74,8 +74,11 @@ if b2.button("Stop", key="cal.stop", icon=":material/stop:", disabled=not runnin
 
 def status_line(snap: worker.Snapshot) -> str:
     """What the job is doing, in words, with the iteration count of the final solve (as the result will count)."""
-    word = {"running": "Running", "done": "Finished", "stopped": "Stopped", "failed": "Failed"}[snap.state]
-    parts = [f"**{word}** — {snap.phase} · {snap.elapsed_s:.1f} s"]
+    if snap.state == "running":
+        parts = [f"**Running** — {snap.phase} · {snap.elapsed_s:.1f} s"]
+    else:
+        word = {"done": "Finished", "stopped": "Stopped by the operator", "failed": "Failed"}[snap.state]
+        parts = [f"**{word}** after {snap.elapsed_s:.1f} s"]
     for run, recs in snap.records.items():
         saved = snap.names.get(run)
         if saved is not None and saved in snap.iterations:
@@ -121,5 +124,6 @@ if not running and w is not None:
         st.success(f"Calibration finished in {snap.elapsed_s:.1f} s: model choice {choice}, {parts}. "
                    "The results are in step 6.", icon=":material/check_circle:")
 if c.progress.n_runs:
-    st.dataframe(services.runs_table(session, s.threshold_mm), hide_index=True, width="stretch")
+    st.dataframe(services.runs_table(session, s.threshold_mm), hide_index=True, width="stretch",
+                 column_config={"run": st.column_config.TextColumn("run", pinned=True)})
 ui.next_button("calibrate", "Next: 6 · Results")

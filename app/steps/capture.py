@@ -80,7 +80,9 @@ def rig_panel(svc: rig_service.RigService) -> None:
         finished = job is not None and job.finished and not st.session_state.get(f"rig.job_seen.{id(job)}")
         if finished:
             st.session_state[f"rig.job_seen.{id(job)}"] = True
-        if n != st.session_state.get("rig.count") and (finished or time.monotonic() - last > 3.0):
+        # a finished job always redraws the page (its buttons were drawn disabled while it ran), even when the
+        # last periodic redraw already showed its final sample count
+        if finished or (n != st.session_state.get("rig.count") and time.monotonic() - last > 3.0):
             st.session_state["rig.last_full"] = time.monotonic()
             st.rerun()
 
@@ -286,11 +288,12 @@ else:
             **num,
             "L": st.column_config.NumberColumn("L (mm)", format="%.3f", width="small", help="cable length"),
             "D": st.column_config.NumberColumn("D (mm)", format="%.4f", width="small", help="dial reading"),
-            "flags": st.column_config.TextColumn("validation flags", width="large"),
+            "flags": st.column_config.TextColumn("validation flags", width="medium",
+                                                 help="what the import found on this row (hover to read it all)"),
             "key": None,
         },
-        column_order=["exclude", *(["sheet"] if "sheet" in df.columns else []), "line", "plane",
-                      *[f"q{i}" for i in range(1, 7)], "L", "D", "flags"],
+        column_order=["exclude", *(["sheet"] if "sheet" in df.columns else []), "line", "plane", "flags",
+                      *[f"q{i}" for i in range(1, 7)], "L", "D"],
     )
     new_excl = tuple(sorted(str(k) for k in edited.loc[edited["exclude"], "key"].tolist()))
     if new_excl != tuple(sorted(s.excluded)) and not c.readonly:
@@ -299,7 +302,8 @@ else:
     robot = s.robot_model()
     excl_mask = np.isin(loaded.keys, np.asarray(list(s.excluded), dtype=str))
     st.plotly_chart(figures.tcp_figure(ds, robot, s.planes, excluded=excl_mask), key="capture.3d", width="stretch")
-    st.markdown("**Plane check** — the dial's contact points (TCP − D·z with the nominal kinematics) per plane")
+    st.markdown("**Plane check** — where the dial touched each plane (the tool point moved back along the tool axis "
+                "by the dial reading, with the nominal kinematics)")
     check = services.plane_check(act, robot, s.planes)
     st.dataframe(check.table, hide_index=True, width="stretch",
                  column_config={"check": st.column_config.TextColumn("check", width="large")})

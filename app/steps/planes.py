@@ -38,7 +38,9 @@ with st.form("planes_form"):
         with b:
             tilt = st.number_input(f"Plane {i + 1} nominal tilt to the ground (deg)", min_value=0.0, max_value=180.0,
                                    step=5.0, key=f"planes.tilt.{i}",
-                                   help="0 = parallel to the ground, 90 = perpendicular")
+                                   help="0 = parallel to the ground, 90 = perpendicular. A starting value for the "
+                                        "drawings and the plane check only: the calibration fits each plane's "
+                                        "orientation from the data.")
         specs.append(PlaneSpec(lab.strip(), float(tilt)))
     st.subheader("Sensors and acceptance")
     a, b, d = st.columns(3)
@@ -47,14 +49,19 @@ with st.form("planes_form"):
     ui.seed("planes.threshold", float(s.threshold_mm))
     ui.seed("planes.anchor", s.anchor)
     with a:
-        sig_l = st.number_input("Cable sensor noise σ_L (mm)", min_value=0.001, max_value=10.0, step=0.01,
-                                format="%.3f", key="planes.sigma_L")
+        sig_l = st.number_input("Cable sensor noise, 1σ (mm)", min_value=0.001, max_value=10.0, step=0.01,
+                                format="%.3f", key="planes.sigma_L",
+                                help="The drawstring sensor's repeatability from its data sheet (σ_L). The "
+                                     "calibration estimates the real noise and never goes below this value.")
     with b:
-        sig_d = st.number_input("Dial indicator noise σ_D (mm)", min_value=0.001, max_value=10.0, step=0.005,
-                                format="%.3f", key="planes.sigma_D")
+        sig_d = st.number_input("Dial indicator noise, 1σ (mm)", min_value=0.001, max_value=10.0, step=0.005,
+                                format="%.3f", key="planes.sigma_D",
+                                help="The dial indicator's repeatability (σ_D); a floor for the estimated noise.")
     with d:
-        thr = st.number_input("Acceptance: test RMSE ≤ (mm)", min_value=0.001, max_value=100.0, step=0.05,
-                              format="%.3f", key="planes.threshold")
+        thr = st.number_input("Pass when the held-out error is at most (mm)", min_value=0.001, max_value=100.0,
+                              step=0.05, format="%.3f", key="planes.threshold",
+                              help="Acceptance test: RMS of the cable-length error on the held-out samples (not "
+                                   "used by the fit). Each run keeps the threshold it was graded against.")
     anchor = st.radio("Drawstring sensor anchor", list(ANCHORS), format_func=lambda k: ANCHOR_LABELS[k],
                       key="planes.anchor", horizontal=True)
     ok = st.form_submit_button("Confirm planes and settings", type="primary", icon=":material/check:",
@@ -78,10 +85,12 @@ if ok:
 
 st.subheader("Nominal planes")
 st.dataframe(pd.DataFrame([{"plane": p.label, "tilt (deg)": p.tilt_deg, "nominal normal (base frame)":
-                            ", ".join(f"{v:+.3f}" for v in p.normal())} for p in s.planes]),
+                            ", ".join(f"{v + 0.0:+.3f}".replace("-0.000", "+0.000") for v in p.normal())}
+                           for p in s.planes]),
              hide_index=True, width="stretch")
 if s.planes_confirmed:
-    st.success(f"{len(s.planes)} plane(s) confirmed; acceptance: test RMSE ≤ {s.threshold_mm:.3f} mm.",
+    st.success(f"{len(s.planes)} plane(s) confirmed; a run passes when its held-out error is at most "
+               f"{s.threshold_mm:.3f} mm.",
                icon=":material/check_circle:")
 else:
     st.info("Confirm the planes and settings to unlock the capture step.")

@@ -49,9 +49,12 @@ lines = services.line_map(loaded.ds) if loaded is not None else {}
 
 
 def show(blocks: tuple[Block, ...], key: str) -> None:
-    """Renderer blocks on the page: tables as dataframes, paragraphs by tone."""
+    """Renderer blocks on the page: tables as dataframes (tables of sentences as markdown, so that they wrap),
+    paragraphs by tone."""
     for i, b in enumerate(blocks):
-        if isinstance(b, Table):
+        if isinstance(b, Table) and any(len(cell) > 60 for row in b.rows for cell in row):
+            st.markdown(services.markdown_table(b))
+        elif isinstance(b, Table):
             st.dataframe(services.table_frame(b), hide_index=True, width="stretch", key=f"{key}.{i}")
         elif isinstance(b, Bullets):
             st.markdown("\n".join(f"- {md_escape(x)}" for x in b.items))
@@ -70,6 +73,8 @@ st.markdown("\n".join(f"- {md_escape(x[0].upper() + x[1:])}" for x in (*o.reason
 ok, sentence, thr = run_verdict(res, s.threshold_mm)
 graded = "" if abs(thr - s.threshold_mm) < 1e-12 else (
     f" (graded when the run finished; the threshold set in step 2 is now {s.threshold_mm:.3f} mm)")
+if ok and o.kind == rpt.SETUP:
+    graded += " — the cable lengths fit, but with the set-up problem above this is no calibration to rely on"
 (st.warning if ok is None else st.success if ok else st.error)(
     sentence + graded, icon=":material/help:" if ok is None else ":material/check:" if ok else ":material/close:")
 if typed.stopped_by_operator or typed.status < 0:
@@ -89,7 +94,8 @@ if isinstance(check, dict) and not check.get("same") and not res.get("exclusion"
 # ------------------------------------------------------------------ why no correction, the next measurement
 if not typed.corrected and ds is not None:
     st.subheader("Why no correction is supported, and what to measure next")
-    why = advice.why_no_correction(res, ds, robot)
+    anchor_said = any("anchor moved" in r for r in o.reasons)
+    why = advice.why_no_correction(res, ds, robot, anchor_said=anchor_said)
     if why:
         st.markdown("\n".join(f"- {md_escape(w)}" for w in why))
     pkey = ("results.plan", run, typed.time_s)
@@ -125,8 +131,10 @@ cols[1].metric("after: held-out error (mm)", fmt(t),
                else None, delta_color="inverse",
                help="cable-length RMS error of the calibrated model on samples the fit did not use")
 cols[2].metric("predicted tool-point error (mm)", fmt(acc.tcp_rms_mm) if acc is not None and acc.tcp_rms_mm is not None
-               else "not determined", help="1σ RMS over the measured poses, from the parameter covariance")
-cols[3].metric("final solve · time", f"{typed.iterations} iterations · {typed.time_s:.1f} s")
+               else "—", help="1σ RMS over the measured poses, from the parameter covariance; — when the data "
+                              "determine no kinematic parameter (see below)")
+cols[3].metric("iterations · time", f"{typed.iterations} · {typed.time_s:.1f} s",
+               help="iterations of the final solve (as RESULT.json counts them) and the run's time")
 st.dataframe(services.metrics_table(typed), hide_index=True, width="stretch")
 st.caption(rpt.accuracy_text(typed))
 if acc is not None and acc.tcp_rms_mm is not None and ds is not None and len(ds):
@@ -239,9 +247,11 @@ else:
                              "corrected file is offered:\n\n" + "\n".join(f"- {md_escape(f)}"
                                                                            for f in prog.failures[:20]))
                 else:
+                    left = float(comp.residual_mm.max())
                     st.success(f"{len(prog.targets)} targets corrected: the largest joint change is "
-                               f"{np.abs(comp.dq).max():.4f}°; the tool-point miss drops from up to "
-                               f"{comp.uncorrected_mm.max():.3f} mm to {comp.residual_mm.max():.2g} mm.",
+                               f"{np.abs(comp.dq).max():.4f}°; the tool-point miss of the intended poses drops from up "
+                               f"to {comp.uncorrected_mm.max():.3f} mm to "
+                               + (f"{left:.3f} mm." if left >= 0.001 else "below 0.001 mm."),
                                icon=":material/check_circle:")
                     assert prog.corrected is not None
                     st.download_button("Download the corrected program (CSV)", prog.corrected,
@@ -262,7 +272,7 @@ try:
                            file_name=f"{session.id}-{run}-robot.json", mime="application/json", key="dl.robot",
                            icon=":material/precision_manufacturing:")
     else:
-        d2.download_button("Robot JSON (nominal, unchanged)", services.robot_json_bytes(res, robot, run),
+        d2.download_button("Robot JSON (unchanged)", services.robot_json_bytes(res, robot, run),
                            file_name=f"{session.id}-{run}-robot-nominal.json", mime="application/json",
                            key="dl.robot", icon=":material/precision_manufacturing:",
                            help="The kinematics were kept at nominal: this file has the same DH as the robot you "
@@ -284,7 +294,8 @@ if key not in cache:
     plan_for_report = st.session_state.get(("results.plan", run, typed.time_s))
     cache[key] = report.build_report(
         typed, run=run, session_id=session.id, operator=s.operator, threshold_mm=graded_threshold(res, s.threshold_mm),
-        why=advice.why_no_correction(res, ds, robot) if not typed.corrected and ds is not None else (),
+        why=advice.why_no_correction(res, ds, robot, anchor_said=any("anchor moved" in r for r in o.reasons))
+        if not typed.corrected and ds is not None else (),
         plan=plan_for_report if isinstance(plan_for_report, advice.NextMeasurement) else None,
         comparison=cost.sentence() if cost is not None else None).encode("utf-8")
 d4.download_button("HTML report", cache[key], file_name=f"{session.id}-{run}-report.html", mime="text/html",

@@ -6,17 +6,25 @@ import streamlit as st
 
 from app import services, ui
 from app.state import STEP_TITLES, WizardState, first_open_step
-from robocal.kinematics import PRESETS
+from robocal.kinematics import DEFAULT_ROBOT, PRESETS
 
 c = ui.ctx()
 ui.page_header("session")
 
 
+ROBOT_JSON_HELP = ("A JSON file {\"name\": …, \"dh\": [6 × {\"alpha_deg\", \"a_mm\", \"d_mm\", "
+                   "\"theta_offset_deg\"}]} with the robot's nominal standard Denavit–Hartenberg parameters "
+                   "(optional: \"tool\", \"limits_deg\").")
+
+
 def robot_choice(prefix: str) -> tuple[str, object, object]:
-    kind = st.radio("Robot", ["Preset", "Robot JSON file"], key=f"{prefix}.robot_kind", horizontal=True)
-    preset = st.selectbox("Preset (standard DH)", list(PRESETS), key=f"{prefix}.preset")
-    up = st.file_uploader("Robot JSON ({name, dh: [{alpha_deg, a_mm, d_mm, theta_offset_deg} × 6]})", type=["json"],
-                          key=f"{prefix}.robot_json")
+    kind = st.radio("Robot", ["Preset", "Robot JSON file"], key=f"{prefix}.robot_kind", horizontal=True,
+                    format_func=lambda k: {"Preset": "a known robot", "Robot JSON file": "my robot's file"}[k])
+    a, b = st.columns(2)
+    preset = a.selectbox("Known robot (nominal kinematics)", list(PRESETS), key=f"{prefix}.preset",
+                         index=list(PRESETS).index(DEFAULT_ROBOT) if DEFAULT_ROBOT in PRESETS else 0)
+    up = b.file_uploader("Robot description (JSON), used with 'my robot's file'", type=["json"],
+                         key=f"{prefix}.robot_json", help=ROBOT_JSON_HELP)
     return kind, preset, up
 
 
@@ -36,8 +44,8 @@ if c.session is not None:
     target = first_open_step(c.status)
     cols = st.columns([2, 2, 3])
     with cols[0]:
-        st.page_link(ui.page_for(target), label=f"Continue: {STEP_TITLES[target]}", icon=":material/arrow_forward:",
-                     query_params={"session": c.session.id})
+        st.page_link(ui.page_for(target), label=f"{'Next' if target == 'planes' else 'Continue'}: {STEP_TITLES[target]}",
+                     icon=":material/arrow_forward:", query_params={"session": c.session.id})
     with cols[1]:
         if st.button("Close session", key="session.close", icon=":material/close:"):
             ui.open_session(None)
@@ -61,7 +69,9 @@ if c.session is not None:
         else:
             st.caption("The robot cannot be changed once a calibration has been run (start a new session).")
 
-tab_new, tab_resume = st.tabs(["New session", "Resume a session"])
+others = st.expander("Start another session, or resume one") if c.session is not None else st.container()
+with others:
+    tab_new, tab_resume = st.tabs(["New session", "Resume a session"])
 with tab_new:
     with st.form("new_session"):
         operator = st.text_input("Operator", key="new.operator", max_chars=80,
@@ -74,7 +84,6 @@ with tab_new:
             session, _ = services.create_wizard_session(WizardState(operator=operator.strip(), robot=rd,
                                                                     robot_source=src))
             ui.open_session(session.id)
-            ui.flash(f"Session {session.id} created.", "success")
             st.rerun()
         except ValueError as exc:
             st.error(str(exc))
@@ -95,4 +104,5 @@ with tab_resume:
             ui.open_session(sid)
             st.rerun()
 
-ui.next_button("session")
+if c.session is None:
+    ui.next_button("session")

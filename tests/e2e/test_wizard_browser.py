@@ -1,8 +1,11 @@
-"""End to end in Debian's Chromium: upload a CSV, walk the wizard, download and check the exports, capture from the
-simulated rig, open the archive in the Rerun viewer; a screenshot of each step goes to docs/screenshots/.
+"""End to end in Debian's Chromium: the raw HSR-P workbook walked as a technician walks it (verdict, live plot,
+downloads, the next measurement), an uploaded CSV with exports and "exclude and recalibrate", capture from the
+simulated rig, the archive in the Rerun viewer.
 
-Timings (launch → health, step responses, live-plot refresh rate, calibration after the click) are measured and
-printed (and written as JSON to $ROBOCAL_E2E_TIMINGS if set); they are reported, not asserted.
+Screenshots of each step go to a temporary folder; ``make screenshots`` (``$ROBOCAL_SCREENSHOTS``) writes them to
+docs/screenshots/ instead, so ``make test`` never rewrites tracked files. Timings (launch → health, step responses,
+calibration after the click) are printed (and written as JSON to $ROBOCAL_E2E_TIMINGS if set); the live plot's
+refresh rate is asserted (at least LIVE_MIN_HZ on the loaded 2-core machine).
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import tempfile
 import time
 import urllib.request
 from pathlib import Path
@@ -19,8 +23,9 @@ import pytest
 
 pytestmark = pytest.mark.e2e
 
-SCREENSHOTS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
+SCREENSHOTS = Path(os.environ.get("ROBOCAL_SCREENSHOTS") or Path(tempfile.gettempdir()) / "robocal-e2e-screenshots")
 Server = Any  # tests/e2e/conftest.py: url, data, proc, ready_s, log
+LIVE_MIN_HZ = 1.0  # the live plot redraws every 0.4 s; under load at least once a second
 
 TIMINGS: dict[str, Any] = {}
 
@@ -68,8 +73,8 @@ def shot(page: Any, name: str) -> None:
     size = page.viewport_size
     h = page.evaluate("() => { const m = document.querySelector('[data-testid=\"stMain\"]');"
                       " return m ? m.scrollHeight : document.body.scrollHeight; }")
-    page.set_viewport_size({"width": size["width"], "height": int(min(max(h, size["height"]), 3200))})
-    time.sleep(0.8)
+    page.set_viewport_size({"width": size["width"], "height": int(min(max(h, size["height"]), 7000))})
+    time.sleep(1.0)
     page.screenshot(path=str(SCREENSHOTS / f"{name}.png"))
     page.set_viewport_size(size)
 
@@ -82,11 +87,11 @@ def click_next(page: Any, step_title: str) -> float:
     return idle(page) - t0
 
 
-def make_csv(path: Path, n_per_plane: int = 30) -> Path:
+def make_csv(path: Path, n_per_plane: int = 30, seed: int = 0) -> Path:
     from robocal.io import write_csv
     from robocal.sim import make_rig
 
-    ds, _ = make_rig(0).dataset(n_per_plane, seed=5)
+    ds, _ = make_rig(seed).dataset(n_per_plane, seed=5)
     write_csv(ds, path)
     return path
 
@@ -107,6 +112,56 @@ def confirm_planes(page: Any) -> None:
     idle(page)
 
 
+def choose(page: Any, label: str, option: str) -> None:
+    page.get_by_label(label, exact=True).first.click()
+    page.get_by_role("option", name=re.compile(option)).first.click()
+    idle(page)
+
+
+def download(page: Any, name: str | re.Pattern[str]) -> Path:
+    with page.expect_download() as dl:
+        page.get_by_role("button", name=name).first.click()
+    return Path(dl.value.path())
+
+
+# The live view: the points the convergence plot has drawn (all traces of the calibrate page's plotly chart) and
+# the finish message, read with plain JS (the page keeps changing while the job runs).
+LIVE_JS = """() => {
+  const gd = document.querySelector('[data-testid="stPlotlyChart"] .js-plotly-plot');
+  let pts = -1;
+  if (gd && gd.data) { pts = 0; for (const t of gd.data) { pts += (t.x || []).length; } }
+  const m = document.body.textContent.match(/Calibration finished in ([0-9.]+) s: (.*?) The results are in step 6/);
+  return [pts, m ? m[0] : "", m ? parseFloat(m[1]) : -1]; }"""
+
+
+def run_calibration(page: Any, timeout_s: float = 300.0) -> dict[str, Any]:
+    """Click "Run calibration" and follow the live plot until this job's finish message appears. Returns the
+    seconds in the browser, the server's click-to-done, the finish message, the plot's drawn points when done and
+    its redraw rate while running (changes of the drawn points per second; None when the job was too short)."""
+    _, before, _ = page.evaluate(LIVE_JS)
+    t0 = time.perf_counter()
+    page.get_by_role("button", name="Run calibration").click()
+    seen: list[tuple[float, int]] = []
+    while time.perf_counter() - t0 < timeout_s:
+        pts, msg, server_s = page.evaluate(LIVE_JS)
+        if pts > 0 and (not seen or seen[-1][1] != pts):
+            seen.append((time.perf_counter(), pts))
+        if msg and msg != before:
+            break
+        time.sleep(0.05)
+    else:
+        raise AssertionError("the calibration did not finish in time")
+    done = time.perf_counter() - t0
+    idle(page)
+    pts, msg, server_s = page.evaluate(LIVE_JS)
+    run = seen[:-1]
+    rate = None
+    if len(run) >= 3 and run[-1][0] - run[0][0] >= 1.0:
+        rate = (len(run) - 1) / (run[-1][0] - run[0][0])
+    return {"browser_s": round(done, 2), "server_s": server_s, "message": msg, "points": pts, "rate_hz": rate,
+            "updates": len(seen)}
+
+
 def test_launch_ready(server: Server) -> None:
     _record("launch_to_health_s", round(server.ready_s, 2))
     with urllib.request.urlopen(server.url + "/_stcore/health", timeout=5) as r:
@@ -115,16 +170,101 @@ def test_launch_ready(server: Server) -> None:
     assert demo.exists() and demo.read_text().count("\n") == 121  # header + 3 planes × 40 samples
 
 
-def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
+def test_hsrp_walk(page: Any, server: Server, hsrp_path: Path, tmp_path: Path) -> None:
+    """Issue 13, "Done when": the raw HSR-P workbook with the defaults and MCS 100 per plane, as a new user walks it.
+    Asserts the verdict, the live plot's drawn points, the RESULT.json it downloads, the next measurement and that
+    no page shows an exception."""
     steps: dict[str, float] = {}
-    new_session(page, server, "e2e operator")
+    new_session(page, server, "hsrp technician")
+    no_errors(page)
     shot(page, "1-session")
     steps["session→planes"] = click_next(page, "2 · Planes")
     confirm_planes(page)
+    no_errors(page)
     shot(page, "2-planes")
     steps["planes→capture"] = click_next(page, "3 · Capture")
+    t0 = time.perf_counter()
+    page.locator('[data-testid="stFileUploaderDropzoneInput"]').first.set_input_files(str(hsrp_path))
+    page.get_by_text("Data of this session: HSR-P.xlsx").first.wait_for(timeout=120_000)
+    idle(page)
+    steps["upload HSR-P.xlsx"] = time.perf_counter() - t0
+    page.get_by_text("The file's planes").first.wait_for()
+    assert page.get_by_text("label or orientation wrong").count() == 0  # issue 13.5: no false warning
+    page.get_by_text("The planes' orientation fitted to the data differs").first.wait_for()
+    page.get_by_role("button", name="Use the fitted tilts").click()
+    page.get_by_text("Plane tilts set from the data").first.wait_for()
+    idle(page)
+    assert page.get_by_text("The planes' orientation fitted to the data differs").count() == 0
+    line = page.get_by_text(re.compile(r"^line$")).count()
+    assert line >= 1  # the sample table shows the file's lines (issue 13.5)
+    no_errors(page)
+    shot(page, "3-capture-hsrp")
+    steps["capture→select"] = click_next(page, "4 · Select poses")
+    page.get_by_text("Select a subset of the configurations").click()
+    idle(page)
+    k = page.get_by_label("k per plane", exact=True).first
+    k.fill("100")
+    k.press("Enter")
+    idle(page)
+    t0 = time.perf_counter()
+    page.get_by_role("button", name="Compute the selection").click()
+    page.get_by_role("button", name=re.compile("Download the poses to measure")).wait_for(timeout=120_000)
+    idle(page)
+    steps["MCS 100/plane click→shown"] = time.perf_counter() - t0
+    assert page.get_by_text("300 (100 per plane)").count() == 1
+    no_errors(page)
+    shot(page, "4-select-hsrp")
+    steps["select→calibrate"] = click_next(page, "5 · Calibrate")
+    live = run_calibration(page)
+    _record("hsrp_mcs_calibration", live)
+    assert live["points"] > 0, "the live plot drew nothing"  # issue 13.1
+    assert "ampc-mcs" in live["message"] and " ampc " in live["message"] + " "  # the MCS run and all samples
+    it = re.search(r"ampc-mcs: (\d+) iterations in the final solve \((\d+) steps in all\)",
+                   page.locator('[data-testid="stMain"]').inner_text())
+    assert it, "the iteration count is not shown"
+    no_errors(page)
+    shot(page, "5-calibrate-hsrp")
+    steps["calibrate→results"] = click_next(page, "6 · Results")
+    # the verdict: one of the three plain outcomes, and the acceptance test as graded
+    verdict = page.get_by_text(re.compile(r"^(Kinematics corrected|No correction supported|Set-up problem)")).first
+    verdict.wait_for()
+    text = verdict.inner_text()
+    page.get_by_text(re.compile(r"^(PASS|FAIL): test RMSE")).first.wait_for()
+    res = json.loads(download(page, "RESULT.json").read_text(encoding="utf-8"))
+    assert res["method"] == "ampc" and len(res["selected_rows"]) == 300 and res["n_test"] > 0
+    assert int(it.group(1)) == res["iterations"]  # the count shown is the result's
+    assert res["acceptance"]["threshold_mm"] == 0.3 and res["all_samples_run"] == "ampc"
+    assert res["selection_check"]["same"] is True  # the calibration fitted the poses the preview selected
+    kin = res["model_selection"]["kinematics"]
+    assert text.startswith("Kinematics corrected") == (kin != "nominal")
+    if kin == "nominal":  # why, in words, and the next measurement planned (issue 13.2)
+        page.get_by_text("Why no correction is supported, and what to measure next").first.wait_for()
+        page.get_by_text(re.compile(r"^One tool orientation per plane")).first.wait_for()
+        plan = download(page, re.compile("Download the planned poses")).read_text(encoding="utf-8").splitlines()
+        assert plan[0] == "q1,q2,q3,q4,q5,q6,plane,pose_id" and len(plan) == 1 + 3 * 40
+        assert page.get_by_role("button", name="Robot JSON (unchanged)").count() == 1
+        assert page.get_by_role("button", name="Calibrated robot JSON").count() == 0
+    page.get_by_text(re.compile(r"^With all \d+ training samples \(run ampc\)")).first.wait_for()  # issue 13.3
+    assert page.get_by_text("re-measure these poses now").count() == 0  # an upload: no rig (issue 13.4)
+    html = download(page, "HTML report").read_text(encoding="utf-8")
+    assert "Calibration of HSR-JR680" in html and re.search(r"<script[^>]*\ssrc=", html) is None
+    assert text.split(" — ")[0].split(" (")[0].lower() in html.lower()
+    no_errors(page)
+    shot(page, "6-results-hsrp")
+    steps["results→archive"] = click_next(page, "7 · Archive")
+    no_errors(page)
+    _record("hsrp_step_response_s", {k: round(v, 2) for k, v in steps.items()})
+
+
+def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
+    """An uploaded CSV of the simulated rig (kinematic errors, a few glitches): bad uploads are refused in one line;
+    MCS; the calibration; Results with exports, a compensated program and exclude-and-recalibrate; the archive."""
+    steps: dict[str, float] = {}
+    new_session(page, server, "e2e operator")
+    click_next(page, "2 · Planes")
+    confirm_planes(page)
+    steps["planes→capture"] = click_next(page, "3 · Capture")
     upload = page.locator('[data-testid="stFileUploaderDropzoneInput"]').first
-    # a bad upload gives a clear message, never a traceback
     bad = tmp_path / "bad.csv"
     bad.write_text("q1,q2,q3\n1,2,3\n", encoding="utf-8")
     upload.set_input_files(str(bad))
@@ -132,10 +272,10 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
     assert "missing" in page.get_by_text("bad.csv cannot be used").first.inner_text().lower()
     no_errors(page)
     t0 = time.perf_counter()
-    upload.set_input_files(str(make_csv(tmp_path / "sim.csv")))
+    upload.set_input_files(str(make_csv(tmp_path / "sim.csv", n_per_plane=40, seed=3)))
     page.get_by_text("Data of this session: sim.csv").first.wait_for()
     idle(page)
-    steps["upload 90 samples"] = time.perf_counter() - t0
+    steps["upload 120 samples"] = time.perf_counter() - t0
     assert page.get_by_text("No samples yet").count() == 0
     no_errors(page)
     shot(page, "3-capture-upload")
@@ -143,48 +283,62 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
     page.get_by_text("Select a subset of the configurations").click()
     idle(page)
     k = page.get_by_label("k per plane", exact=True).first
-    k.fill("10")
+    k.fill("20")
     k.press("Enter")
     idle(page)
     page.get_by_role("button", name="Compute the selection").click()
     page.get_by_role("button", name=re.compile("Download the poses to measure")).wait_for()
     idle(page)
-    with page.expect_download() as dl:
-        page.get_by_role("button", name=re.compile("Download the poses to measure")).click()
-    poses = Path(dl.value.path()).read_text(encoding="utf-8").splitlines()
-    assert poses[0] == "q1,q2,q3,q4,q5,q6,plane,pose_id" and len(poses) == 1 + 30  # 10 per plane × 3
+    poses = download(page, re.compile("Download the poses to measure")).read_text(encoding="utf-8").splitlines()
+    assert poses[0] == "q1,q2,q3,q4,q5,q6,plane,pose_id" and len(poses) == 1 + 60  # 20 per plane × 3
     no_errors(page)
     shot(page, "4-select")
     steps["select→calibrate"] = click_next(page, "5 · Calibrate")
-    done_s, server_s, _ = run_and_count_refreshes(page)
-    _record("calibration_90_samples_mcs_click_to_done_s", {"browser": round(done_s, 2), "server": server_s})
-    idle(page)
+    live = run_calibration(page)
+    _record("sim120_mcs_calibration", live)
+    assert live["points"] > 0
     no_errors(page)
     shot(page, "5-calibrate")
     steps["calibrate→results"] = click_next(page, "6 · Results")
-    verdict = page.get_by_text(re.compile(r"^(PASS|FAIL): test RMSE")).first
-    verdict.wait_for()
-    with page.expect_download() as dl:
-        page.get_by_role("button", name="RESULT.json").click()
-    res = json.loads(Path(dl.value.path()).read_text(encoding="utf-8"))
-    for key in ("dh", "dh_table", "metrics", "identifiability", "summary", "selected_rows", "residuals"):
+    page.get_by_text(re.compile(r"^(PASS|FAIL): test RMSE")).first.wait_for()
+    res = json.loads(download(page, "RESULT.json").read_text(encoding="utf-8"))
+    for key in ("dh", "dh_table", "metrics", "identifiability", "summary", "selected_rows", "residuals", "accuracy"):
         assert key in res, key
-    assert len(res["selected_rows"]) == 30 and res["method"] in ("ampc", "lm")
-    with page.expect_download() as dl:
-        page.get_by_role("button", name="Calibrated robot JSON").click()
-    robot = json.loads(Path(dl.value.path()).read_text(encoding="utf-8"))
-    assert len(robot["dh"]) == 6 and "calibrated" in robot["name"]
-    with page.expect_download() as dl:
-        page.get_by_role("button", name="Predictions CSV").click()
-    csv_lines = Path(dl.value.path()).read_text(encoding="utf-8").splitlines()
-    assert csv_lines[0].startswith("row,plane,q1") and "L_pred" in csv_lines[0] and len(csv_lines) == 91
-    with page.expect_download() as dl:
-        page.get_by_role("button", name="HTML report").click()
-    html = Path(dl.value.path()).read_text(encoding="utf-8")
-    assert "Calibration report" in html and re.search(r"<script[^>]*\ssrc=", html) is None  # nothing external
+    assert len(res["selected_rows"]) == 60 and res["method"] in ("ampc", "lm")
+    csv_lines = download(page, "Predictions CSV").read_text(encoding="utf-8").splitlines()
+    assert csv_lines[0].startswith("row,line,plane,q1") and "L_pred" in csv_lines[0] and len(csv_lines) == 121
+    html = download(page, "HTML report").read_text(encoding="utf-8")
+    assert "Calibration of" in html and re.search(r"<script[^>]*\ssrc=", html) is None
     assert html.count("Plotly.newPlot") >= 2 and len(html) > 1_000_000  # plotly.js inlined once
+    if res["model_selection"]["kinematics"] != "nominal":  # Results → Export (issue 15.4)
+        robot = json.loads(download(page, "Calibrated robot JSON").read_text(encoding="utf-8"))
+        assert len(robot["dh"]) == 6 and "calibrated" in robot["name"]
+        urdf = download(page, "URDF (ROS, simulators)").read_text(encoding="utf-8")
+        assert urdf.lstrip().startswith("<?xml") and "<robot" in urdf
+        offsets = download(page, "Joint zero offsets (CSV)").read_text(encoding="utf-8")
+        assert "joint" in offsets.lower()
+        page.get_by_text("Compensate a program (corrected joint targets)").click()
+        targets = tmp_path / "program.csv"
+        targets.write_text("q1,q2,q3,q4,q5,q6\n" + "".join(",".join(p.split(",")[:6]) + "\n" for p in poses[1:11]),
+                           encoding="utf-8")  # a program: ten of the measured poses as joint targets
+        page.locator('[data-testid="stFileUploaderDropzoneInput"]').last.set_input_files(str(targets))
+        page.get_by_text(re.compile(r"^10 targets corrected")).first.wait_for()
+        corrected = download(page, "Download the corrected program (CSV)").read_text(encoding="utf-8").splitlines()
+        assert corrected[0].startswith("row,q1,") and len(corrected) == 11
     no_errors(page)
     shot(page, "6-results")
+    glitches = [g for g in res["data_issues"] if g.get("kind") == "glitch" and g.get("part") == "train"]
+    if glitches:  # one click: exclude the flagged samples and recalibrate (issues 11.2, 13.4)
+        _, before, _ = page.evaluate(LIVE_JS)
+        page.get_by_role("button", name="Exclude the flagged samples and recalibrate").click()
+        title(page, "5 · Calibrate")
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and not page.evaluate(LIVE_JS)[1]:
+            time.sleep(0.2)
+        idle(page)
+        click_next(page, "6 · Results")
+        page.get_by_text(re.compile(r"were left out of this fit")).first.wait_for()
+        no_errors(page)
     steps["results→archive"] = click_next(page, "7 · Archive")
     page.get_by_role("button", name="Open in the Rerun viewer").click()
     frame = page.locator("iframe").first
@@ -193,19 +347,15 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
     assert src.startswith("http://127.0.0.1:")
     with urllib.request.urlopen(src.split("?")[0], timeout=10) as r:
         assert b"Rerun" in r.read()
-    time.sleep(2.0)  # let the viewer draw
+    time.sleep(3.0)  # let the viewer draw
     no_errors(page)
     shot(page, "7-archive-rerun")
     page.get_by_role("button", name="Prepare the recording (.rrd)").click()
-    with page.expect_download() as dl:
-        page.get_by_role("button", name="Download recording.rrd").click()
-    assert Path(dl.value.path()).read_bytes()[:3] == b"RRF"
+    assert download(page, "Download recording.rrd").read_bytes()[:3] == b"RRF"
     page.get_by_role("button", name="Prepare the session archive (.zip)").click()
-    with page.expect_download() as dl:
-        page.get_by_role("button", name="Download session.zip").click()
     import zipfile
 
-    with zipfile.ZipFile(dl.value.path()) as zf:
+    with zipfile.ZipFile(download(page, "Download session.zip")) as zf:
         names = zf.namelist()
     assert any(n.endswith("/manifest.json") for n in names) and any(n.endswith("/upload/sim.csv") for n in names)
     _record("step_response_s", {k: round(v, 2) for k, v in steps.items()})
@@ -243,44 +393,9 @@ def test_simulated_rig_capture(page: Any, server: Server) -> None:
     assert 16 in counts.values(), counts
 
 
-LIVE_JS = """() => { const t = document.body.textContent; const m = t.match(/live update #(\\d+) · /);
-  const f = t.match(/Finished .* in ([0-9.]+) s after the click \\(job (\\d+)\\)/);
-  return [m ? parseInt(m[1]) : -1, f ? parseInt(f[2]) : -1, f ? parseFloat(f[1]) : -1]; }"""
-
-
-def run_and_count_refreshes(page: Any, timeout_s: float = 300.0) -> tuple[float, float, float | None]:
-    """Click "Run calibration"; poll the live-update counter with plain JS (the page keeps changing).
-    Returns (seconds until this job's "Finished" is shown, the job's own click-to-done time from the server,
-    refreshes per second while running, or None if the run was too short to tell)."""
-    before, job_before, _ = page.evaluate(LIVE_JS)
-    t0 = time.perf_counter()
-    page.get_by_role("button", name="Run calibration").click()
-    seen: list[tuple[float, int]] = []
-    while time.perf_counter() - t0 < timeout_s:
-        n, job, server_s = page.evaluate(LIVE_JS)
-        if n not in (-1, before) and (not seen or seen[-1][1] != n):
-            seen.append((time.perf_counter(), n))
-        if job not in (-1, job_before):
-            break
-        time.sleep(0.1)
-    else:
-        raise AssertionError("the calibration did not finish in time")
-    done = time.perf_counter() - t0
-    run = seen[1:-1]  # drop the first full-page redraw and the last one
-    rate = None
-    if len(run) >= 3 and run[-1][1] > run[0][1] and run[-1][0] - run[0][0] >= 1.0:
-        rate = (run[-1][1] - run[0][1]) / (run[-1][0] - run[0][0])
-    return done, server_s, rate
-
-
-def choose(page: Any, label: str, option: str) -> None:
-    page.get_by_label(label, exact=True).first.click()
-    page.get_by_role("option", name=re.compile(option)).first.click()
-    idle(page)
-
-
-def test_demo_live_plot_and_reload(page: Any, server: Server) -> None:
-    """Resume the demo session, compare slower solvers with the live plot; a reload keeps the session."""
+def test_demo_live_plot_rate_and_reload(page: Any, server: Server) -> None:
+    """Resume the demo session and compare slower solvers: the live plot redraws at least LIVE_MIN_HZ while they
+    run (issue 12.7: the live-plot test asserts a rate); a reload keeps the session."""
     page.goto(server.url + "/", wait_until="domcontentloaded")
     title(page, "1 · Session")
     idle(page)
@@ -297,9 +412,10 @@ def test_demo_live_plot_and_reload(page: Any, server: Server) -> None:
         choose(page, "Compare with", rf"^{m}")
     page.keyboard.press("Escape")
     idle(page)
-    done_s, server_s, _ = run_and_count_refreshes(page)
-    _record("demo_sa_pso_pf_click_to_done_s", {"browser": round(done_s, 2), "server": server_s})
-    idle(page)
+    live = run_calibration(page)
+    _record("demo_sa_pso_pf", live)
+    assert live["rate_hz"] is not None, f"the job was too short to measure the refresh rate: {live}"
+    assert live["rate_hz"] >= LIVE_MIN_HZ, live
     no_errors(page)
     shot(page, "5-calibrate-compare")
     page.reload(wait_until="domcontentloaded")
@@ -308,60 +424,3 @@ def test_demo_live_plot_and_reload(page: Any, server: Server) -> None:
     assert page.get_by_text("demo-simulated-rig").count() > 0  # the session survives a reload (query parameter)
     page.get_by_text(re.compile(r"^sa$")).first.wait_for()  # the runs table lists the finished runs
     no_errors(page)
-
-
-def test_live_plot_refresh_rate(page: Any, server: Server, tmp_path: Path) -> None:
-    """A longer job (900 simulated samples, SA then PSO and PF) to measure how often the live plot updates."""
-    new_session(page, server, "live plot")
-    click_next(page, "2 · Planes")
-    confirm_planes(page)
-    click_next(page, "3 · Capture")
-    page.locator('[data-testid="stFileUploaderDropzoneInput"]').first.set_input_files(
-        str(make_csv(tmp_path / "sim900.csv", n_per_plane=300)))
-    page.get_by_text("Data of this session: sim900.csv").first.wait_for()
-    idle(page)
-    click_next(page, "4 · Select poses")
-    click_next(page, "5 · Calibrate")
-    choose(page, "Method", r"^SA")
-    for m in ("PSO", "PF"):
-        choose(page, "Compare with", rf"^{m}")
-    page.keyboard.press("Escape")
-    idle(page)
-    done_s, server_s, rate = run_and_count_refreshes(page)
-    _record("sim900_sa_pso_pf_click_to_done_s", {"browser": round(done_s, 2), "server": server_s})
-    assert rate is not None, "the job was too short to measure the refresh rate"
-    _record("live_plot_refresh_hz", round(rate, 2))
-    no_errors(page)
-
-
-def test_hsrp_through_the_ui(page: Any, server: Server, hsrp_path: Path) -> None:
-    new_session(page, server, "hsrp operator")
-    click_next(page, "2 · Planes")
-    confirm_planes(page)
-    click_next(page, "3 · Capture")
-    t0 = time.perf_counter()
-    page.locator('[data-testid="stFileUploaderDropzoneInput"]').first.set_input_files(str(hsrp_path))
-    page.get_by_text("Data of this session: HSR-P.xlsx").first.wait_for(timeout=120_000)
-    idle(page)
-    _record("hsrp_upload_s", round(time.perf_counter() - t0, 2))
-    page.get_by_text("The file's planes").first.wait_for()
-    no_errors(page)
-    shot(page, "3-capture-hsrp")
-    t_next = click_next(page, "4 · Select poses")
-    click_next(page, "5 · Calibrate")
-    done_s, server_s, _ = run_and_count_refreshes(page)
-    _record("hsrp_ampc_click_to_done_s", {"browser": round(done_s, 2), "server": server_s})
-    _record("hsrp_ampc_finished", page.get_by_text(re.compile(r"^Finished .* model choice")).first.inner_text())
-    _record("hsrp_capture_to_select_s", round(t_next, 2))
-    idle(page)
-    choose(page, "Method", r"^LM")
-    done_s, server_s, rate = run_and_count_refreshes(page)
-    _record("hsrp_lm_click_to_done_s", {"browser": round(done_s, 2), "server": server_s})
-    _record("hsrp_lm_finished", page.get_by_text(re.compile(r"^Finished .* model choice")).first.inner_text())
-    if rate is not None:
-        _record("live_plot_refresh_hz_hsrp_lm", round(rate, 2))
-    idle(page)
-    click_next(page, "6 · Results")
-    page.get_by_text(re.compile(r"^(PASS|FAIL): test RMSE")).first.wait_for()
-    no_errors(page)
-    shot(page, "6-results-hsrp")
