@@ -20,6 +20,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from robocal.fileio import parse_json, read_input  # noqa: E402
 from robocal.jsonutil import json_default as _json_default  # noqa: E402
 
 EXIT_BAD_INPUT = 2
@@ -289,21 +290,10 @@ def _predict_tcp(res: Any, args: argparse.Namespace) -> str:
 def _read_json(path: str) -> Any:
     """A JSON file (UTF-8, optional BOM) with one-line messages naming the file."""
     try:
-        data = Path(path).read_bytes()
-    except FileNotFoundError:
-        raise CliError(f"{path}: file not found") from None
-    except IsADirectoryError:
-        raise CliError(f"{path}: is a directory, not a JSON file") from None
-    except OSError as exc:
-        raise CliError(f"{path}: cannot read file ({exc.strerror or exc})") from None
-    try:
-        return json.loads(data.decode("utf-8-sig"))
-    except UnicodeDecodeError as exc:
-        raise CliError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); not a RESULT.json?") from None
-    except json.JSONDecodeError as exc:
-        raise CliError(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
-    except RecursionError:
-        raise CliError(f"{path}: not valid JSON (nested too deeply)") from None
+        data = read_input(path, "JSON file")
+        return parse_json(data, path, hint="; not a RESULT.json?")
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
 
 
 CORE_COMMANDS = ("calibrate", "select", "predict")

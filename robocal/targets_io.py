@@ -17,13 +17,13 @@ import csv
 import io
 import os
 import re
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from .compensate import JOINT_COLUMNS, POSE_COLUMNS, Targets
+from .fileio import InputFileError, atomic_write_text, read_input
 
 MAX_BYTES = 50_000_000
 
@@ -45,16 +45,9 @@ def read_targets(path: str | Path, max_bytes: int = MAX_BYTES) -> Targets:
     """Read and validate a TARGETS.csv file."""
     p = Path(path)
     try:
-        size = p.stat().st_size
-        if size > max_bytes:
-            raise TargetsError(f"{p}: file is {size / 1e6:.1f} MB, larger than the limit of {max_bytes / 1e6:.0f} MB")
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise TargetsError(f"{p}: file not found") from None
-    except IsADirectoryError:
-        raise TargetsError(f"{p}: is a directory, not a CSV file") from None
-    except PermissionError:
-        raise TargetsError(f"{p}: permission denied") from None
+        data = read_input(p, "CSV file", max_bytes=max_bytes)
+    except InputFileError as exc:
+        raise TargetsError(str(exc)) from None
     return parse_targets(data, str(p))
 
 
@@ -168,20 +161,7 @@ def check_writable(path: str | Path) -> None:
 
 
 def write_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same directory and os.replace: readers never see
-    a partial file, and on any error no file (and no temporary) is left behind."""
-    p = Path(path)
-    check_writable(p)
-    fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        # mkstemp makes the file 0600; give it the mode of the file it replaces, else rw-r--r--
-        os.chmod(tmp, (p.stat().st_mode & 0o777) if p.exists() else 0o644)
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    """Check that ``path`` can be written (clear messages), then write ``text`` atomically: readers never see a
+    partial file, and on any error no file (and no temporary) is left behind."""
+    check_writable(path)
+    atomic_write_text(path, text)

@@ -7,11 +7,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from procutil import wait_for
 
 from drivers.capture import CsvSink, load_captured_dataset
 from drivers.joints import read_poses
@@ -32,15 +32,6 @@ def popen(*args: str) -> subprocess.Popen[str]:
     )
 
 
-def wait_for(cond, timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if cond():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 def data_lines(path: Path) -> int:
     return max(0, path.read_bytes().count(b"\n") - 1) if path.exists() else 0
 
@@ -48,7 +39,7 @@ def data_lines(path: Path) -> int:
 def test_simulate_read_plan_capture_and_clean_stop(tmp_path: Path) -> None:
     cfg = tmp_path / "RIG.toml"
     devdir = tmp_path / "dev"
-    sim = popen("rig", "simulate", "--seed", "7", "--config-out", str(cfg), "--dir", str(devdir))
+    sim = popen("rig", "simulate", "--seed", "7", "--repeatability", "0", "--config-out", str(cfg), "--dir", str(devdir))
     try:
         wait_for(cfg.exists, 30, "RIG.toml from rig simulate")
         r = cli("devices", "read", "--rig", str(cfg))
