@@ -870,9 +870,10 @@ def remeasure_poses(glitches: Sequence[DataIssueRecord]) -> list[Any]:
 
 @dataclass(frozen=True)
 class SelectionCost:
-    """An MCS run next to the same method on all samples: the cable RMSE of both on every held-out sample (mm;
-    ``metrics.test_all``: the same samples for both runs — each run leaves out the held-out glitches *it* flags in
-    ``metrics.test``, so those would not compare), and the difference."""
+    """An MCS run next to the same method on all samples: the cable RMSE of both (mm) on the same held-out samples
+    — those neither run flags as a gross reading error (each run's ``metrics.test`` leaves out the glitches *it*
+    flags, so those two numbers would not compare; ``test_all`` keeps the glitches, which then decide it) — and the
+    difference."""
 
     reference_run: str
     n_selected: int
@@ -887,9 +888,9 @@ class SelectionCost:
         return self.selected_mm - self.all_mm
 
     def sentence(self) -> str:
-        head = (f"With all {self.n_all} training samples (run {self.reference_run}) the error on all {self.n_test} "
-                f"held-out samples is {self.all_mm:.3f} mm; with the {self.n_selected} selected poses it is "
-                f"{self.selected_mm:.3f} mm")
+        head = (f"With all {self.n_all} training samples (run {self.reference_run}) the error on the {self.n_test} "
+                f"held-out samples that neither run flags as a gross error is {self.all_mm:.3f} mm; with the "
+                f"{self.n_selected} selected poses it is {self.selected_mm:.3f} mm")
         if abs(self.cost_mm) < 0.0005:
             return head + ": the selection cost nothing here."
         if self.cost_mm > 0:
@@ -907,10 +908,20 @@ def selection_cost(session: store.Session, result: Mapping[str, Any]) -> Selecti
     except (OSError, ValueError):
         return None
     mine = typed_result(result)
-    a, b = mine.metrics.test_all, other.metrics.test_all
-    if a is None or b is None or a.rmse is None or b.rmse is None or mine.n_test != other.n_test:
+
+    def held_out(r: CalibrationResult) -> dict[tuple[str, int], float]:
+        if r.residuals.evaluated_on != "test" or len(r.test_rows) != len(r.residuals.after_mm):
+            return {}
+        return {(t.sheet or "", t.row): float(v) for t, v in zip(r.test_rows, r.residuals.after_mm, strict=True)
+                if v is not None and np.isfinite(v)}
+
+    a, b = held_out(mine), held_out(other)
+    common = sorted(set(a) & set(b))
+    if not common:
         return None
-    return SelectionCost(ref, mine.n_train, other.n_train, mine.n_test, a.rmse, b.rmse)
+    rms_a = float(np.sqrt(np.mean([a[k] ** 2 for k in common])))
+    rms_b = float(np.sqrt(np.mean([b[k] ** 2 for k in common])))
+    return SelectionCost(ref, mine.n_train, other.n_train, len(common), rms_a, rms_b)
 
 
 def run_label(session: store.Session, run: str) -> str:

@@ -180,11 +180,14 @@ def convergence_figure(records: Mapping[str, Sequence[Mapping[str, Any]]], heigh
                              hovertemplate="step %{x}: %{y:.4f} mm<extra>" + run + "</extra>"), row=1, col=2)
         if not shaded and any("phase" in r for r in recs):
             shaded = True
-            for ph, a, b in phase_spans(recs):
+            spans = phase_spans(recs)
+            total = max(spans[-1][2] - spans[0][1] + 1, 1)
+            for ph, a, b in spans:
                 fill = PHASE_FILL.get(ph, "rgba(0,0,0,0.04)")
+                wide = (b - a + 1) >= 0.1 * total  # a label on a narrow band would overlap the next one
                 fig.add_vrect(x0=a - 0.5, x1=b + 0.5, fillcolor=fill, line_width=0, layer="below", row=1, col=1,
-                              annotation_text=PHASE_NAMES.get(ph, ph), annotation_position="top left",
-                              annotation_font_size=11)
+                              **({"annotation_text": PHASE_NAMES.get(ph, ph), "annotation_position": "top left",
+                                  "annotation_font_size": 11} if wide else {}))
                 fig.add_vrect(x0=a - 0.5, x1=b + 0.5, fillcolor=fill, line_width=0, layer="below", row=1, col=2)
     fig.update_yaxes(type="log", tickformat=".2~s", row=1, col=1)
     fig.update_yaxes(title_text="mm", row=1, col=2)

@@ -159,10 +159,16 @@ def test_selection_cost_compares_the_same_held_out_samples(root: Path, tmp_path:
     cost = services.selection_cost(s, main)
     assert cost is not None and cost.reference_run == "lm" and cost.n_selected == 30
     ref = store.load_result(s, "lm")
-    assert cost.selected_mm == pytest.approx(main["metrics"]["test_all"]["rmse_mm"])
-    assert cost.all_mm == pytest.approx(ref["metrics"]["test_all"]["rmse_mm"])  # every held-out sample, both runs
-    assert cost.sentence().startswith(f"With all {ref['n_train']} training samples (run lm) the error on all "
-                                      f"{main['n_test']} held-out samples is")
+    # the same held-out samples for both runs: those neither run flags as a gross error
+    both = {(r.get("sheet", ""), r["row"]) for r in main["test_rows"]} & {(r.get("sheet", ""), r["row"])
+                                                                          for r in ref["test_rows"]}
+    assert cost.n_test == len(both) and 0 < cost.n_test <= main["n_test"]
+    if len(main["test_rows"]) == len(ref["test_rows"]) == cost.n_test:
+        assert cost.selected_mm == pytest.approx(main["metrics"]["test"]["rmse_mm"])
+        assert cost.all_mm == pytest.approx(ref["metrics"]["test"]["rmse_mm"])
+    assert cost.selected_mm < 1.0 and cost.all_mm < 1.0  # the 20 mm glitches do not decide the comparison
+    assert cost.sentence().startswith(f"With all {ref['n_train']} training samples (run lm) the error on the "
+                                      f"{cost.n_test} held-out samples that neither run flags")
     assert services.selection_cost(s, ref) is None
 
 

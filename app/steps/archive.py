@@ -26,7 +26,9 @@ table["created"] = [str(v)[:16].replace("T", " ") if isinstance(v, str) else v f
 table["best test RMSE (mm)"] = [f"{v:.3f}" if isinstance(v, (int, float)) and v == v else "—"
                                 for v in table["best test RMSE (mm)"]]
 table = table.astype(object).where(table.notna(), "—")
-st.dataframe(table, hide_index=True, width="stretch", height=min(420, 38 + 35 * len(rows)),
+order = [c for c in ("id", "status", "acceptance", "best test RMSE (mm)", "runs", "data", "operator", "robot",
+                     "created", "error") if c in table.columns]  # what a technician looks for first, on the left
+st.dataframe(table, hide_index=True, width="stretch", height=min(420, 38 + 35 * len(rows)), column_order=order,
              column_config={"id": st.column_config.TextColumn("session", pinned=True),
                             "status": st.column_config.TextColumn("status", width="small"),
                             "created": st.column_config.TextColumn("created", width="small"),
@@ -85,11 +87,11 @@ if e.button("Prepare the session archive (.zip)", key="archive.prep_zip", icon="
 rrd_ready = st.session_state.get("archive.rrd")
 if rrd_ready and rrd_ready[0] == sid:
     d.download_button("Download recording.rrd", rrd_ready[1], file_name=f"{sid}.rrd", mime="application/octet-stream",
-                      key="archive.rrd_dl", icon=":material/download:")
+                      key="archive.rrd_dl", on_click="ignore", icon=":material/download:")
 zip_ready = st.session_state.get("archive.zip")
 if zip_ready and zip_ready[0] == sid:
     e.download_button("Download session.zip", zip_ready[1], file_name=f"{sid}.zip", mime="application/zip",
-                      key="archive.zip_dl", icon=":material/download:")
+                      key="archive.zip_dl", on_click="ignore", icon=":material/download:")
 
 url = st.session_state.get("archive.viewer_url")
 if url and st.session_state.get("archive.viewer_sid") == sid and viewer_service.current() is not None:

@@ -108,7 +108,18 @@ def live() -> None:
     elif snap.state == "running":
         st.progress(0.0, text="Model choice by cross-validation: starting")
     st.markdown(status_line(snap))
-    st.plotly_chart(figures.convergence_figure(snap.records), key="cal.live", width="stretch")
+    # the figure is rebuilt only when there are new iterations (building it costs ~50 ms of the solver's GIL time)
+    fig_key = (id(cur), tuple((k, len(v)) for k, v in snap.records.items()))
+    cached = st.session_state.get("cal.fig")
+    if cached is None or cached[0] != fig_key:
+        cached = (fig_key, figures.convergence_figure(snap.records))
+        st.session_state["cal.fig"] = cached
+    st.plotly_chart(cached[1], key="cal.live", width="stretch")
+    first = next((r for r, v in snap.records.items() if v), None)
+    if first is not None:
+        st.caption(f"Shaded ({first}): the set-up fit on the nominal kinematics (blue), the noise model and robust "
+                   "weights (orange), the final solve with the chosen method (green). A step is one iteration of any "
+                   "phase; the iterations reported for a run are those of its final solve.")
     if snap.error:
         st.error(snap.error)
     if running and snap.state != "running":

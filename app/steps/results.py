@@ -27,6 +27,13 @@ session = c.session
 s = c.state
 
 runs = services.list_results(session)
+job = worker.get_worker(session)
+if job is not None and not job.running and st.session_state.get("results.job") != id(job):
+    st.session_state["results.job"] = id(job)  # a job finished since this page was last drawn: show its main run
+    done = job.snapshot()
+    main = next((r for r in done.finished if done.roles.get(r) == "main"), None)
+    if main in runs:
+        st.session_state["results.run"] = main
 if st.session_state.get("results.run") not in runs:
     st.session_state["results.run"] = runs[-1]
 labels = {r: services.run_label(session, r) for r in runs}
@@ -75,8 +82,8 @@ graded = "" if abs(thr - s.threshold_mm) < 1e-12 else (
     f" (graded when the run finished; the threshold set in step 2 is now {s.threshold_mm:.3f} mm)")
 if ok and o.kind == rpt.SETUP:
     graded += " — the cable lengths fit, but with the set-up problem above this is no calibration to rely on"
-(st.warning if ok is None else st.success if ok else st.error)(
-    sentence + graded, icon=":material/help:" if ok is None else ":material/check:" if ok else ":material/close:")
+box = st.warning if ok is None else st.error if not ok else st.info if o.kind == rpt.SETUP else st.success
+box(sentence + graded, icon=":material/help:" if ok is None else ":material/check:" if ok else ":material/close:")
 if typed.stopped_by_operator or typed.status < 0:
     st.warning(f"The solver did not finish normally ({rpt.solver_words(typed.status, typed.stopped_by_operator)}); "
                "this is its best point so far.")
@@ -111,7 +118,7 @@ if not typed.corrected and ds is not None:
         st.info("**Next measurement, planned:** " + plan.sentence(), icon=":material/route:")
         p1, p2 = st.columns([2, 3])
         p1.download_button("Download the planned poses (POSES.csv)", plan.poses_csv(),
-                           file_name=f"{session.id}-next-poses.csv", mime="text/csv", key="results.plan.dl",
+                           file_name=f"{session.id}-next-poses.csv", mime="text/csv", key="results.plan.dl", on_click="ignore",
                            icon=":material/download:")
         p2.caption(f"{len(plan.plan.q_deg)} poses, joint angles by inverse kinematics on the nominal robot, each "
                    "reachable and inside the dial's stroke. In step 3, a connected rig captures them with "
@@ -225,7 +232,7 @@ else:
     for col, (fmt_name, (label, suffix, mime, what)) in zip(e, export_service.EXPORTS.items(), strict=True):
         try:
             col.download_button(label, export_service.export_file(res, s.robot, run, fmt_name),
-                                file_name=f"{session.id}-{run}-{suffix}", mime=mime, key=f"results.export.{fmt_name}",
+                                file_name=f"{session.id}-{run}-{suffix}", mime=mime, key=f"results.export.{fmt_name}", on_click="ignore",
                                 icon=":material/download:", help=what)
         except ValueError as exc:
             col.error(str(exc))
@@ -256,7 +263,7 @@ else:
                     assert prog.corrected is not None
                     st.download_button("Download the corrected program (CSV)", prog.corrected,
                                        file_name=f"{up.name.rsplit('.', 1)[0]}-corrected.csv", mime="text/csv",
-                                       key="results.corrected", icon=":material/download:")
+                                       key="results.corrected", on_click="ignore", icon=":material/download:")
                 st.plotly_chart(figures.correction_figure(comp.rows.tolist(), comp.dq, comp.uncorrected_mm,
                                                           comp.residual_mm), key="results.correction",
                                 width="stretch")
@@ -265,16 +272,16 @@ else:
 st.subheader("Downloads")
 d1, d2, d3, d4 = st.columns(4)
 d1.download_button("RESULT.json", services.result_json_bytes(res), file_name=f"{session.id}-{run}-RESULT.json",
-                   mime="application/json", key="dl.result", icon=":material/data_object:")
+                   mime="application/json", key="dl.result", on_click="ignore", icon=":material/data_object:")
 try:
     if typed.corrected:
         d2.download_button("Calibrated robot JSON", services.robot_json_bytes(res, robot, run),
-                           file_name=f"{session.id}-{run}-robot.json", mime="application/json", key="dl.robot",
+                           file_name=f"{session.id}-{run}-robot.json", mime="application/json", key="dl.robot", on_click="ignore",
                            icon=":material/precision_manufacturing:")
     else:
         d2.download_button("Robot JSON (unchanged)", services.robot_json_bytes(res, robot, run),
                            file_name=f"{session.id}-{run}-robot-nominal.json", mime="application/json",
-                           key="dl.robot", icon=":material/precision_manufacturing:",
+                           key="dl.robot", on_click="ignore", icon=":material/precision_manufacturing:",
                            help="The kinematics were kept at nominal: this file has the same DH as the robot you "
                                 "started with.")
 except (KeyError, ValueError) as exc:
@@ -282,7 +289,7 @@ except (KeyError, ValueError) as exc:
 if ds is not None:
     try:
         d3.download_button("Predictions CSV", services.predictions_csv_bytes(res, ds),
-                           file_name=f"{session.id}-{run}-predictions.csv", mime="text/csv", key="dl.csv",
+                           file_name=f"{session.id}-{run}-predictions.csv", mime="text/csv", key="dl.csv", on_click="ignore",
                            icon=":material/table:")
     except (DataFormatError, KeyError, ValueError, OSError) as exc:
         d3.error(f"CSV unavailable: {exc}")
@@ -299,5 +306,5 @@ if key not in cache:
         plan=plan_for_report if isinstance(plan_for_report, advice.NextMeasurement) else None,
         comparison=cost.sentence() if cost is not None else None).encode("utf-8")
 d4.download_button("HTML report", cache[key], file_name=f"{session.id}-{run}-report.html", mime="text/html",
-                   key="dl.html", icon=":material/description:")
+                   key="dl.html", on_click="ignore", icon=":material/description:")
 ui.next_button("results", "Next: 7 · Archive")

@@ -105,7 +105,7 @@ else:
                      column_config={"line": st.column_config.NumberColumn("line", help="the row as your spreadsheet "
                                                                           "or editor shows it (header counted)")})
         st.download_button("Download the poses to measure (POSES.csv)", services.poses_csv(act, pos),
-                           file_name=f"{session.id}-poses.csv", mime="text/csv", key="select.poses",
+                           file_name=f"{session.id}-poses.csv", mime="text/csv", key="select.poses", on_click="ignore",
                            icon=":material/download:")
     else:
         st.info("Compute the selection to see and export the chosen poses.")
@@ -132,6 +132,6 @@ with st.expander("Plan poses before measuring (candidate poses CSV: q1..q6[, pla
                  f"({plan['index']} = {plan['value']:.4g}); rows: " + ", ".join(map(str, plan["selected_rows"])))
         st.caption(plan.get("assumptions", ""))
         st.download_button("Download the plan (JSON)", json.dumps(plan, indent=2), file_name="plan.json",
-                           mime="application/json", key="plan.download")
+                           mime="application/json", key="plan.download", on_click="ignore")
 
 ui.next_button("select")

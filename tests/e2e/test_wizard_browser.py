@@ -87,11 +87,21 @@ def click_next(page: Any, step_title: str) -> float:
     return idle(page) - t0
 
 
-def make_csv(path: Path, n_per_plane: int = 30, seed: int = 0) -> Path:
+def make_csv(path: Path, n_per_plane: int = 30, seed: int = 0, glitches: int = 0) -> Path:
+    """Samples of the simulated rig as a CSV; ``glitches`` rows get a 15 mm cable reading error (a snag)."""
+    from dataclasses import replace
+
+    import numpy as np
+
     from robocal.io import write_csv
     from robocal.sim import make_rig
 
-    ds, _ = make_rig(seed).dataset(n_per_plane, seed=5)
+    ds, _ = make_rig(seed, glitch_rate=0.0).dataset(n_per_plane, seed=5)
+    if glitches:
+        bad = np.random.default_rng(7).choice(len(ds), glitches, replace=False)
+        L = ds.L_mm.copy()
+        L[bad] += 15.0
+        ds = replace(ds, L_mm=L)
     write_csv(ds, path)
     return path
 
@@ -272,7 +282,7 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
     assert "missing" in page.get_by_text("bad.csv cannot be used").first.inner_text().lower()
     no_errors(page)
     t0 = time.perf_counter()
-    upload.set_input_files(str(make_csv(tmp_path / "sim.csv", n_per_plane=40, seed=3)))
+    upload.set_input_files(str(make_csv(tmp_path / "sim.csv", n_per_plane=40, seed=3, glitches=4)))
     page.get_by_text("Data of this session: sim.csv").first.wait_for()
     idle(page)
     steps["upload 120 samples"] = time.perf_counter() - t0
@@ -327,18 +337,25 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
         assert corrected[0].startswith("row,q1,") and len(corrected) == 11
     no_errors(page)
     shot(page, "6-results")
-    glitches = [g for g in res["data_issues"] if g.get("kind") == "glitch" and g.get("part") == "train"]
-    if glitches:  # one click: exclude the flagged samples and recalibrate (issues 11.2, 13.4)
-        _, before, _ = page.evaluate(LIVE_JS)
-        page.get_by_role("button", name="Exclude the flagged samples and recalibrate").click()
-        title(page, "5 · Calibrate")
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and not page.evaluate(LIVE_JS)[1]:
-            time.sleep(0.2)
-        idle(page)
-        click_next(page, "6 · Results")
-        page.get_by_text(re.compile(r"were left out of this fit")).first.wait_for()
-        no_errors(page)
+    # the MCS run never fitted the glitches (no candidates); the all-samples run did and flags them: one click
+    # excludes the flagged samples and recalibrates (issues 11.2, 13.4); Results then shows the new run
+    choose(page, "Calibration run", r"^ampc · ")
+    ref = json.loads(download(page, "RESULT.json").read_text(encoding="utf-8"))
+    assert ref["reference_for"] == "ampc-mcs"
+    assert [g for g in ref["data_issues"] if g.get("kind") == "glitch" and g.get("part") == "train"]
+    page.get_by_text("Gross reading errors").first.wait_for()
+    no_errors(page)
+    shot(page, "6-results-glitches")
+    page.get_by_role("button", name="Exclude the flagged samples and recalibrate").click()
+    title(page, "5 · Calibrate")
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not page.evaluate(LIVE_JS)[1]:
+        time.sleep(0.2)
+    idle(page)
+    click_next(page, "6 · Results")
+    page.get_by_text(re.compile(r"were left out of this fit")).first.wait_for()
+    assert page.get_by_role("button", name="Exclude the flagged samples and recalibrate").count() == 0
+    no_errors(page)
     steps["results→archive"] = click_next(page, "7 · Archive")
     page.get_by_role("button", name="Open in the Rerun viewer").click()
     frame = page.locator("iframe").first
