@@ -15,18 +15,20 @@ from robocal_plots import (
     PHASE_NAMES,
     accuracy_map_figure,
     convergence_figure,
+    convergence_layout,
     correction_figure,
     dh_delta_figure,
     index_curve_figure,
     residual_figure,
+    update_convergence_figure,
 )
 from robocal_plots import tcp_figure as _tcp_figure
 
 from .services import tcp_points
 from .state import PlaneSpec
 
-__all__ = ["PHASE_NAMES", "accuracy_map_figure", "convergence_figure", "correction_figure", "dh_delta_figure",
-           "index_curve_figure", "residual_figure", "tcp_figure"]
+__all__ = ["PHASE_NAMES", "accuracy_map_figure", "convergence_figure", "convergence_layout", "correction_figure",
+           "dh_delta_figure", "index_curve_figure", "residual_figure", "tcp_figure", "update_convergence_figure"]
 
 
 def tcp_figure(ds: Dataset, robot: RobotModel, planes: Sequence[PlaneSpec] = (),

@@ -157,6 +157,49 @@ def phase_spans(records: Sequence[Mapping[str, Any]]) -> list[tuple[str, int, in
     return spans
 
 
+def convergence_series(recs: Sequence[Mapping[str, Any]]) -> tuple[list[int], list[float], list[float]]:
+    """(step, weighted misfit, training cable RMS mm) of one run's records (see :func:`convergence_figure`)."""
+    it = [int(r.get("step", r.get("nit", 0))) for r in recs]
+    cost = [max(float(r["cost"]), 1e-300) for r in recs]
+    rms = [float(r["cable_rms_mm"]) if "cable_rms_mm" in r else
+           float((r.get("block_rms") or {}).get("cable", np.nan)) for r in recs]
+    return it, cost, rms
+
+
+def _bands(records: Mapping[str, Sequence[Mapping[str, Any]]]) -> list[tuple[str, int, int, bool]]:
+    """The shaded phase bands (phase, first step, last step, labelled) of the first run that has phases."""
+    first = next((v for v in records.values() if v and any("phase" in r for r in v)), None)
+    if first is None:
+        return []
+    spans = phase_spans(first)
+    total = max(spans[-1][2] - spans[0][1] + 1, 1)
+    return [(ph, a, b, (b - a + 1) >= 0.1 * total) for ph, a, b in spans]  # a label on a narrow band would overlap
+
+
+def convergence_layout(records: Mapping[str, Sequence[Mapping[str, Any]]]) -> tuple[Any, ...]:
+    """What :func:`convergence_figure` draws besides the numbers: the runs with records, the phases shaded and
+    which of them are labelled. Equal layouts: :func:`update_convergence_figure` can refresh the figure in place."""
+    return tuple(k for k, v in records.items() if v), tuple((ph, wide) for ph, _, _, wide in _bands(records))
+
+
+def update_convergence_figure(fig: go.Figure, records: Mapping[str, Sequence[Mapping[str, Any]]]) -> None:
+    """Put the records' numbers (and the phase bands' extent) into a figure :func:`convergence_figure` drew for the
+    same layout (:func:`convergence_layout`) — about 20 times cheaper than drawing it again (a live plot redraws
+    often)."""
+    i = 0
+    for recs in records.values():
+        if not recs:
+            continue
+        it, cost, rms = convergence_series(recs)
+        fig.data[i].update(x=it, y=cost)
+        fig.data[i + 1].update(x=it, y=rms)
+        i += 2
+    shapes = fig.layout.shapes
+    for j, (_, a, b, _) in enumerate(_bands(records)):
+        for k in (2 * j, 2 * j + 1):
+            shapes[k].update(x0=a - 0.5, x1=b + 0.5)
+
+
 def convergence_figure(records: Mapping[str, Sequence[Mapping[str, Any]]], height: int = 380) -> go.Figure:
     """Weighted misfit (log) and training cable RMS (mm) per step, one line per run. A step is one solver
     iteration of any phase of the run (set-up fit, noise model, final solve — shaded and labelled for the first
@@ -170,21 +213,15 @@ def convergence_figure(records: Mapping[str, Sequence[Mapping[str, Any]]], heigh
     for i, (run, recs) in enumerate(records.items()):
         if not recs:
             continue
-        it = [int(r.get("step", r.get("nit", 0))) for r in recs]
-        cost = [max(float(r["cost"]), 1e-300) for r in recs]
-        rms = [float(r["cable_rms_mm"]) if "cable_rms_mm" in r else
-               float((r.get("block_rms") or {}).get("cable", np.nan)) for r in recs]
+        it, cost, rms = convergence_series(recs)
         fig.add_trace(_curve(it, cost, run, colour(i), hovertemplate="step %{x}: %{y:.4g}<extra>" + run + "</extra>"),
                       row=1, col=1)
         fig.add_trace(_curve(it, rms, run, colour(i), showlegend=False,
                              hovertemplate="step %{x}: %{y:.4f} mm<extra>" + run + "</extra>"), row=1, col=2)
         if not shaded and any("phase" in r for r in recs):
             shaded = True
-            spans = phase_spans(recs)
-            total = max(spans[-1][2] - spans[0][1] + 1, 1)
-            for ph, a, b in spans:
+            for ph, a, b, wide in _bands(records):
                 fill = PHASE_FILL.get(ph, "rgba(0,0,0,0.04)")
-                wide = (b - a + 1) >= 0.1 * total  # a label on a narrow band would overlap the next one
                 fig.add_vrect(x0=a - 0.5, x1=b + 0.5, fillcolor=fill, line_width=0, layer="below", row=1, col=1,
                               **({"annotation_text": PHASE_NAMES.get(ph, ph), "annotation_position": "top left",
                                   "annotation_font_size": 11} if wide else {}))

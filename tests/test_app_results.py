@@ -278,3 +278,24 @@ def test_poses_csv_upload_for_the_capture_step(tmp_path: Path) -> None:
     assert [(p.pose_id, p.plane, p.q_deg) for p in ok] == [("a", "P1", (1.0, 2.0, 3.0, 4.0, 5.0, 6.0))]
     with pytest.raises(ValueError, match=r"^plan\.csv: .*'q6'"):
         rig_service.poses_from_upload(b"q1,q2,q3,q4,q5,plane\n1,2,3,4,5,P1\n", "plan.csv")
+
+
+def test_live_figure_updated_in_place_equals_a_new_drawing() -> None:
+    """The live plot refreshes the figure drawn before while its layout (runs, phases) is the same."""
+    from app import figures
+
+    def recs(n: int) -> dict[str, list[dict[str, Any]]]:
+        return {"a": [{"step": i + 1, "phase": "setup" if i < 2 else "weights" if i < 40 else "solve",
+                       "cost": 100.0 / (i + 1), "cable_rms_mm": 0.1 + 1.0 / (i + 1)} for i in range(n)],
+                "b": [{"step": i + 1, "phase": "setup" if i < 5 else "weights", "cost": 50.0 / (i + 1),
+                       "cable_rms_mm": 0.2} for i in range(max(n - 30, 0))]}
+
+    old, new = recs(45), recs(60)
+    assert figures.convergence_layout(old) == figures.convergence_layout(new)
+    assert figures.convergence_layout(recs(30)) != figures.convergence_layout(new)  # "solve" not there yet
+    fig = figures.convergence_figure(old)
+    figures.update_convergence_figure(fig, new)
+    fresh = figures.convergence_figure(new)
+    assert [list(t.x) for t in fig.data] == [list(t.x) for t in fresh.data]
+    assert [list(t.y) for t in fig.data] == [list(t.y) for t in fresh.data]
+    assert [(s.x0, s.x1) for s in fig.layout.shapes] == [(s.x0, s.x1) for s in fresh.layout.shapes]

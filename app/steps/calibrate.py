@@ -108,12 +108,15 @@ def live() -> None:
     elif snap.state == "running":
         st.progress(0.0, text="Model choice by cross-validation: starting")
     st.markdown(status_line(snap))
-    # the figure is rebuilt only when there are new iterations (building it costs ~50 ms of the solver's GIL time)
-    fig_key = (id(cur), tuple((k, len(v)) for k, v in snap.records.items()))
+    # drawing the figure anew costs ~50 ms of the solver's GIL time per redraw: while its layout (runs, phase bands)
+    # stays the same, the new iterations are put into the figure drawn before (~20x cheaper)
+    layout = (id(cur), figures.convergence_layout(snap.records))
     cached = st.session_state.get("cal.fig")
-    if cached is None or cached[0] != fig_key:
-        cached = (fig_key, figures.convergence_figure(snap.records))
+    if cached is None or cached[0] != layout:
+        cached = (layout, figures.convergence_figure(snap.records))
         st.session_state["cal.fig"] = cached
+    else:
+        figures.update_convergence_figure(cached[1], snap.records)
     st.plotly_chart(cached[1], key="cal.live", width="stretch")
     first = next((r for r, v in snap.records.items() if v), None)
     if first is not None:
