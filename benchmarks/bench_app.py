@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     load1 = os.getloadavg()
     hs = t.get("hsrp_step_response_s") or {}
     cal = t.get("hsrp_mcs_calibration") or {}
-    demo = t.get("demo_sa_pso_pf") or {}
+    demo = t.get("sim900_sa_pso_pf") or {}
 
     def s(v: Any, unit: str = " s") -> str:
         return "not measured" if v is None else f"{v:.2f}{unit}" if isinstance(v, (int, float)) else str(v)
@@ -118,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
          f"{s(p['cold_main_s'])} / {s(p['cold_all_s'])}"),
         ("… in the browser: click “Run calibration” → “Calibration finished” shown (both runs)", "≤ 3 s",
          f"{s(cal.get('browser_s'))} (server {s(cal.get('server_s'))})"),
-        ("Live plot redraws while solving (demo: SA, PSO, PF)", "≥ 1 Hz", s(demo.get("rate_hz"), " Hz")),
+        ("Live plot redraws while solving (900 samples: SA, PSO, PF)", "≥ 1 Hz",
+         f"{s(demo.get('rate_hz'), ' Hz')} (job {s(demo.get('server_s'))})"),
         ("App ready (health ok) after launch", "≤ 10 s", s(t.get("launch_to_health_s"))),
         ("HSR-P walk, each step (click → page drawn)", "≤ 1 s",
          ", ".join(f"{k} {v}" for k, v in hs.items()) or "not measured"),
@@ -139,6 +140,13 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "| target | goal | measured |", "|---|---|---|",
         *[f"| {a} | {b} | {c} |" for a, b, c in rows],
+        "",
+        "Where the time goes: the selection's time is mostly the model choice (robocal.modelchoice on the 1,919 "
+        "training samples of HSR-P: per-plane anchors, drift and kinematic candidates); `robocal.mcs.select` is the "
+        "rest. In the browser, the page drawn after the click (3D view of 2,400 points, the selected poses, the "
+        "table) and the competition for the two cores with Chromium come on top. The calibration in the served app "
+        "is slower than in the app's process because the live plot, Streamlit and Chromium share the two cores "
+        "with the solver (the live figure is refreshed in place, not drawn anew: that halved it).",
     ]
     OUT.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))

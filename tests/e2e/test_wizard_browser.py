@@ -410,9 +410,8 @@ def test_simulated_rig_capture(page: Any, server: Server) -> None:
     assert 16 in counts.values(), counts
 
 
-def test_demo_live_plot_rate_and_reload(page: Any, server: Server) -> None:
-    """Resume the demo session and compare slower solvers: the live plot redraws at least LIVE_MIN_HZ while they
-    run (issue 12.7: the live-plot test asserts a rate); a reload keeps the session."""
+def test_demo_session_resume_and_reload(page: Any, server: Server) -> None:
+    """Resume the demo session from step 1, compare methods; a reload keeps the session and its runs."""
     page.goto(server.url + "/", wait_until="domcontentloaded")
     title(page, "1 · Session")
     idle(page)
@@ -431,8 +430,7 @@ def test_demo_live_plot_rate_and_reload(page: Any, server: Server) -> None:
     idle(page)
     live = run_calibration(page)
     _record("demo_sa_pso_pf", live)
-    assert live["rate_hz"] is not None, f"the job was too short to measure the refresh rate: {live}"
-    assert live["rate_hz"] >= LIVE_MIN_HZ, live
+    assert live["points"] > 0
     no_errors(page)
     shot(page, "5-calibrate-compare")
     page.reload(wait_until="domcontentloaded")
@@ -440,4 +438,29 @@ def test_demo_live_plot_rate_and_reload(page: Any, server: Server) -> None:
     idle(page)
     assert page.get_by_text("demo-simulated-rig").count() > 0  # the session survives a reload (query parameter)
     page.get_by_text(re.compile(r"^sa$")).first.wait_for()  # the runs table lists the finished runs
+    no_errors(page)
+
+
+def test_live_plot_rate(page: Any, server: Server, tmp_path: Path) -> None:
+    """A longer job (900 simulated samples; SA, then PSO and PF): the live plot redraws at least LIVE_MIN_HZ while
+    the solvers run (issue 12.7: the live-plot test asserts a rate)."""
+    new_session(page, server, "live plot")
+    click_next(page, "2 · Planes")
+    confirm_planes(page)
+    click_next(page, "3 · Capture")
+    page.locator('[data-testid="stFileUploaderDropzoneInput"]').first.set_input_files(
+        str(make_csv(tmp_path / "sim900.csv", n_per_plane=300)))
+    page.get_by_text("Data of this session: sim900.csv").first.wait_for()
+    idle(page)
+    click_next(page, "4 · Select poses")
+    click_next(page, "5 · Calibrate")
+    choose(page, "Method", r"^SA")
+    for m in ("PSO", "PF"):
+        choose(page, "Compare with", rf"^{m}")
+    page.keyboard.press("Escape")
+    idle(page)
+    live = run_calibration(page)
+    _record("sim900_sa_pso_pf", live)
+    assert live["rate_hz"] is not None, f"the job was too short to measure the refresh rate: {live}"
+    assert live["rate_hz"] >= LIVE_MIN_HZ, live
     no_errors(page)
