@@ -17,6 +17,9 @@ draws a transport fault with probability RATE (kind uniform among the enabled on
 for Modbus); each robot move is followed, with probability RATE, by ``wander_s`` seconds of unstable cable and
 dial readings (a decaying 0.08 s-period oscillation plus jitter, 0.5 mm / 0.2 mm) before they settle; a capture
 hold shorter than about one period can mistake a crest for a settled value (the default hold here is 0.08 s).
+
+(Over 500 lines on purpose: the wire side of three simulated devices — Modbus RTU framing and CRC, the joint line
+protocol, the ASCII dial, fault injection — shares the pty plumbing; the physics is robocal.sim.SimRig.)
 """
 
 from __future__ import annotations
@@ -416,7 +419,7 @@ class SimulatedRigServer:
         dial_register: RegisterMap = DEFAULT_DIAL_REGISTER,
         dial_protocol: str = "modbus",
         capture: CaptureSettings = SIM_CAPTURE,
-        timeout_s: float = 0.2,
+        timeout_s: float | None = None,
         start_q: Sequence[float] | None = None,
         rig: SimRig | None = None,
         repeatability_deg: float | None = None,
@@ -440,7 +443,9 @@ class SimulatedRigServer:
         self.dial_register = dial_register
         self.dial_protocol = dial_protocol
         self.capture_settings = capture
-        self.timeout_s = timeout_s
+        # the simulator answers within ms but is a Python thread that a loaded machine can stall: without injected
+        # faults a generous serial timeout costs nothing; with them, a short one keeps injected timeouts quick
+        self.timeout_s = timeout_s if timeout_s is not None else (0.2 if faults > 0 else 1.0)
         self.rig = rig or make_rig(seed, sigma_q_deg=repeatability_deg)
         self.injected: Counter[str] = Counter()
         self.physics = SimPhysics(
