@@ -30,7 +30,7 @@ from robocal.kinematics import RobotModel
 from robocal.solvers.base import IterationRecord
 
 from . import model_cache
-from .state import acceptance_record
+from .state import WizardState, acceptance_record
 
 PHASE_LABELS = {
     "setup": "set-up fit (nominal kinematics)",
@@ -269,8 +269,11 @@ UI_SWITCH_INTERVAL_S = 0.001
 
 
 def start_worker(session: store.Session, ds: Dataset, robot: RobotModel, specs: list[RunSpec],
-                 threshold_mm: float, selection: dict[str, Any] | None = None) -> CalibrationWorker:
-    """Start a calibration job; ValueError when one is already running for this session (another tab)."""
+                 threshold_mm: float | None = None, selection: dict[str, Any] | None = None) -> CalibrationWorker:
+    """Start a calibration job; ValueError when one is already running for this session (another tab).
+    ``threshold_mm``: the acceptance threshold the runs are graded against (default: the session's, step 2)."""
+    if threshold_mm is None:
+        threshold_mm = WizardState.from_manifest(store.read_manifest(session)).threshold_mm
     if sys.getswitchinterval() > UI_SWITCH_INTERVAL_S:
         sys.setswitchinterval(UI_SWITCH_INTERVAL_S)
     with _GUARD:

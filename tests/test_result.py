@@ -382,7 +382,8 @@ def test_results_and_archive_pages_show_the_renderer(tmp_path: Any, monkeypatch:
     at.run()
     assert not at.exception, [e.value for e in at.exception]
     shown = [str(e.value) for kind in ("success", "info", "error") for e in getattr(at, kind)]
-    assert outcome(r).headline in shown
+    headline = outcome(r).headline
+    assert any(headline[0].upper() + headline[1:] in t for t in shown), (headline, shown)  # as a sentence
     glitch_frames = [d.value for d in at.dataframe if "× typical scatter" in d.value.columns]
     assert len(glitch_frames) == 1 and len(glitch_frames[0]) == len(r.glitches)
     assert not any(d.value.isna().any().any() for d in at.dataframe)  # no None cells

@@ -32,7 +32,7 @@ if job is not None and not job.running and st.session_state.get("results.job") !
     st.session_state["results.job"] = id(job)  # a job finished since this page was last drawn: show its main run
     done = job.snapshot()
     main = next((r for r in done.finished if done.roles.get(r) == "main"), None)
-    if main in runs:
+    if main in runs and runs[-1] in done.finished:  # its runs are the newest: its main run, not the reference
         st.session_state["results.run"] = main
 if st.session_state.get("results.run") not in runs:
     st.session_state["results.run"] = runs[-1]
