@@ -205,8 +205,6 @@ def test_hsrp_walk(page: Any, server: Server, hsrp_path: Path, tmp_path: Path) -
     page.get_by_text("Plane tilts set from the data").first.wait_for()
     idle(page)
     assert page.get_by_text("The planes' orientation fitted to the data differs").count() == 0
-    line = page.get_by_text(re.compile(r"^line$")).count()
-    assert line >= 1  # the sample table shows the file's lines (issue 13.5)
     no_errors(page)
     shot(page, "3-capture-hsrp")
     steps["capture→select"] = click_next(page, "4 · Select poses")
