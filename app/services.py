@@ -23,19 +23,27 @@ import pandas as pd
 
 import sessions as store
 from robocal import report as rpt
-from robocal.calibrate import CalibrationOptions, split_indices
+from robocal.calibrate import CalibrationOptions, screen_planes, split_indices
 from robocal.data import DataIssue, Dataset
 from robocal.io import DataFormatError, load_dataset_bytes
 from robocal.kinematics import PRESETS, RobotModel, fk_jacobian
 from robocal.problem import ProblemConfig, fit_plane_svd
-from robocal.render import Table
+from robocal.render import Table, md_escape
 from robocal.result import CalibrationResult, DataIssueRecord
 from robocal.solvers import available
 from sessions.store import jsonable
 
 from . import model_cache
 from .launch import DEMO_ID
-from .state import DEFAULT_METHOD, MIN_SAMPLES, PlaneSpec, Progress, WizardState, planes_problems
+from .state import (
+    DEFAULT_METHOD,
+    MIN_SAMPLES,
+    PlaneSpec,
+    Progress,
+    WizardState,
+    graded_threshold,
+    planes_problems,
+)
 
 UPLOAD_DIR = "upload"
 DATA_EXT = (".csv", ".tsv", ".txt", ".xlsx", ".xlsm")
@@ -280,18 +288,33 @@ def progress(session: store.Session | None, state: WizardState) -> Progress:
     return Progress(n_valid=n_valid, n_runs=len(store.list_runs(session)), plane_mismatch=mismatch)
 
 
+_WHERE = re.compile(r"^(sheet '[^']*' )?(line \d+ \(data row \d+\)|row \d+)(, |: )?(column [^:]+: )?")
+ISSUE_WORDS = {
+    "invalid": "invalid value", "duplicate": "duplicate pose", "outlier": "outlier reading",
+    "glitch": "sudden jump (typing error?)", "out_of_range": "out of range", "unit": "unit", "format": "format",
+    "plane_left_out": "plane left out",
+}
+
+
+def issue_text(i: DataIssue) -> str:
+    """An import issue's message without its location prefix (the table shows sheet and line)."""
+    return _WHERE.sub("", i.message, count=1)
+
+
 def row_flags(ds: Dataset) -> dict[tuple[str, int], list[str]]:
     """(sheet, row) → messages of the import issues on rows that are in ``ds`` (kept outliers, duplicates)."""
     out: dict[tuple[str, int], list[str]] = {}
     for i in ds.issues:
         if i.excluded or i.row <= 0:
             continue
-        out.setdefault((i.sheet or "", int(i.row)), []).append(f"{i.kind}: {i.message}")
+        out.setdefault((i.sheet or "", int(i.row)), []).append(
+            f"{ISSUE_WORDS.get(i.kind, i.kind)} in {i.column}: {issue_text(i)}")
     return out
 
 
 def sample_table(loaded: LoadedData, state: WizardState) -> pd.DataFrame:
-    """One row per valid sample: exclude toggle, validation flags, key, sheet, row, plane, q1..q6, L, D."""
+    """One row per valid sample: exclude toggle, validation flags, key, sheet, line (as the user's spreadsheet or
+    editor shows it), plane, q1..q6 (deg), L, D (mm)."""
     ds = loaded.ds
     flags = row_flags(ds)
     configured = set(state.plane_labels())
@@ -306,7 +329,7 @@ def sample_table(loaded: LoadedData, state: WizardState) -> pd.DataFrame:
         "flags": msgs,
         "key": loaded.keys,
         "sheet": ds.sheet,
-        "row": ds.row,
+        "line": ds.line,
         "plane": ds.plane,
         **{f"q{i + 1}": ds.q_deg[:, i] for i in range(6)},
         "L": ds.L_mm,
@@ -317,11 +340,26 @@ def sample_table(loaded: LoadedData, state: WizardState) -> pd.DataFrame:
     return df
 
 
+def import_issue_table(ds: Dataset) -> pd.DataFrame:
+    """What import found, one row per issue: sheet, line, column, what, rejected or kept, message (no empty cells)."""
+    rows = []
+    for i in ds.issues:
+        if i.row <= 0:
+            continue
+        rows.append({"sheet": i.sheet or "", "line": int(i.line), "column": i.column,
+                     "what": ISSUE_WORDS.get(i.kind, i.kind),
+                     "kept?": "rejected" if i.excluded else "kept (flagged)", "details": issue_text(i)})
+    df = pd.DataFrame(rows, columns=["sheet", "line", "column", "what", "kept?", "details"])
+    if not df["sheet"].astype(bool).any():
+        df = df.drop(columns=["sheet"])
+    return df
+
+
 def issue_summary(ds: Dataset) -> dict[str, int]:
-    """Import issue counts by kind (rows rejected vs kept-but-flagged)."""
+    """Import issue counts by kind in words (rows rejected vs kept-but-flagged)."""
     out: dict[str, int] = {}
     for i in ds.issues:
-        k = f"{i.kind} ({'rejected' if i.excluded else 'kept, flagged'})"
+        k = f"{ISSUE_WORDS.get(i.kind, i.kind)} ({'rejected' if i.excluded else 'kept, flagged'})"
         out[k] = out.get(k, 0) + 1
     return out
 
@@ -341,26 +379,63 @@ def tcp_points(ds: Dataset, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
     return p, p - ds.D_mm[:, None] * z
 
 
-def plane_check(ds: Dataset, robot: RobotModel, planes: tuple[PlaneSpec, ...]) -> pd.DataFrame:
-    """Per configured plane: samples, fitted tilt of the contact points (nominal kinematics) vs nominal tilt."""
+FLATNESS_CONFLICT_MM = 2.0  # contact points farther than this (RMS) from one plane: not one plane's samples
+TILT_OFFER_DEG = 10.0  # a fitted tilt this far from the configured one is offered as the plane's orientation
+NARROW_PATCH = 0.05  # second/first singular value of the contact points below this: the orientation is undetermined
+
+
+@dataclass(frozen=True)
+class PlaneCheck:
+    """The plane check of the capture step: ``table`` per configured plane; ``fitted`` the plane list with the
+    tilts fitted from the data (None when nothing differs enough to offer); ``conflicts`` the real problems."""
+
+    table: pd.DataFrame
+    fitted: tuple[PlaneSpec, ...] | None
+    conflicts: tuple[str, ...]
+
+
+def plane_check(ds: Dataset, robot: RobotModel, planes: tuple[PlaneSpec, ...]) -> PlaneCheck:
+    """Per configured plane: samples, the tilt fitted to the dial contact points (TCP − D·z, nominal kinematics)
+    next to the configured tilt, and how flat the points are. A different tilt is offered, not warned about (the
+    configured tilt is only a starting value); a conflict is points that do not lie on one plane."""
     _, contact = tcp_points(ds, robot)
     rows = []
+    fitted: list[PlaneSpec] = []
+    offer = False
+    conflicts: list[str] = []
     for p in planes:
         sel = ds.plane == p.label
         n = int(sel.sum())
-        tilt = float("nan")
-        rms = float("nan")
+        tilt = rms = float("nan")
+        narrow = False
         if n >= 3:
-            nrm, c = fit_plane_svd(contact[sel], np.array(p.normal()))
+            pts = contact[sel]
+            nrm, c = fit_plane_svd(pts, np.array(p.normal()))
+            sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+            narrow = bool(sv[1] < NARROW_PATCH * max(sv[0], 1e-12))
             tilt = float(np.degrees(np.arccos(np.clip(abs(nrm[2]), 0.0, 1.0))))
-            rms = float(np.sqrt(np.mean((contact[sel] @ nrm - c) ** 2)))
-        dev = abs(tilt - p.tilt_deg) if np.isfinite(tilt) else float("nan")
-        rows.append({"plane": p.label, "samples": n, "nominal tilt (deg)": p.tilt_deg,
-                     "fitted tilt (deg)": round(tilt, 2) if np.isfinite(tilt) else None,
-                     "flatness RMS (mm)": round(rms, 3) if np.isfinite(rms) else None,
-                     "check": "no samples" if n == 0 else ("too few samples" if n < 3 else
-                              ("tilt differs by more than 10°: label or orientation wrong?" if dev > 10 else "ok"))})
-    return pd.DataFrame(rows)
+            rms = float(np.sqrt(np.mean((pts @ nrm - c) ** 2)))
+        if n == 0:
+            check = "no samples on this plane yet"
+        elif n < 3:
+            check = "too few samples to fit the plane"
+        elif rms > FLATNESS_CONFLICT_MM:
+            check = (f"the contact points are {rms:.1f} mm (RMS) off one plane: some samples are from another plane "
+                     "(label) or the plane moved during the recording")
+            conflicts.append(f"plane {p.label}: {check}")
+        elif narrow:
+            check = "ok (the touched patch is too narrow to fit its orientation)"
+        elif abs(tilt - p.tilt_deg) > TILT_OFFER_DEG:
+            check = f"the data say {tilt:.1f}°, not the {p.tilt_deg:g}° set in step 2"
+            offer = True
+        else:
+            check = "ok"
+        fitted.append(PlaneSpec(p.label, round(tilt, 1)) if np.isfinite(tilt) and not narrow and
+                      rms <= FLATNESS_CONFLICT_MM else p)
+        rows.append({"plane": p.label, "samples": n, "tilt set in step 2 (deg)": f"{p.tilt_deg:g}",
+                     "tilt fitted to the data (deg)": f"{tilt:.1f}" if np.isfinite(tilt) else "—",
+                     "flatness RMS (mm)": f"{rms:.3f}" if np.isfinite(rms) else "—", "check": check})
+    return PlaneCheck(pd.DataFrame(rows), tuple(fitted) if offer else None, tuple(conflicts))
 
 
 # --------------------------------------------------------------------------------------- calibration set-up
@@ -371,8 +446,30 @@ def methods() -> list[str]:
     return [first] + [m for m in names if m != first]
 
 
+METHOD_WORDS = {
+    "ampc": "adaptive multi-plane constraint fit (recommended)",
+    "lm": "Levenberg–Marquardt least squares",
+    "ls": "iterated linear least squares",
+    "ekf": "extended Kalman filter",
+    "ukf": "unscented Kalman filter",
+    "pf": "particle filter",
+    "pso": "particle swarm search",
+    "sa": "simulated annealing search",
+}
+METHOD_HELP = ("How the final fit is solved. AMPC (the paper's method M8: ADMM with the plane constraints) is the "
+               "default; LM is plain damped least squares; the Kalman, particle and search methods are the paper's "
+               "baselines (M1–M7), slower and kept for comparison.")
+
+
 def method_label(name: str) -> str:
     return rpt.method_label(name)
+
+
+def method_choice_label(name: str) -> str:
+    """The method in the method picker: ``AMPC — adaptive multi-plane constraint fit (recommended)`` (the code
+    first: it names the run)."""
+    words = METHOD_WORDS.get(name)
+    return f"{name.upper()} — {words}" if words else name.upper()
 
 
 def resolve_method(name: str) -> str:
@@ -393,39 +490,78 @@ def build_options(state: WizardState, method: str, select: bool | None = None) -
 
 
 def run_name(method: str, state: WizardState) -> str:
+    """The base name of a run (the worker makes it unique: ``ampc``, ``ampc-2``…)."""
     return f"{method}-mcs" if state.select_enabled else method
 
 
+def run_specs(state: WizardState, exclude_outliers: bool = False) -> list[Any]:
+    """The runs one click starts: the chosen method (with MCS when enabled), the comparison methods, and — when
+    MCS selects from samples already recorded — the same method on all samples, so the Results page can say what
+    the selection cost or gained. ``exclude_outliers``: leave the flagged gross glitches out and refit."""
+    from .worker import RunSpec
+
+    chosen = resolve_method(state.method)
+    names = methods()
+    out = [RunSpec(run_name(chosen, state), replace(build_options(state, chosen), exclude_outliers=exclude_outliers))]
+    if state.select_enabled:
+        out.append(RunSpec(chosen, replace(build_options(state, chosen, select=False),
+                                           exclude_outliers=exclude_outliers), role="all samples"))
+    for m in state.compare:
+        if m != chosen and m in names:
+            out.append(RunSpec(run_name(m, state), replace(build_options(state, m), exclude_outliers=exclude_outliers),
+                               role="compare"))
+    return out
+
+
 # ------------------------------------------------------------------------------------------------ selection
-def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_points: int = 8) -> dict[str, Any]:
+def training_positions(ds: Dataset, opts: CalibrationOptions) -> np.ndarray:
+    """Positions in ``ds`` of the training samples calibrate() will fit on (its plane screening and split)."""
+    screened, _ = screen_planes(ds)
+    base = np.flatnonzero(np.isin(ds.plane, list(screened.planes))) if len(screened) != len(ds) else np.arange(len(ds))
+    train_idx, _ = split_indices(screened, opts.test_fraction, opts.seed, opts.per_plane)
+    return np.asarray(base[train_idx], dtype=np.int64)
+
+
+def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_points: int = 8,
+                      progress: model_cache.Progress | None = None) -> dict[str, Any]:
     """MCS preview on the training split: robocal.mcs.select with the model calibrate() will use (the same model
-    choice, noise levels and fit, so the same rows — glitches skipped alike). Returns the selected sample positions
-    in ``ds``, their rows/keys, the index value, and the index-vs-k curve."""
+    choice — computed here once, with ``progress``, and reused by the calibration — the same noise levels and
+    fit, so the same rows, glitches skipped alike). Returns the selected sample positions in ``ds``, their
+    rows/lines/keys, the index value, and the index-vs-k curve."""
+    import time
+
     from robocal.mcs import select
 
+    t0 = time.perf_counter()
     opts = build_options(state, "lm", select=True)
-    train_idx, _ = split_indices(ds, opts.test_fraction, opts.seed)
-    train = ds.subset(train_idx)
-    choice = model_cache.get(ds, robot, opts)  # the model calibrate() will use (deterministic, same split)
     k = int(state.select_k)
     if k < 1:
         raise ValueError(f"k must be at least 1, got {k}")
+    choice, _ = model_cache.get(ds, robot, opts, progress=progress)
+    t_choice = time.perf_counter() - t0
+    train_pos = training_positions(ds, opts)
+    train = ds.subset(train_pos)
     smallest = min(int(np.sum(train.plane == p)) for p in train.planes)
     n_pl = len(train.planes)
     start = choice.starts.get("kinematic")
     kmax = max(2, min(smallest, 3 * k))
     ks_per = sorted({int(round(v)) for v in np.geomspace(2, kmax, curve_points)} | {min(k, smallest)})
+    if progress is not None:
+        progress(1, 1, f"selecting {k} poses per plane from {len(train)} training samples")
     sel = select(train, robot, choice.config, choice.kinematics, k, index=state.select_index, selector=state.selector,
                  seed=state.seed, noise=choice.noise, start=start if start is not None and start[0].n_samples == len(train)
                  else None, curve_k=ks_per)
-    pos = train_idx[sel.indices]
+    pos = train_pos[sel.indices]
     keys = sample_keys(ds)
     curve_k, curve_v = sel.curve or ([], [])
+    glitch_pos = train_pos[sel.glitches]
     return {
         "indices": [int(v) for v in ds.row[pos] - 1] if not ds.sheet.astype(bool).any() else [int(v) for v in pos],
         "positions": [int(v) for v in pos],
         "keys": [str(v) for v in keys[pos]],
         "rows": [int(v) for v in ds.row[pos]],
+        "lines": [int(v) for v in ds.line[pos]],
+        "sheets": [str(v) for v in ds.sheet[pos]],
         "planes": [str(v) for v in ds.plane[pos]],
         "k_per_plane": k,
         "index": state.select_index,
@@ -436,9 +572,11 @@ def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_
         "k": [int(v) for v in curve_k],
         "values": [float(v) for v in curve_v],
         "curve_method": "round-robin greedy build (a lower bound of the exchange optimum; the chosen k is exchanged)",
-        "glitches_skipped": [int(v) for v in ds.row[train_idx[sel.glitches]]],
+        "glitches_skipped": [int(v) for v in ds.row[glitch_pos]],
+        "glitches_skipped_lines": [int(v) for v in ds.line[glitch_pos]],
         "n_train": len(train),
         "n_planes": n_pl,
+        "time_s": {"model_choice": t_choice, "total": time.perf_counter() - t0},
         "settings": {"anchor": choice.config.anchor, "kinematics": choice.kinematics, "seed": state.seed,
                      "test_fraction": state.test_fraction},
     }
@@ -512,14 +650,6 @@ def table_frame(table: Table) -> pd.DataFrame:
     return pd.DataFrame(list(table.rows), columns=table.headers)
 
 
-def test_rmse(result: Mapping[str, Any] | CalibrationResult) -> float | None:
-    """Held-out cable RMSE (mm) of a result, None without one (or when the result cannot be read)."""
-    try:
-        return typed_result(result).test_rmse_mm
-    except ValueError:
-        return None
-
-
 def metrics_table(result: Mapping[str, Any] | CalibrationResult) -> pd.DataFrame:
     """Cable-length error before and after (mm) — :func:`robocal.report.metrics_table`."""
     return table_frame(rpt.metrics_table(typed_result(result)))
@@ -544,9 +674,19 @@ def load_typed_results(session: store.Session) -> tuple[list[tuple[str, Calibrat
 
 def runs_table(session: store.Session, threshold_mm: float,
                runs: Sequence[tuple[str, CalibrationResult]] | None = None) -> pd.DataFrame:
-    """One row per readable run (``runs``: already loaded ones): method, outcome, before/held-out RMSE, acceptance,
-    kinematics, solver, time — :func:`robocal.report.runs_table`."""
-    return table_frame(rpt.runs_table(load_typed_results(session)[0] if runs is None else runs, threshold_mm))
+    """One row per readable run (``runs``: already loaded ones): method, outcome, before/held-out RMSE, acceptance
+    (as graded when the run finished, against the threshold shown), kinematics, solver, time —
+    :func:`robocal.report.runs_table`."""
+    runs = load_typed_results(session)[0] if runs is None else runs
+    frames = []
+    for name, r in runs:
+        thr = graded_threshold(r, threshold_mm)
+        df = table_frame(rpt.runs_table([(name, r)], thr))
+        df.insert(list(df.columns).index("acceptance") + 1, "threshold (mm)", f"{thr:.3f}")
+        frames.append(df)
+    if not frames:
+        return table_frame(rpt.runs_table([], threshold_mm))
+    return pd.concat(frames, ignore_index=True)
 
 
 def result_json_bytes(result: Mapping[str, Any]) -> bytes:
@@ -596,7 +736,9 @@ def _run_summary(session: store.Session, run: str) -> dict[str, Any] | None:
             r = typed_result(store.load_result(session, run), run)
         except (OSError, ValueError):
             return None
-        hit = {"run": run, "method": r.method, "test_rmse_mm": r.test_rmse_mm, "before_rmse_mm": r.before_rmse_mm}
+        hit = {"run": run, "method": r.method, "test_rmse_mm": r.test_rmse_mm, "before_rmse_mm": r.before_rmse_mm,
+               "threshold_mm": r.other_keys.get("acceptance", {}).get("threshold_mm")
+               if isinstance(r.other_keys.get("acceptance"), Mapping) else None}
         _SUMMARY_CACHE[key] = hit
     return hit
 
@@ -622,11 +764,12 @@ def archive_rows(root: str | Path | None = None) -> list[dict[str, Any]]:
             f"{e.get('n_samples') or 0} captured samples"
         sums = [s for s in (_run_summary(session, r) for r in e.get("runs", [])) if s is not None]
         row["runs"] = ", ".join(str(s["run"]) for s in sums)
-        vals = [s["test_rmse_mm"] for s in sums if s["test_rmse_mm"] is not None]
-        if vals:
-            best = min(vals)
-            ok, _ = rpt.acceptance(best, state.threshold_mm)
-            row["best test RMSE (mm)"] = round(best, 4)
+        scored = [s for s in sums if s["test_rmse_mm"] is not None]
+        if scored:
+            best = min(scored, key=lambda s: float(s["test_rmse_mm"]))
+            thr = graded_threshold({"acceptance": {"threshold_mm": best["threshold_mm"]}}, state.threshold_mm)
+            ok, _ = rpt.acceptance(float(best["test_rmse_mm"]), thr)
+            row["best test RMSE (mm)"] = round(float(best["test_rmse_mm"]), 4)
             row["acceptance"] = "PASS" if ok else "FAIL"
         rows.append(row)
     return rows
@@ -676,3 +819,125 @@ def glitch_table(glitches: Sequence[Mapping[str, Any] | DataIssueRecord]) -> pd.
     issues = [g if isinstance(g, DataIssueRecord) else DataIssueRecord.from_json(g, f"data_issues[{i}]")
               for i, g in enumerate(glitches)]
     return table_frame(rpt.glitch_table(issues))
+
+
+# ------------------------------------------------------------------------------------------ results page
+def line_map(ds: Dataset) -> dict[tuple[str, int], int]:
+    """(sheet, 1-based data row) → the line the user's spreadsheet or editor shows (header counted)."""
+    return {(str(s), int(r)): int(n) for s, r, n in zip(ds.sheet.tolist(), ds.row.tolist(), ds.line.tolist(),
+                                                        strict=True)}
+
+
+def with_lines(issues: Sequence[Mapping[str, Any]], lines: Mapping[tuple[str, int], int]) -> list[dict[str, Any]]:
+    """``data_issues`` entries with ``line`` filled in from the session's data where the result has none (the
+    fit-time glitches carry only the data row)."""
+    out = []
+    for i in issues:
+        d = dict(i)
+        if d.get("line") is None and int(d.get("row") or 0) > 0:
+            n = lines.get((str(d.get("sheet") or ""), int(d["row"])))
+            if n is not None:
+                d["line"] = n
+        out.append(d)
+    return out
+
+
+def fit_glitches(result: Mapping[str, Any], lines: Mapping[tuple[str, int], int]) -> list[DataIssueRecord]:
+    """The gross reading errors found after the fit (kind glitch with a part), with the file's lines."""
+    raw = [i for i in result.get("data_issues") or [] if i.get("kind") == "glitch" and i.get("part") is not None]
+    return [DataIssueRecord.from_json(d, f"data_issues[{k}]") for k, d in enumerate(with_lines(raw, lines))]
+
+
+def import_issues(result: Mapping[str, Any], lines: Mapping[tuple[str, int], int]) -> list[DataIssueRecord]:
+    """What import and plane screening found (every issue but the fit-time glitches), with the file's lines."""
+    raw = [i for i in result.get("data_issues") or [] if not (i.get("kind") == "glitch" and i.get("part") is not None)]
+    return [DataIssueRecord.from_json(d, f"data_issues[{k}]") for k, d in enumerate(with_lines(raw, lines))]
+
+
+def remeasure_poses(glitches: Sequence[DataIssueRecord]) -> list[Any]:
+    """The poses of fit-time glitches as poses to capture again (drivers' Pose; ids ``remeasure-<plane>-<line>``)."""
+    from drivers import Pose
+
+    out = []
+    for g in glitches:
+        if g.q_deg is None or not g.plane:
+            continue
+        at = g.line if g.line is not None else g.row
+        pid = re.sub(r"[^A-Za-z0-9_.-]", "_", f"remeasure-{g.plane}-{g.sheet + '-' if g.sheet else ''}{at}")
+        out.append(Pose(pid, str(g.plane), tuple(float(v) for v in g.q_deg)))
+    return out
+
+
+@dataclass(frozen=True)
+class SelectionCost:
+    """An MCS run next to the same method on all samples: the cable RMSE of both (mm) on the same held-out samples
+    — those neither run flags as a gross reading error (each run's ``metrics.test`` leaves out the glitches *it*
+    flags, so those two numbers would not compare; ``test_all`` keeps the glitches, which then decide it) — and the
+    difference."""
+
+    reference_run: str
+    n_selected: int
+    n_all: int
+    n_test: int
+    selected_mm: float
+    all_mm: float
+
+    @property
+    def cost_mm(self) -> float:
+        """> 0: the selection cost accuracy; < 0: it gained."""
+        return self.selected_mm - self.all_mm
+
+    def sentence(self) -> str:
+        head = (f"With all {self.n_all} training samples (run {self.reference_run}) the error on the {self.n_test} "
+                f"held-out samples that neither run flags as a gross error is {self.all_mm:.3f} mm; with the "
+                f"{self.n_selected} selected poses it is {self.selected_mm:.3f} mm")
+        if abs(self.cost_mm) < 0.0005:
+            return head + ": the selection cost nothing here."
+        if self.cost_mm > 0:
+            return head + f": the selection cost {self.cost_mm:.3f} mm here."
+        return head + f": the selection gained {-self.cost_mm:.3f} mm here."
+
+
+def selection_cost(session: store.Session, result: Mapping[str, Any]) -> SelectionCost | None:
+    """For an MCS run with an all-samples reference run (``all_samples_run``): the comparison; else None."""
+    ref = result.get("all_samples_run")
+    if not isinstance(ref, str) or ref not in store.list_runs(session):
+        return None
+    try:
+        other = typed_result(store.load_result(session, ref), ref)
+    except (OSError, ValueError):
+        return None
+    mine = typed_result(result)
+
+    def held_out(r: CalibrationResult) -> dict[tuple[str, int], float]:
+        if r.residuals.evaluated_on != "test" or len(r.test_rows) != len(r.residuals.after_mm):
+            return {}
+        return {(t.sheet or "", t.row): float(v) for t, v in zip(r.test_rows, r.residuals.after_mm, strict=True)
+                if v is not None and np.isfinite(v)}
+
+    a, b = held_out(mine), held_out(other)
+    common = sorted(set(a) & set(b))
+    if not common:
+        return None
+    rms_a = float(np.sqrt(np.mean([a[k] ** 2 for k in common])))
+    rms_b = float(np.sqrt(np.mean([b[k] ** 2 for k in common])))
+    return SelectionCost(ref, mine.n_train, other.n_train, len(common), rms_a, rms_b)
+
+
+def run_label(session: store.Session, run: str) -> str:
+    """``ampc-mcs-2 · AMPC (M8) · kinematics corrected`` for the run picker (the name alone if unreadable)."""
+    try:
+        r = typed_result(store.load_result(session, run), run)
+    except (OSError, ValueError):
+        return f"{run} · damaged"
+    return f"{run} · {rpt.method_label(r.method)} · {rpt.outcome(r).label}"
+
+
+def markdown_table(table: Table) -> str:
+    """A renderer table as a markdown table (long sentences wrap; a dataframe would cut them off)."""
+    def cell(v: str) -> str:
+        return md_escape(v).replace("\n", " ")
+
+    head = "| " + " | ".join(cell(h) for h in table.headers) + " |"
+    rule = "|" + "|".join(" ---: " if c.numeric else " --- " for c in table.columns) + "|"
+    return "\n".join([head, rule, *("| " + " | ".join(cell(v) for v in row) + " |" for row in table.rows)])
