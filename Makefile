@@ -45,7 +45,7 @@ run: install
 screenshots: install-test browser
 	ROBOCAL_SCREENSHOTS=$(CURDIR)/docs/screenshots $(PY) -m pytest tests/e2e -q -p no:cacheprovider
 
-bench: install
+bench: install-test browser
 	$(PY) benchmarks/run_all.py
 
 clean:

@@ -25,7 +25,7 @@ from .identifiability import analyse
 from .kinematics import RobotModel
 from .metrics import within_robust
 from .noise import NoiseLevels
-from .observability import all_indices, scale_columns
+from .observability import MONOTONE_INDICES, all_indices, scale_columns
 from .problem import CalibrationProblem, ProblemConfig
 from .selection import SelectionResult, greedy_curve, select_de, select_exchange
 
@@ -175,6 +175,8 @@ def select(
     if curve_k:
         ks, vals = greedy_curve(J, curve_k, index, groups=g)
         vals = np.where(ks == int(k), float(res.value), vals)  # the chosen k: the exchange optimum itself
+        if index in MONOTONE_INDICES:  # the optimum is non-decreasing in k, so a bound at k bounds every k' > k
+            vals = np.maximum.accumulate(vals)
         curve = ([int(v) for v in ks], [float(v) for v in vals])
     return Selection(np.sort(chosen), pool, np.flatnonzero(~keep).astype(np.int64), names, J, J_all[pool], res,
                      kpg or {"all": kk}, curve)

@@ -41,6 +41,9 @@ from numpy.typing import ArrayLike, NDArray
 FloatArray = NDArray[np.float64]
 
 INDEX_NAMES: tuple[str, ...] = ("O1", "O2", "O3", "O4", "O5", "O6")
+#: Indices that never fall when rows are added to a design (every eigenvalue of JᵀJ grows with an added PSD term):
+#: for these the best index over k configurations is non-decreasing in k.
+MONOTONE_INDICES: tuple[str, ...] = ("O3", "O5", "O6")
 
 __all__ = [
     "INDEX_NAMES",

@@ -71,7 +71,7 @@ def test_bad_uploads_give_a_message_and_store_nothing(root: Path, name: str, dat
 
 
 def test_upload_size_limit(root: Path, monkeypatch: pytest.MonkeyPatch, sim_csv: bytes) -> None:
-    monkeypatch.setattr(services, "MAX_UPLOAD_BYTES", 1000)
+    monkeypatch.setattr(services.data, "MAX_UPLOAD_BYTES", 1000)  # the module that reads it
     with pytest.raises(DataFormatError, match=r"sim.csv: 0.0 MB is larger than the 0 MB limit"):
         services.parse_upload(sim_csv, "sim.csv")
 

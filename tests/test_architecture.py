@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -90,3 +91,14 @@ def test_figures_are_drawn_only_in_robocal_plots(path: Path) -> None:
             drawn = (isinstance(fn, ast.Attribute) and isinstance(fn.value, ast.Name) and fn.value.id == "go") or \
                 (isinstance(fn, ast.Name) and fn.id == "make_subplots")
             assert not drawn, f"{_rel(path)}:{node.lineno} builds a plotly figure; draw it in robocal_plots"
+
+
+@pytest.mark.parametrize("path", sorted(p for d in SOURCES for p in (REPO / d).rglob("*.py")),
+                         ids=lambda p: str(p.relative_to(REPO)))
+def test_long_modules_state_why(path: Path) -> None:
+    """Issue 12.6: no module over ~500 lines without the reason stated in its docstring."""
+    text = path.read_text(encoding="utf-8")
+    if text.count("\n") <= 520:
+        return
+    doc = ast.get_docstring(ast.parse(text)) or ""
+    assert re.search(r"(over|longer than) ~?500 lines", doc, re.I), f"{path}: {text.count(chr(10))} lines, no reason"

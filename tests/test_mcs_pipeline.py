@@ -33,3 +33,19 @@ def test_mcs_ampc_selects_k_per_plane_and_beats_random_subset() -> None:
     # the chosen subset is better conditioned than the pool average per configuration
     assert obs["selected"]["O6"] > 0 and obs["value"] == obs["selected"]["O6"]
     assert res["metrics"]["test"]["rmse_mm"] < 0.1 < res["metrics"]["before"]["rmse_mm"]
+
+
+def test_index_curve_never_falls_for_monotone_indices() -> None:
+    """The curve's chosen k is the exchange optimum, the other k a greedy lower bound: for O6 (A-optimality, which
+    cannot fall as poses are added) the optimum at k bounds every larger k, so the curve shown is non-decreasing."""
+    from robocal.mcs import select
+
+    rig = make_rig(seed=5)
+    ds, _ = rig.dataset(30, seed=3)
+    ks = [2, 3, 4, 6, 8, 10, 14, 20]
+    for index in ("O6", "O3"):
+        sel = select(ds, rig.nominal, ProblemConfig(anchor="shared"), "identifiable", 8, index=index, curve_k=ks)
+        assert sel.curve is not None
+        k_out, vals = sel.curve
+        assert k_out == ks and vals == sorted(vals) and vals[-1] > 0
+        assert vals[k_out.index(8)] == sel.result.value
