@@ -19,15 +19,17 @@ from dataclasses import replace
 
 import numpy as np
 
-from robocal.calibrate import CalibrationOptions, ModelChoice, choose_model, screen_planes, split_indices
+from robocal.calibrate import CalibrationOptions, ModelChoice, choose_model, training_positions
 from robocal.data import Dataset
 from robocal.kinematics import RobotModel
+from robocal.mcs import Selection
 
 Progress = Callable[[int, int, str], None]
 
 _FUTURES: OrderedDict[str, Future[ModelChoice]] = OrderedDict()
 _LOCK = threading.Lock()
 _SIZE = 8
+_SELECTIONS: OrderedDict[str, Selection] = OrderedDict()
 
 
 def key(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> str:
@@ -46,9 +48,30 @@ def key(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> str:
 
 def training_split(ds: Dataset, opts: CalibrationOptions) -> Dataset:
     """The training samples calibrate() fits on (planes screened as it screens them, then its split)."""
-    screened, _ = screen_planes(ds)
-    train_idx, _ = split_indices(screened, opts.test_fraction, opts.seed, opts.per_plane)
-    return screened.subset(train_idx)
+    return ds.subset(training_positions(ds, opts))
+
+
+def _selection_key(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> str:
+    return f"{key(ds, robot, opts)}|{opts.select_k}|{opts.index}|{opts.selector}"
+
+
+def remember_selection(ds: Dataset, robot: RobotModel, opts: CalibrationOptions, selection: Selection) -> None:
+    """Keep the preview's selection (made on ``training_split(ds, opts)`` with the cached model choice) so that the
+    calibration with the same settings reuses it instead of selecting again."""
+    k = _selection_key(ds, robot, opts)
+    with _LOCK:
+        _SELECTIONS[k] = selection
+        _SELECTIONS.move_to_end(k)
+        while len(_SELECTIONS) > _SIZE:
+            _SELECTIONS.popitem(last=False)
+
+
+def selection_for(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> Selection | None:
+    """The selection remembered for these samples and settings, if any (calibrate() checks it again)."""
+    if opts.select_k is None:
+        return None
+    with _LOCK:
+        return _SELECTIONS.get(_selection_key(ds, robot, opts))
 
 
 def known(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> bool:
@@ -93,3 +116,4 @@ def clear() -> None:
     """Forget every cached choice (tests)."""
     with _LOCK:
         _FUTURES.clear()
+        _SELECTIONS.clear()

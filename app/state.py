@@ -307,7 +307,9 @@ def acceptance_record(result: Mapping[str, Any], threshold_mm: float) -> dict[st
 def graded_threshold(result: Mapping[str, Any] | CalibrationResult, threshold_mm: float) -> float:
     """The threshold a run was graded against when it finished (RESULT.json ``acceptance``, written by the wizard),
     else ``threshold_mm`` (runs written before the wizard stored it, or by the CLI)."""
-    acc = result.other_keys.get("acceptance") if isinstance(result, CalibrationResult) else result.get("acceptance")
+    if isinstance(result, CalibrationResult):
+        return float(result.acceptance.threshold_mm) if result.acceptance is not None else float(threshold_mm)
+    acc = result.get("acceptance")
     if isinstance(acc, Mapping):
         thr = acc.get("threshold_mm")
         if isinstance(thr, (int, float)) and not isinstance(thr, bool) and math.isfinite(thr):

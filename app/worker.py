@@ -197,8 +197,18 @@ class CalibrationWorker:
                     " on all samples" if spec.role == "all samples" else ""
                 self._set(current=spec.run, phase=f"solving with {label}{sel}")
                 t0 = time.perf_counter()
-                res = calibrate(self.ds, self.robot, replace(spec.options), callback=self._callback(spec.run),
-                                choice=choice)
+                reuse = model_cache.selection_for(self.ds, self.robot, spec.options)
+                try:
+                    res = calibrate(self.ds, self.robot, replace(spec.options), callback=self._callback(spec.run),
+                                    choice=choice, selection=reuse)
+                except ValueError as exc:
+                    if reuse is None or not str(exc).startswith("cannot reuse the selection"):
+                        raise
+                    reuse = None  # the preview's selection no longer fits this run: selected again
+                    res = calibrate(self.ds, self.robot, replace(spec.options), callback=self._callback(spec.run),
+                                    choice=choice)
+                if spec.options.select_k:
+                    res["selection_reused"] = reuse is not None
                 res["stopped_by_operator"] = bool(self._stop.is_set() and int(res.get("status", 0)) < 0)
                 res["acceptance"] = acceptance_record(res, self.threshold_mm)
                 if spec.role == "all samples" and main_name:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,6 +37,9 @@ from .problem import CalibrationProblem, ProblemConfig
 from .result import SCHEMA_VERSION
 from .solvers import resolve_method  # noqa: F401 - re-exported (M9 = MCS + AMPC)
 from .solvers.base import Callback
+
+if TYPE_CHECKING:
+    from .mcs import Selection
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -184,14 +187,25 @@ def dh_table(model: RobotModel, nominal: RobotModel, std: FloatArray | None = No
     return rows
 
 
+def training_positions(ds: Dataset, opts: CalibrationOptions) -> IntArray:
+    """Positions in ``ds`` (K,) of the training samples :func:`calibrate` fits on with ``opts`` (its plane screening
+    and split): a selection made beforehand on ``ds.subset(training_positions(ds, opts))`` can be reused."""
+    screened, _ = screen_planes(ds)
+    base = np.flatnonzero(np.isin(ds.plane, list(screened.planes))) if len(screened) != len(ds) else np.arange(len(ds))
+    train_idx, _ = split_indices(screened, opts.test_fraction, opts.seed, opts.per_plane)
+    return np.asarray(base[train_idx], dtype=np.int64)
+
+
 def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = None,
               callback: Callback | None = None, choice: ModelChoice | None = None,
-              progress: Any = None) -> dict[str, Any]:
+              progress: Any = None, selection: Selection | None = None) -> dict[str, Any]:
     """Run the whole pipeline on a data set; returns the RESULT.json dictionary.
 
     ``choice`` reuses a model choice made earlier on the same training split (the benchmark shares one
     across methods); ``callback`` receives every solver iteration (return True to stop); ``progress(done,
-    total, label)`` follows the model choice.
+    total, label)`` follows the model choice. ``selection`` (with ``opts.select_k``) reuses an MCS selection made
+    earlier by :func:`robocal.mcs.select` on this run's training samples with this model and these settings (the
+    wizard's preview); one made on anything else is refused (ValueError naming why), never silently used.
     """
     opts = opts or CalibrationOptions()
     solver_name, needs_selection = resolve_method(opts.method)
@@ -211,13 +225,25 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     fit_data = train
     selected_rows: list[int] | None = None
     observability: dict[str, Any] | None = None
+    if selection is not None and opts.select_k is None:
+        raise ValueError("a selection was given but no number of configurations per plane (--select K)")
     if opts.select_k is not None:
         from .mcs import select
 
         start = choice.starts.get("kinematic")
-        sel = select(train, robot, cfg, choice.kinematics, opts.select_k, index=opts.index, selector=opts.selector,
-                     seed=opts.seed, noise=choice.noise,
-                     start=start if start is not None and start[0].n_samples == len(train) else None)
+        start = start if start is not None and start[0].n_samples == len(train) else None
+        if selection is not None:
+            why = selection.matches(train, opts.select_k, opts.index, opts.selector, opts.seed)
+            if why is None and start is not None:
+                names = tuple(start[0].names[i] for i in np.flatnonzero(start[0].free))
+                if names != selection.names:
+                    why = "the selection was made for another kinematic model than this run's model choice"
+            if why is not None:
+                raise ValueError(f"cannot reuse the selection: {why}; select again")
+            sel = selection
+        else:
+            sel = select(train, robot, cfg, choice.kinematics, opts.select_k, index=opts.index,
+                         selector=opts.selector, seed=opts.seed, noise=choice.noise, start=start)
         fit_data = train.subset(sel.indices)
         selected_rows = [int(r) for r in train.row[sel.indices]]
         observability = sel.observability()
@@ -407,7 +433,7 @@ def _glitch_issues(ds: Dataset, z: FloatArray, rc: FloatArray, flagged: NDArray[
     for i in np.flatnonzero(flagged):
         ex = bool(excluded[i])
         d: dict[str, Any] = {
-            "row": int(ds.row[i]), "column": "L",
+            "row": int(ds.row[i]), "line": int(ds.line[i]), "column": "L",
             "message": (f"cable residual {rc[i]:+.3f} mm = {abs(z[i]):.1f} robust σ off the fitted model ({part} sample): a gross reading "
                         "error — cable snag or slack, a mistyped value, or the tool not settled on the plane; "
                         + ("excluded from the fit" if ex else "down-weighted by the robust fit; exclude it "
@@ -422,7 +448,10 @@ def _glitch_issues(ds: Dataset, z: FloatArray, rc: FloatArray, flagged: NDArray[
 
 
 def _rows(ds: Dataset) -> list[dict[str, Any]]:
-    return [{"row": int(r), **({"sheet": str(s)} if s else {})} for r, s in zip(ds.row, ds.sheet, strict=True)]
+    """``train_rows``/``test_rows``: each sample's 1-based data ``row``, its ``line`` as the user's editor or
+    spreadsheet shows it, and its sheet (XLSX)."""
+    return [{"row": int(r), "line": int(n), **({"sheet": str(s)} if s else {})}
+            for r, n, s in zip(ds.row, ds.line, ds.sheet, strict=True)]
 
 
 def _drift_span(prob: CalibrationProblem, x: FloatArray) -> dict[str, float]:

@@ -55,6 +55,26 @@ class Selection:
     result: SelectionResult
     k_per_plane: dict[str, int]
     curve: tuple[list[int], list[float]] | None = None
+    # identity of the candidate data (sheet, data row per sample): a later run reuses the selection only on these
+    data_rows: IntArray | None = None
+    data_sheets: NDArray[np.str_] | None = None
+    settings: tuple[str, str, int] | None = None  # (index, selector, seed) the selection was made with
+
+    def matches(self, data: Dataset, k: int, index: str, selector: str, seed: int) -> str | None:
+        """None when this selection was made on exactly ``data``'s samples with these settings, else the reason
+        it cannot be reused (in words)."""
+        if self.data_rows is None or self.data_sheets is None or self.settings is None:
+            return "the selection does not record the samples it was made on"
+        if len(data) != self.data_rows.size or not (np.array_equal(self.data_rows, data.row)
+                                                    and np.array_equal(self.data_sheets, data.sheet.astype(str))):
+            return "the selection was made on other training samples (other data, split or seed)"
+        if self.settings != (index, selector, int(seed)):
+            return (f"the selection was made with index {self.settings[0]}, selector {self.settings[1]}, seed "
+                    f"{self.settings[2]}; this run asks for {index}, {selector}, seed {seed}")
+        if any(v != (int(k) if pl == "all" else min(int(k), int(np.sum(data.plane[self.pool] == pl))))
+               for pl, v in self.k_per_plane.items()):
+            return f"the selection holds {self.k_per_plane} configurations per plane; this run asks for {k}"
+        return None
 
     @property
     def chosen_in_pool(self) -> IntArray:
@@ -179,4 +199,5 @@ def select(
             vals = np.maximum.accumulate(vals)
         curve = ([int(v) for v in ks], [float(v) for v in vals])
     return Selection(np.sort(chosen), pool, np.flatnonzero(~keep).astype(np.int64), names, J, J_all[pool], res,
-                     kpg or {"all": kk}, curve)
+                     kpg or {"all": kk}, curve, np.asarray(data.row, dtype=np.int64).copy(),
+                     np.asarray(data.sheet, dtype=str).copy(), (index, selector, int(seed)))

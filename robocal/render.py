@@ -98,6 +98,14 @@ class Document:
         return next((s for s in self.sections if s.key == key), None)
 
 
+def sig(v: float | None, digits: int = 4) -> str:
+    """A number of any magnitude with ``digits`` significant digits (an observability index can be 1e-8);
+    ``—`` for None, NaN or inf."""
+    if v is None or not math.isfinite(float(v)):
+        return NO_VALUE
+    return f"{float(v):.{digits}g}"
+
+
 def fmt(v: float | int | None, digits: int = 3, *, signed: bool = False, unit: str = "") -> str:
     """A number as a cell: fixed ``digits`` decimals (``+`` when ``signed``), ``unit`` appended; ``—`` for None,
     NaN or inf."""

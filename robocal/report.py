@@ -57,6 +57,7 @@ from .render import (
     Section,
     Table,
     fmt,
+    sig,
     to_html,
     to_markdown,
     to_text,
@@ -539,7 +540,7 @@ def document(r: CalibrationResult, *, run: str | None = None, threshold_mm: floa
                                + ", ".join(row[0] for row in pt.rows) + "."))
     notes = [f"Condition number of the scaled identification Jacobian: {fmt(r.identifiability.condition, 0)}."]
     if r.observability is not None:
-        notes.append(f"Selection by observability index {r.observability.index} = {fmt(r.observability.value, 4)} "
+        notes.append(f"Selection by observability index {r.observability.index} = {sig(r.observability.value)} "
                      "(O1–O6 as in robocal.observability; O6 is Wang et al., eq. (8): the power mean of the singular "
                      "values of the identification Jacobian).")
     sections.append(Section("model", "What the data determine", tuple(model), notes=tuple(notes)))

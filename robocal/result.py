@@ -40,12 +40,12 @@ MAX_DRIFT_ORDER = 8
 TABLE_KEYS: dict[str, str] = {"alpha": "alpha_deg", "a": "a_mm", "d": "d_mm", "theta": "theta_offset_deg"}
 
 __all__ = [
-    "SCHEMA_VERSION", "TABLE_KEYS", "AccuracyRegion", "Anchor", "AnchorEvidence", "BaseTransform", "CableMetrics",
+    "SCHEMA_VERSION", "TABLE_KEYS", "Acceptance", "AccuracyRegion", "Anchor", "AnchorEvidence", "BaseTransform", "CableMetrics",
     "CalibrationResult", "Covariance", "DHJoint", "DHTableRow", "DataIssueRecord", "Drift", "DriftEvidence",
     "Evidence", "EvidenceNoise", "Exclusion", "ExpectedChange", "FittedSetup", "FrozenDict", "Gauge",
     "GlitchCounts", "Identifiability", "Iteration", "KinematicsEvidence", "Metrics", "ModelSelection", "Noise",
     "NoiseLevels", "Observability", "ParameterNote", "ParameterVerdict", "Plane", "PredictedAccuracy", "PriorChoice",
-    "Record", "RecordError", "Residuals", "RowRef", "check_shape", "shown",
+    "Record", "RecordError", "Residuals", "RowRef", "SelectionCheck", "check_shape", "shown",
 ]  # fmt: skip
 
 
@@ -474,6 +474,27 @@ class Observability(Record):
     selected: Mapping[str, float | None] | None = key(absent="omit", finite=False)
 
 
+@dataclass(frozen=True, kw_only=True)
+class Acceptance(Record):
+    """``acceptance`` (written by the wizard when a run finishes): the verdict with the threshold it was graded
+    against, so that a later change of the threshold does not re-grade the run."""
+
+    threshold_mm: float
+    test_rmse_mm: float | None = key(finite=False)
+    passed: bool | None
+    sentence: str
+    meaning: str | None = key(absent="omit")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SelectionCheck(Record):
+    """``selection_check`` (the wizard): whether the run was fitted on exactly the poses its preview selected."""
+
+    same: bool
+    preview: int
+    run: int
+
+
 # ---------------------------------------------------------------------------------------------- roots
 @dataclass(frozen=True, kw_only=True)
 class FittedSetup(Record):
@@ -540,6 +561,12 @@ class CalibrationResult(Record):
     selected_rows: tuple[int, ...] | None = key(absent="omit")
     observability: Observability | None = key(absent="omit")
     stopped_by_operator: bool | None = key(absent="omit")  # the app's worker: the operator stopped the solver
+    # written by the wizard's worker
+    acceptance: Acceptance | None = key(absent="omit")
+    all_samples_run: str | None = key(absent="omit")  # this MCS run's reference run on all samples
+    reference_for: str | None = key(absent="omit")  # this all-samples run is the reference of that MCS run
+    selection_check: SelectionCheck | None = key(absent="omit")
+    selection_reused: bool | None = key(absent="omit")  # the preview's selection was reused (not selected again)
 
     @classmethod
     def from_json(cls, obj: Any, where: str = "RESULT.json") -> Self:

@@ -22,6 +22,7 @@ from drivers.joints import read_poses
 from robocal.data import Dataset
 from robocal.io import DataFormatError, write_csv
 from robocal.kinematics import PRESETS, RobotModel
+from robocal.result import CalibrationResult
 from robocal.sim import make_rig
 
 
@@ -187,6 +188,10 @@ def test_selection_preview_is_what_calibrate_uses(root: Path, sim_csv: bytes) ->
     w.join(120)
     res = store.load_result(s, "lm-mcs")
     assert sorted(res["selected_rows"]) == sorted(sel["rows"])
+    assert res["selection_reused"] is True  # the preview's selection, not selected again
+    typed = CalibrationResult.from_json(res)
+    assert not typed.other_keys and typed.acceptance is not None  # every key the worker writes is declared
+    assert typed.acceptance.threshold_mm == st.threshold_mm
     pos = services.selection_positions(store.load_selection(s), loaded, loaded.ds)
     assert sorted(pos.tolist()) == sorted(sel["positions"])
     poses_file = root.parent / "poses.csv"
@@ -213,6 +218,10 @@ def test_selection_preview_skips_glitches_like_calibrate(root: Path, tmp_path: P
     w.join(120)
     res = store.load_result(s, "lm-mcs")
     assert sorted(res["selected_rows"]) == sorted(sel["rows"])
+    assert res["selection_reused"] is True  # the preview's selection, not selected again
+    typed = CalibrationResult.from_json(res)
+    assert not typed.other_keys and typed.acceptance is not None  # every key the worker writes is declared
+    assert typed.acceptance.threshold_mm == st.threshold_mm
 
 
 def test_worker_live_records_stop_and_single_job(root: Path, sim_csv: bytes) -> None:
@@ -382,3 +391,13 @@ def test_glitch_table_lists_poses_to_remeasure() -> None:
     assert not df.isna().any().any()
     with pytest.raises(ValueError, match=r"^data_issues\[0\]: missing key 'column'$"):
         glitch_table([{"row": 3}])
+
+
+def test_candidate_upload_has_the_cli_bound() -> None:
+    """Issue 14.10: the Select page's candidate upload is bounded like `robocal select` (the core's read_candidates)."""
+    from robocal.planning import MAX_CANDIDATES
+
+    rows = "\n".join(f"{i * 1e-3:.4f},-50,177,0,52,20" for i in range(MAX_CANDIDATES + 1))
+    data = f"q1,q2,q3,q4,q5,q6\n{rows}\n".encode()
+    with pytest.raises(ValueError, match=f"at most {MAX_CANDIDATES} are planned"):
+        services.plan_from_candidates(data, "cands.csv", PRESETS["HSR-JR680"], 4, "O6", "exchange", 0)

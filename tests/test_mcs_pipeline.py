@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from robocal.calibrate import CalibrationOptions, calibrate
@@ -49,3 +51,33 @@ def test_index_curve_never_falls_for_monotone_indices() -> None:
         k_out, vals = sel.curve
         assert k_out == ks and vals == sorted(vals) and vals[-1] > 0
         assert vals[k_out.index(8)] == sel.result.value
+
+
+def test_calibrate_reuses_a_selection_made_beforehand_and_refuses_a_foreign_one() -> None:
+    """Issue 13.8: the wizard selects once (preview) and the calibration reuses that selection; one made on other
+    training samples or settings is refused with the reason, never silently used."""
+    import pytest
+
+    from robocal.calibrate import choose_model, training_positions
+    from robocal.mcs import select
+
+    rig = make_rig(seed=31)
+    ds, _ = rig.dataset(40, seed=1)
+    opts = CalibrationOptions(method="lm", select_k=12, seed=0, drift="none", config=CFG)
+    train = ds.subset(training_positions(ds, opts))
+    choice = choose_model(train, rig.nominal, opts)
+    start = choice.starts.get("kinematic")
+    sel = select(train, rig.nominal, choice.config, choice.kinematics, 12, noise=choice.noise,
+                 start=start if start is not None and start[0].n_samples == len(train) else None)
+    fresh = calibrate(ds, rig.nominal, opts, choice=choice)
+    reused = calibrate(ds, rig.nominal, opts, choice=choice, selection=sel)
+    assert reused["selected_rows"] == fresh["selected_rows"]
+    assert reused["metrics"]["test"]["rmse_mm"] == pytest.approx(fresh["metrics"]["test"]["rmse_mm"], rel=1e-9)
+    other = ds.subset(training_positions(ds, replace(opts, seed=5)))
+    foreign = select(other, rig.nominal, choice.config, choice.kinematics, 12, noise=choice.noise)
+    with pytest.raises(ValueError, match="cannot reuse the selection: the selection was made on other training"):
+        calibrate(ds, rig.nominal, opts, choice=choice, selection=foreign)
+    with pytest.raises(ValueError, match="this run asks for 8"):
+        calibrate(ds, rig.nominal, replace(opts, select_k=8), choice=choice, selection=sel)
+    with pytest.raises(ValueError, match="no number of configurations per plane"):
+        calibrate(ds, rig.nominal, replace(opts, select_k=None), choice=choice, selection=sel)

@@ -392,3 +392,17 @@ def test_results_and_archive_pages_show_the_renderer(tmp_path: Any, monkeypatch:
     assert not at.exception, [e.value for e in at.exception]
     runs = [d.value for d in at.dataframe if "outcome" in d.value.columns]
     assert len(runs) == 1 and list(runs[0]["outcome"]) == [outcome(r).label]
+
+
+def test_observability_index_of_any_magnitude_is_shown_with_significant_digits(
+        results: dict[str, dict[str, Any]]) -> None:
+    """A scaled O6 of an identification Jacobian is often ~1e-8: printed with fixed decimals it read 0.0000."""
+    from dataclasses import replace
+
+    from robocal.render import sig
+
+    assert sig(1.8337e-08) == "1.834e-08" and sig(0.5) == "0.5" and sig(None) == sig(float("nan")) == "—"
+    r = CalibrationResult.from_json(results["select"])
+    assert r.observability is not None
+    tiny = replace(r, observability=replace(r.observability, value=1.8337e-08))
+    assert "= 1.834e-08" in render_markdown(tiny, run="lm") and "= 0.0000" not in render_markdown(tiny, run="lm")

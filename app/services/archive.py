@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -35,8 +34,7 @@ def _run_summary(session: store.Session, run: str) -> dict[str, Any] | None:
         except (OSError, ValueError):
             return None
         hit = {"run": run, "method": r.method, "test_rmse_mm": r.test_rmse_mm, "before_rmse_mm": r.before_rmse_mm,
-               "threshold_mm": r.other_keys.get("acceptance", {}).get("threshold_mm")
-               if isinstance(r.other_keys.get("acceptance"), Mapping) else None}
+               "threshold_mm": r.acceptance.threshold_mm if r.acceptance is not None else None}
         _SUMMARY_CACHE[key] = hit
     return hit
 

@@ -135,7 +135,7 @@ def line_map(ds: Dataset) -> dict[tuple[str, int], int]:
 
 def with_lines(issues: Sequence[Mapping[str, Any]], lines: Mapping[tuple[str, int], int]) -> list[dict[str, Any]]:
     """``data_issues`` entries with ``line`` filled in from the session's data where the result has none (the
-    fit-time glitches carry only the data row)."""
+    results written before calibrate() recorded ``line`` carry only the data row)."""
     out = []
     for i in issues:
         d = dict(i)

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 import sessions as store
-from robocal.calibrate import CalibrationOptions, screen_planes, split_indices
+from robocal.calibrate import training_positions
 from robocal.data import Dataset
 from robocal.kinematics import RobotModel
 
@@ -25,14 +25,6 @@ from .setup import build_options
 
 
 # ------------------------------------------------------------------------------------------------ selection
-def training_positions(ds: Dataset, opts: CalibrationOptions) -> np.ndarray:
-    """Positions in ``ds`` of the training samples calibrate() will fit on (its plane screening and split)."""
-    screened, _ = screen_planes(ds)
-    base = np.flatnonzero(np.isin(ds.plane, list(screened.planes))) if len(screened) != len(ds) else np.arange(len(ds))
-    train_idx, _ = split_indices(screened, opts.test_fraction, opts.seed, opts.per_plane)
-    return np.asarray(base[train_idx], dtype=np.int64)
-
-
 def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_points: int = 8,
                       progress: model_cache.Progress | None = None) -> dict[str, Any]:
     """MCS preview on the training split: robocal.mcs.select with the model calibrate() will use (the same model
@@ -62,6 +54,7 @@ def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_
     sel = select(train, robot, choice.config, choice.kinematics, k, index=state.select_index, selector=state.selector,
                  seed=state.seed, noise=choice.noise, start=start if start is not None and start[0].n_samples == len(train)
                  else None, curve_k=ks_per)
+    model_cache.remember_selection(ds, robot, opts, sel)
     pos = train_pos[sel.indices]
     keys = sample_keys(ds)
     curve_k, curve_v = sel.curve or ([], [])
