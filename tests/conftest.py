@@ -20,3 +20,11 @@ def hsrp_path() -> Path:
     if not HSRP.exists():
         pytest.skip(f"HSR-P data set not found at {HSRP} (it cannot be committed; place it there to run this test)")
     return HSRP
+
+
+@pytest.fixture()
+def root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """The app's data root (``ROBOCAL_DATA``) in a fresh temporary folder."""
+    d = tmp_path / "data"
+    monkeypatch.setenv("ROBOCAL_DATA", str(d))
+    return d

@@ -8,7 +8,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import pytest
 from streamlit.testing.v1 import AppTest
 
 import sessions as store
@@ -17,13 +16,6 @@ from robocal.io import write_csv
 from robocal.sim import make_rig
 
 MAIN = str(Path(__file__).resolve().parents[1] / "app" / "main.py")
-
-
-@pytest.fixture()
-def root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    d = tmp_path / "data"
-    monkeypatch.setenv("ROBOCAL_DATA", str(d))
-    return d
 
 
 def ok(at: AppTest) -> None:

@@ -20,13 +20,6 @@ from robocal.sim import make_rig
 MAIN = str(Path(__file__).resolve().parents[1] / "app" / "main.py")
 
 
-@pytest.fixture()
-def root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    d = tmp_path / "data"
-    monkeypatch.setenv("ROBOCAL_DATA", str(d))
-    return d
-
-
 def app(sid: str | None = None, page: str | None = None) -> AppTest:
     at = AppTest.from_file(MAIN, default_timeout=60)
     if sid:

@@ -24,13 +24,6 @@ from robocal.sim import make_rig
 MAIN = str(Path(__file__).resolve().parents[1] / "app" / "main.py")
 
 
-@pytest.fixture()
-def root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    d = tmp_path / "data"
-    monkeypatch.setenv("ROBOCAL_DATA", str(d))
-    return d
-
-
 def glitchy_csv(path: Path, n_per_plane: int = 30, n_glitch: int = 4, seed: int = 2) -> tuple[Path, set[int]]:
     """Simulated-rig samples (kinematic errors, no random glitches) with ``n_glitch`` 20 mm cable glitches."""
     clean, _ = make_rig(seed, glitch_rate=0.0).dataset(n_per_plane, seed=3)

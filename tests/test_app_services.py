@@ -10,6 +10,7 @@ import time
 import zipfile
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -24,13 +25,6 @@ from robocal.io import DataFormatError, write_csv
 from robocal.kinematics import PRESETS, RobotModel
 from robocal.result import CalibrationResult
 from robocal.sim import make_rig
-
-
-@pytest.fixture()
-def root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    d = tmp_path / "data"
-    monkeypatch.setenv("ROBOCAL_DATA", str(d))
-    return d
 
 
 @pytest.fixture(scope="module")
@@ -174,6 +168,20 @@ def upload_session(root: Path, data: bytes, **kw: object) -> tuple[store.Session
     return s, st, loaded
 
 
+def calibrate_on_the_preview(s: store.Session, st: WizardState, loaded: services.LoadedData,
+                             sel: dict[str, Any]) -> None:
+    """Run the MCS calibration after the preview: it fits on the preview's rows, reusing its selection."""
+    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("lm-mcs", services.build_options(st, "lm"))],
+                            st.threshold_mm)
+    w.join(120)
+    res = store.load_result(s, "lm-mcs")
+    assert sorted(res["selected_rows"]) == sorted(sel["rows"])
+    assert res["selection_reused"] is True  # the preview's selection, not selected again
+    typed = CalibrationResult.from_json(res)
+    assert not typed.other_keys and typed.acceptance is not None  # every key the worker writes is declared
+    assert typed.acceptance.threshold_mm == st.threshold_mm
+
+
 def test_selection_preview_is_what_calibrate_uses(root: Path, sim_csv: bytes) -> None:
     s, st, loaded = upload_session(root, sim_csv, select_enabled=True, select_k=8, method="lm")
     sel = services.compute_selection(loaded.ds, st.robot_model(), st)
@@ -184,14 +192,7 @@ def test_selection_preview_is_what_calibrate_uses(root: Path, sim_csv: bytes) ->
     assert v[8] == pytest.approx(sel["value"], rel=1e-9) and sel["values"] == sorted(sel["values"])
     services.save_selection(s, sel)
     assert services.load_state(s).selection_done
-    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("lm-mcs", services.build_options(st, "lm"))], st.threshold_mm)
-    w.join(120)
-    res = store.load_result(s, "lm-mcs")
-    assert sorted(res["selected_rows"]) == sorted(sel["rows"])
-    assert res["selection_reused"] is True  # the preview's selection, not selected again
-    typed = CalibrationResult.from_json(res)
-    assert not typed.other_keys and typed.acceptance is not None  # every key the worker writes is declared
-    assert typed.acceptance.threshold_mm == st.threshold_mm
+    calibrate_on_the_preview(s, st, loaded, sel)
     pos = services.selection_positions(store.load_selection(s), loaded, loaded.ds)
     assert sorted(pos.tolist()) == sorted(sel["positions"])
     poses_file = root.parent / "poses.csv"
@@ -214,14 +215,7 @@ def test_selection_preview_skips_glitches_like_calibrate(root: Path, tmp_path: P
     glitch_rows = set(ds.row[glitch].tolist())
     assert len(glitch_rows) >= 4 and not glitch_rows & set(sel["rows"])
     assert set(sel["glitches_skipped"]) & glitch_rows
-    w = worker.start_worker(s, loaded.ds, st.robot_model(), [worker.RunSpec("lm-mcs", services.build_options(st, "lm"))], st.threshold_mm)
-    w.join(120)
-    res = store.load_result(s, "lm-mcs")
-    assert sorted(res["selected_rows"]) == sorted(sel["rows"])
-    assert res["selection_reused"] is True  # the preview's selection, not selected again
-    typed = CalibrationResult.from_json(res)
-    assert not typed.other_keys and typed.acceptance is not None  # every key the worker writes is declared
-    assert typed.acceptance.threshold_mm == st.threshold_mm
+    calibrate_on_the_preview(s, st, loaded, sel)
 
 
 def test_worker_live_records_stop_and_single_job(root: Path, sim_csv: bytes) -> None:
