@@ -44,13 +44,22 @@ from robocal.solvers.base import IterationRecord
 
 from . import store
 from .recording_layout import (
+    CONTACT_RADIUS_MM,
+    NOT_EVALUATED,
     PALETTE,
     PLANE_HALF_SIZE_MM,
+    RESIDUAL_MID,
+    RESIDUAL_NEG,
+    RESIDUAL_POS,
     SELECTED_RADIUS_MM,
     TCP_RADIUS_MM,
     blueprint,
+    contact_points,
     palette_color,
+    place_plane,
+    plane_caption,
     plane_patch,
+    residual_colors,
 )
 from .report_md import dh_markdown, report_markdown, session_markdown
 from .store import Session
@@ -137,9 +146,14 @@ class Recorder:
         self._anchors: list[dict[str, Any]] = []
         self._plane_color: dict[str, tuple[int, int, int]] = {}
         self._tcp = np.full((0, 3), np.nan)  # (M,3) TCP of sample index i, NaN if not logged
+        self._contact = np.full((0, 3), np.nan)  # (M,3) dial contact point (TCP − D·z_tool), NaN if unknown
+        self._q = np.full((0, 6), np.nan)  # (M,6) joint angles deg of sample index i
+        self._D = np.full(0, np.nan)  # (M,) dial reading mm
         self._plane_of = np.full(0, "", dtype=object)  # (M,) plane label of sample index i
+        self._index_of: dict[str, int] = {}  # sample key ("12", "HSR-P1:12" or its pose_id) → sample index
         self._runs: list[str] = []
         self._iterations: dict[str, int] = {}
+        self._styled: set[str] = set()  # series whose display name was logged
         try:
             self._open(live, path, live_port, connect, wait)
             self.enabled = True
@@ -276,7 +290,7 @@ class Recorder:
         if run not in self._runs:
             self._runs.append(run)
             for kind in ("cost", "step"):
-                self._rec.log(f"runs/{run}/{kind}", rr.SeriesLines(names=f"{run} {kind}"), static=True)
+                self._rec.log(f"runs/{run}/{kind}", rr.SeriesLines(names=f"{run}: {kind}"), static=True)
             self._send_blueprint()
         return run
 
@@ -301,21 +315,40 @@ class Recorder:
         self._rec.log(entity, rr.LineStrips3D([pts], colors=[color], radii=6.0, labels=[robot.name]), static=True)
         self._rec.log(f"{entity}/joints", rr.Points3D(pts, colors=[color], radii=10.0), static=True)
 
+    def _plane_points(self, label: str, contact: np.ndarray | None = None) -> np.ndarray:
+        """The dial contact points (M,3) of plane ``label`` (default: nominal model; else the given (S,3) table)
+        — or its TCPs where the contact points are unknown (no robot model)."""
+        src = self._contact if contact is None else contact
+        mine = self._plane_of[: len(src)] == label
+        pts = src[mine & np.all(np.isfinite(src), axis=1)]
+        if not len(pts) and contact is None:
+            pts = self._tcp[mine & np.all(np.isfinite(self._tcp), axis=1)]
+        return np.asarray(pts)
+
+    def _log_patch(self, entity: str, plane: Mapping[str, Any], pts: np.ndarray, caption: str, label: str) -> None:
+        corners = plane_patch(plane, pts if len(pts) else None, center_hint=self._anchor_for(label))
+        r, g, b = self._color_for(label)
+        self._rec.log(
+            entity,
+            rr.Mesh3D(vertex_positions=corners, triangle_indices=[[0, 1, 2], [0, 2, 3]], albedo_factor=[r, g, b, 70]),
+            rr.LineStrips3D([np.vstack([corners, corners[:1]])], colors=[(r, g, b)], radii=1.5, labels=[caption]),
+            static=True,
+        )
+
     def _log_planes(self, prefix: str = "world/planes") -> None:
+        """The set-up planes, each through its dial contact points: a fitted plane (known offset) as it is, one
+        given by its orientation only through the centroid of its points, labelled as not yet fitted."""
+        lines = []
         for i, p in enumerate(self._planes):
             label = str(p.get("label", f"plane{i + 1}"))
-            pts = self._tcp[(self._plane_of == label) & np.all(np.isfinite(self._tcp), axis=1)]
-            hint = self._anchor_for(label)
-            corners = plane_patch(p, pts if len(pts) else None, center_hint=hint)
-            r, g, b = self._color_for(label)
-            self._rec.log(
-                f"{prefix}/{_part(label)}",
-                rr.Mesh3D(
-                    vertex_positions=corners, triangle_indices=[[0, 1, 2], [0, 2, 3]], albedo_factor=[r, g, b, 70]
-                ),
-                rr.LineStrips3D([np.vstack([corners, corners[:1]])], colors=[(r, g, b)], radii=1.5, labels=[label]),
-                static=True,
-            )
+            pts = self._plane_points(label)
+            placed, fitted = place_plane(p, pts)
+            self._log_patch(f"{prefix}/{_part(label)}", placed, pts, plane_caption(label, fitted), label)
+            lines.append(f"- {plane_caption(label, fitted)}: colour rgb{self._color_for(label)}")
+        head = ("**Points coloured by plane** (no calibration run yet). Large points: the TCP; small points: where "
+                "the dial touched the plate (TCP − D along the tool axis), on the plane patches.")
+        text = "\n".join([head, "", *lines]) + "\n"
+        self._rec.log("session/legend", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
 
     @_safe
     def log_setup(
@@ -364,17 +397,37 @@ class Recorder:
 
     # ---------------------------------------------------------------------------------------------- samples
 
-    def _remember(self, idx: np.ndarray, tcp: np.ndarray, planes: np.ndarray) -> None:
+    def _remember(
+        self, idx: np.ndarray, tcp: np.ndarray, contact: np.ndarray, q: np.ndarray, D: np.ndarray, planes: np.ndarray
+    ) -> None:
         top = int(idx.max()) + 1 if idx.size else 0
         if top > len(self._tcp):
             size = max(top, 2 * len(self._tcp))
-            grown = np.full((size, 3), np.nan)
-            grown[: len(self._tcp)] = self._tcp
-            labels = np.full(size, "", dtype=object)
-            labels[: len(self._plane_of)] = self._plane_of
-            self._tcp, self._plane_of = grown, labels
+
+            def grow(a: np.ndarray, fill: Any) -> np.ndarray:
+                out = np.full((size, *a.shape[1:]), fill, dtype=a.dtype)
+                out[: len(a)] = a
+                return out
+
+            self._tcp, self._contact, self._q = (grow(a, np.nan) for a in (self._tcp, self._contact, self._q))
+            self._D, self._plane_of = grow(self._D, np.nan), grow(self._plane_of, "")
         self._tcp[idx] = tcp
+        self._contact[idx] = contact
+        self._q[idx] = q
+        self._D[idx] = D
         self._plane_of[idx] = planes.astype(str)
+
+    def _remember_keys(self, ds: Dataset, idx: np.ndarray) -> None:
+        """Sample keys of ``ds`` rows (as :func:`sessions.calibration_io.sample_keys` and a result's rows name
+        them) → their sample index, to put a result's per-row residuals on the right points."""
+        own = ds.extra.get("pose_id")
+        keys = [f"{s}:{int(r)}" if s else str(int(r)) for s, r in zip(ds.sheet, ds.row, strict=True)]
+        for j, k in enumerate(keys):
+            self._index_of[k] = int(idx[j])
+        if own is not None:
+            for j, k in enumerate(np.asarray(own).tolist()):
+                if k:
+                    self._index_of[str(k)] = int(idx[j])
 
     def _send_samples(
         self,
@@ -400,13 +453,20 @@ class Recorder:
 
         self._rec.send_columns("samples/L", indexes=times(), columns=rr.Scalars.columns(scalars=L))
         self._rec.send_columns("samples/D", indexes=times(), columns=rr.Scalars.columns(scalars=D))
-        if tcp is None and self._robot is not None:
-            tcp = fk(self._robot, q)[:, :3, 3]
+        T = fk(self._robot, q) if self._robot is not None else None
+        if tcp is None and T is not None:
+            tcp = T[:, :3, 3]
         if tcp is None:
             return
         tcp = np.asarray(tcp, dtype=float).reshape(n, 3)
+        if T is not None:  # the tool axis of the nominal model (also for a TCP given by the caller)
+            T = T.copy()
+            T[:, :3, 3] = tcp
+            contact = contact_points(T, D)
+        else:
+            contact = np.full((n, 3), np.nan)
         plane = plane.astype(str)
-        self._remember(idx, tcp, plane)
+        self._remember(idx, tcp, contact, q, D, plane)
         labels, inverse = np.unique(plane, return_inverse=True)
         palette = np.array([self._color_for(str(lb)) for lb in labels], dtype=np.uint8).reshape(-1, 3)
         colors = palette[inverse]
@@ -417,6 +477,14 @@ class Recorder:
                 positions=tcp, colors=colors, radii=np.full(n, TCP_RADIUS_MM, dtype=np.float32)
             ),
         )
+        if T is not None:
+            self._rec.send_columns(
+                "world/contact",
+                indexes=times(),
+                columns=rr.Points3D.columns(
+                    positions=contact, colors=colors, radii=np.full(n, CONTACT_RADIUS_MM, dtype=np.float32)
+                ),
+            )
         anchor_of = [self._anchor_for(str(lb)) for lb in labels]
         has_lbl = np.array([a is not None for a in anchor_of])
         has = has_lbl[inverse]
@@ -457,6 +525,7 @@ class Recorder:
         ts = ds.extra.get("timestamp")
         ts_arr = np.asarray(ts, dtype=float) if ts is not None else None
         self._send_samples(idx, ds.q_deg, ds.L_mm, ds.D_mm, ds.plane, tcp_mm, ts_arr)
+        self._remember_keys(ds, idx)
         if self._planes and n:
             self._log_planes()
 
@@ -541,6 +610,9 @@ class Recorder:
                 if not mask.any():
                     continue
                 path = f"runs/{run}/{sub}/{_part(k)}"
+                if sub == "rms" and path not in self._styled:
+                    self._styled.add(path)
+                    self._rec.log(path, rr.SeriesLines(names=f"{run}: {k} RMS (mm)"), static=True)
                 self._rec.send_columns(
                     path,
                     indexes=[rr.TimeColumn("iteration", sequence=nit[mask])],
@@ -572,12 +644,68 @@ class Recorder:
 
     # ---------------------------------------------------------------------------------------------- results
 
+    def _row_indices(self, rows: Sequence[Any]) -> np.ndarray:
+        """Sample index of each result row (RowRef): by its key (sheet:row or row) among the logged samples when
+        every row has one, else data row − 1."""
+        keys = [f"{x.sheet}:{x.row}" if x.sheet else str(x.row) for x in rows]
+        if keys and all(k in self._index_of for k in keys):
+            return np.array([self._index_of[k] for k in keys], dtype=np.int64)
+        return np.array([x.row for x in rows], dtype=np.int64) - 1
+
+    def _log_calibrated_cell(
+        self, run: str, r: CalibrationResult, cal: RobotModel, after: np.ndarray, after_idx: np.ndarray
+    ) -> None:
+        """The run's cell in its own (calibrated) frame: ``world/calibrated/<run>/tcp`` (TCPs with the calibrated
+        model, coloured by the run's cable residual after calibration on a diverging scale), ``.../contact`` (dial
+        contact points), ``.../planes/<label>`` (fitted planes, each patch over its contact points) and the colour
+        scale ``runs/<run>/legend``."""
+        have = np.flatnonzero(np.all(np.isfinite(self._q), axis=1))
+        if not have.size:
+            return
+        T = fk(cal, self._q[have])
+        tcp = T[:, :3, 3]
+        contact = np.full_like(self._contact, np.nan)
+        contact[have] = contact_points(T, self._D[have])
+        resid = np.full(len(self._q), np.nan)
+        ok = (after_idx >= 0) & (after_idx < len(resid))
+        resid[after_idx[ok]] = after[ok]
+        colors, scale = residual_colors(resid[have])
+        labels = [f"sample {i}: {v:+.3f} mm" if np.isfinite(v) else f"sample {i}: not evaluated"
+                  for i, v in zip(have.tolist(), resid[have].tolist(), strict=True)]
+        base = f"world/calibrated/{run}"
+        self._rec.log(f"{base}/tcp", rr.Points3D(tcp, colors=colors, radii=TCP_RADIUS_MM, labels=labels), static=True)
+        plane_colors = np.array([self._color_for(str(lb)) for lb in self._plane_of[have]], dtype=np.uint8)
+        self._rec.log(
+            f"{base}/contact",
+            rr.Points3D(contact[have], colors=plane_colors.reshape(-1, 3), radii=CONTACT_RADIUS_MM),
+            static=True,
+        )
+        for p in r.planes:
+            plane = {"normal": list(p.normal), "offset_mm": p.offset_mm}
+            pts = self._plane_points(p.label, contact)
+            self._log_patch(f"{base}/planes/{_part(p.label)}", plane, pts, plane_caption(p.label, True, run), p.label)
+        n_eval = int(np.isfinite(resid[have]).sum())
+        where = "held-out test samples" if r.residuals.evaluated_on == "test" else "samples it was fitted on"
+        text = (
+            f"**Run {run}: TCP coloured by the cable residual after calibration** (measured − modelled cable "
+            f"length), on the {where}: {n_eval} of {have.size} samples.\n\n"
+            f"- blue rgb{RESIDUAL_NEG}: −{scale:.3f} mm (cable measured shorter than the model)\n"
+            f"- light grey rgb{RESIDUAL_MID}: 0 mm\n"
+            f"- red rgb{RESIDUAL_POS}: +{scale:.3f} mm (and beyond)\n"
+            f"- dark grey rgb{NOT_EVALUATED}: not evaluated in this run\n\n"
+            "Planes: as fitted in this run, in the calibrated frame; small points where the dial touched them.\n"
+        )
+        self._rec.log(f"runs/{run}/legend", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+
     @_safe
     def log_result(self, run: str, result: Mapping[str, Any]) -> None:
         """A finished run (RESULT.json dict, read as :class:`robocal.result.CalibrationResult`): ``runs/<run>/dh``
         and ``runs/<run>/report`` (markdown), ``runs/<run>/residual/before|after`` (per evaluated sample on the
-        ``sample`` timeline: data row − 1), the calibrated skeleton ``world/calibrated/<run>/robot`` and anchors
-        ``world/calibrated/<run>/anchors``; the history is logged too if no iteration of this run was logged live.
+        ``sample`` timeline: the logged sample of each evaluated row, else data row − 1), the calibrated skeleton
+        ``world/calibrated/<run>/robot`` and anchors ``world/calibrated/<run>/anchors``, and (with the samples'
+        joint angles known) the run's cell in its calibrated frame (:meth:`_log_calibrated_cell`: TCPs coloured by
+        residual, fitted planes through their contact points, the colour scale); the history is logged too if no
+        iteration of this run was logged live.
         A dictionary that is not a readable result gets the two documents saying why, and nothing else."""
         self._ensure_run(run)
         md = rr.MediaType.MARKDOWN
@@ -591,15 +719,19 @@ class Recorder:
             self._send_iterations(run, [h.to_json() for h in r.history])
         res = r.residuals
         rows = r.test_rows if res.evaluated_on == "test" else r.train_rows
+        after = np.array([np.nan], dtype=float)[:0]
+        after_idx = np.zeros(0, dtype=np.int64)
         for kind, values in (("before", res.before_mm), ("after", res.after_mm)):
             vals = np.array([np.nan if v is None else v for v in values], dtype=float)
             if not vals.size:
                 continue
             # the rows the residuals were evaluated on (train: without the glitches, which the rows keep)
-            idx = (np.array([x.row for x in rows], dtype=np.int64) - 1 if len(rows) == vals.size
-                   else np.arange(vals.size, dtype=np.int64))
+            idx = self._row_indices(rows) if len(rows) == vals.size else np.arange(vals.size, dtype=np.int64)
+            if kind == "after":
+                after, after_idx = vals, idx
             path = f"runs/{run}/residual/{kind}"
-            self._rec.log(path, rr.SeriesPoints(names=f"{run} {kind}", marker_sizes=2.0), static=True)
+            name = f"{run}: nominal model (mm)" if kind == "before" else f"{run}: calibrated (mm)"
+            self._rec.log(path, rr.SeriesPoints(names=name, marker_sizes=2.0), static=True)
             self._rec.send_columns(
                 path, indexes=[rr.TimeColumn("sample", sequence=idx)], columns=rr.Scalars.columns(scalars=vals)
             )
@@ -607,6 +739,7 @@ class Recorder:
             with contextlib.suppress(ValueError):
                 cal = r.calibrated_robot(f"{self._robot.name} ({run})", self._robot.home_deg)
                 self._log_skeleton(f"world/calibrated/{run}/robot", cal, (40, 200, 90))
+                self._log_calibrated_cell(run, r, cal, after, after_idx)
         arr = np.array([a.position_mm for a in r.anchors], dtype=float).reshape(-1, 3)
         self._rec.log(f"world/calibrated/{run}/anchors", rr.Points3D(arr, radii=12.0, colors=[(40, 200, 90)]),
                       static=True)
