@@ -19,6 +19,7 @@ from robocal_plots import (
     correction_figure,
     dh_delta_figure,
     index_curve_figure,
+    phase_spans,
     residual_figure,
     update_convergence_figure,
 )
@@ -28,7 +29,7 @@ from .services import tcp_points
 from .state import PlaneSpec
 
 __all__ = ["PHASE_NAMES", "accuracy_map_figure", "convergence_figure", "convergence_layout", "correction_figure",
-           "dh_delta_figure", "index_curve_figure", "residual_figure", "tcp_figure", "update_convergence_figure"]
+           "dh_delta_figure", "index_curve_figure", "phase_spans", "residual_figure", "tcp_figure", "update_convergence_figure"]
 
 
 def tcp_figure(ds: Dataset, robot: RobotModel, planes: Sequence[PlaneSpec] = (),

@@ -295,13 +295,20 @@ def test_rmse(result: Mapping[str, Any] | CalibrationResult) -> float | None:
     return typed.test_rmse_mm
 
 
+def _typed(result: Mapping[str, Any] | CalibrationResult) -> CalibrationResult | None:
+    try:
+        return result if isinstance(result, CalibrationResult) else CalibrationResult.from_json(dict(result))
+    except ValueError:
+        return None
+
+
 def acceptance_record(result: Mapping[str, Any], threshold_mm: float) -> dict[str, Any]:
     """RESULT.json ``acceptance`` (written by the wizard when a run finishes): the verdict with the threshold it was
     graded against, so a later change of the threshold does not re-grade the run."""
-    t = test_rmse(result)
-    ok, sentence = verdict(t, threshold_mm)
-    return {"threshold_mm": float(threshold_mm), "test_rmse_mm": t, "passed": ok, "sentence": sentence,
-            "meaning": "acceptance test at the time of the run: held-out cable RMSE ≤ threshold_mm"}
+    ok, sentence = verdict_of(result, threshold_mm)
+    return {"threshold_mm": float(threshold_mm), "test_rmse_mm": test_rmse(result), "passed": ok, "sentence": sentence,
+            "meaning": "acceptance test at the time of the run: held-out cable RMSE ≤ threshold_mm and no set-up "
+                       "problem"}
 
 
 def graded_threshold(result: Mapping[str, Any] | CalibrationResult, threshold_mm: float) -> float:
@@ -319,10 +326,22 @@ def graded_threshold(result: Mapping[str, Any] | CalibrationResult, threshold_mm
 
 def run_verdict(result: Mapping[str, Any] | CalibrationResult, threshold_mm: float) -> tuple[bool | None, str, float]:
     """(passed, sentence, threshold) of a run: graded against the threshold stored with it (see
-    :func:`graded_threshold`)."""
+    :func:`graded_threshold`); a set-up problem is never accepted (:func:`robocal.report.graded`)."""
     thr = graded_threshold(result, threshold_mm)
-    ok, sentence = verdict(test_rmse(result), thr)
+    ok, sentence = verdict_of(result, thr)
     return ok, sentence, thr
+
+
+def verdict_of(result: Mapping[str, Any] | CalibrationResult, threshold_mm: float) -> tuple[bool | None, str]:
+    """(accepted, sentence) of a run against ``threshold_mm`` (:func:`robocal.report.graded`; an unreadable result:
+    the bare acceptance test on its RMSE)."""
+    from robocal.report import graded
+
+    typed = _typed(result)
+    if typed is None:
+        return verdict(None, threshold_mm)
+    ok, _, sentence = graded(typed, threshold_mm)
+    return ok, sentence
 
 
 def verdict(test_rmse_mm: float | None, threshold_mm: float) -> tuple[bool | None, str]:

@@ -197,6 +197,10 @@ class CalibrationWorker:
                     " on all samples" if spec.role == "all samples" else ""
                 self._set(current=spec.run, phase=f"solving with {label}{sel}")
                 t0 = time.perf_counter()
+                name = unique_run_name(self.session, spec.run, taken)  # the name it is saved under, shown live
+                taken.add(name)
+                with self._lock:
+                    self._names[spec.run] = name
                 reuse = model_cache.selection_for(self.ds, self.robot, spec.options)
                 try:
                     res = calibrate(self.ds, self.robot, replace(spec.options), callback=self._callback(spec.run),
@@ -215,14 +219,11 @@ class CalibrationWorker:
                     res["reference_for"] = main_name
                 if spec.options.select_k and self.selection is not None:
                     res["selection_check"] = selection_check(self.selection, res)
-                name = unique_run_name(self.session, spec.run, taken)
-                taken.add(name)
                 store.save_result(self.session, name, res)
                 if spec.role == "all samples" and main_name:
                     _link_reference(self.session, main_name, name)
                 with self._lock:
                     self._finished.append(name)
-                    self._names[spec.run] = name
                     self._roles[name] = spec.role
                     self._run_times[name] = time.perf_counter() - t0
                     self._iterations[name] = int(res.get("iterations", 0))

@@ -154,6 +154,19 @@ def acceptance(test_rmse_mm: float | None, threshold_mm: float) -> tuple[bool | 
                 f"threshold {threshold_mm:.3f} mm")
 
 
+def graded(r: CalibrationResult, threshold_mm: float) -> tuple[bool | None, str, str]:
+    """(accepted, label, sentence): the acceptance test of :func:`acceptance`, except that a run whose outcome is a
+    set-up problem is never accepted — its cable lengths may fit, but it is no calibration to rely on. ``label``
+    is PASS, FAIL, NOT ACCEPTED or — (no held-out samples)."""
+    ok, sentence = acceptance(r.test_rmse_mm, threshold_mm)
+    if ok and outcome(r).kind == SETUP:
+        return False, "NOT ACCEPTED", (
+            f"NOT ACCEPTED: the cable lengths fit (test RMSE {r.test_rmse_mm:.3f} mm ≤ acceptance threshold "
+            f"{threshold_mm:.3f} mm), but with the set-up problem above this is no calibration to rely on: fix the "
+            "set-up and measure again")
+    return ok, NO_VALUE if ok is None else ("PASS" if ok else "FAIL"), sentence
+
+
 # ------------------------------------------------------------------------------------------- verdict
 @dataclass(frozen=True)
 class Outcome:
@@ -452,9 +465,9 @@ def runs_table(runs: Sequence[tuple[str, CalibrationResult]], threshold_mm: floa
     """One row per run: method, outcome, before and held-out RMSE (mm), acceptance, kinematics, solver, time."""
     rows = []
     for name, r in runs:
-        ok, _ = acceptance(r.test_rmse_mm, threshold_mm)
+        _, label, _ = graded(r, threshold_mm)
         rows.append((name, method_label(r.method), outcome(r).label, fmt(r.before_rmse_mm), fmt(r.test_rmse_mm),
-                     NO_VALUE if ok is None else ("PASS" if ok else "FAIL"), r.model_selection.kinematics,
+                     label, r.model_selection.kinematics,
                      str(r.iterations), solver_words(r.status, r.stopped_by_operator).split(" (")[0],
                      f"{r.time_s:.2f}"))
     cols = (Column("run"), Column("method"), Column("outcome"), Column("before", "mm", numeric=True),
@@ -516,8 +529,8 @@ def document(r: CalibrationResult, *, run: str | None = None, threshold_mm: floa
     if o.notes:
         verdict.append(Bullets(tuple("note: " + n for n in o.notes)))
     if threshold_mm is not None:
-        ok, sentence = acceptance(r.test_rmse_mm, threshold_mm)
-        verdict.append(Paragraph(sentence, "warn" if ok is None else "good" if ok else "bad"))
+        ok, label, sentence = graded(r, threshold_mm)
+        verdict.append(Paragraph(sentence, "warn" if ok is None or label == "NOT ACCEPTED" else "good" if ok else "bad"))
     sections = [Section("verdict", "Verdict", tuple(verdict))]
     errors: list[Block] = [metrics_table(r), Paragraph(accuracy_text(r))]
     sections.append(Section("accuracy", "Cable-length error and predicted accuracy", tuple(errors),
@@ -538,11 +551,12 @@ def document(r: CalibrationResult, *, run: str | None = None, threshold_mm: floa
     elif pt is not None:
         model.append(Paragraph("Not determined by these data (kept at or near nominal): "
                                + ", ".join(row[0] for row in pt.rows) + "."))
-    notes = [f"Condition number of the scaled identification Jacobian: {fmt(r.identifiability.condition, 0)}."]
+    notes = [f"How well these poses separate the parameters (condition number; smaller is better, above 1e6 some "
+             f"combinations are not determined): {fmt(r.identifiability.condition, 0)}."]
     if r.observability is not None:
-        notes.append(f"Selection by observability index {r.observability.index} = {sig(r.observability.value)} "
-                     "(O1–O6 as in robocal.observability; O6 is Wang et al., eq. (8): the power mean of the singular "
-                     "values of the identification Jacobian).")
+        notes.append(f"Poses chosen by observability index {r.observability.index} = {sig(r.observability.value)} "
+                     "(how well the chosen poses determine the parameters; larger is better — O6 is eq. (8) of Wang "
+                     "et al.).")
     sections.append(Section("model", "What the data determine", tuple(model), notes=tuple(notes)))
     if full:
         dh: tuple[Block, ...] = ((dh_table(r),) if r.corrected else

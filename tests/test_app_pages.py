@@ -150,7 +150,8 @@ def test_capture_page_bad_and_good_uploads(root: Path, tmp_path: Path) -> None:
     at.run()
     ok(at)
     errs = texts(at, "error")
-    assert any(e.startswith("broken.xlsx cannot be used: broken.xlsx:") for e in errs), errs
+    assert any(e.startswith("broken.xlsx cannot be used: ") for e in errs), errs
+    assert not any(e.count("broken.xlsx") > 1 for e in errs), errs  # the file is named once
     assert not any("Traceback" in e for e in errs)
     ds, _ = make_rig(0).dataset(10, seed=9)
     p = tmp_path / "good.csv"
@@ -168,6 +169,28 @@ def test_capture_page_bad_and_good_uploads(root: Path, tmp_path: Path) -> None:
     button(at, "Include all rows").click()
     at.run()
     assert services.load_state(s).excluded == ()
+
+
+def test_capture_page_says_which_rows_were_not_read(root: Path, tmp_path: Path) -> None:
+    """Independent walk: a row with text in a joint column was dropped with only a count to show for it; a
+    file-level warning began with a stray ': '. Both now name the file (and the line and column)."""
+    s, _ = services.create_wizard_session(services.WizardState(operator="x", robot=PRESETS["HSR-JR680"].to_dict(),
+                                                               planes_confirmed=True))
+    ds, _ = make_rig(0).dataset(10, seed=9)
+    p = tmp_path / "good.csv"
+    write_csv(ds, p)
+    lines = p.read_text().splitlines()
+    cells = lines[7].split(",")
+    cells[2] = "abc"
+    lines[7] = ",".join(cells)
+    body = "\n".join(lines).replace(",", ";").replace(".", ",").encode()  # semicolons, decimal commas
+    at = app(s.id, "capture")
+    at.file_uploader(key="capture.upload").set_value(("bad.csv", body, "text/csv"))
+    at.run()
+    ok(at)
+    warns = texts(at, "warning")
+    assert any(w.startswith("1 row(s) of bad.csv could not be read") and "line 8" in w and "q3" in w for w in warns), warns
+    assert not any(w.startswith(":") for w in warns), warns
 
 
 def test_archived_session_is_read_only(root: Path) -> None:

@@ -274,7 +274,7 @@ def test_fit_glitches_are_told_apart_from_import_glitches(results: dict[str, dic
 
 
 # -------------------------------------------------------------------------------------------- renderer
-JARGON = ("None", "nan", "ftol", "σ_L", "½Σ", "cost", "delta_alpha", "robust σ", "prior")
+JARGON = ("None", "nan", "ftol", "σ_L", "½Σ", "cost", "delta_alpha", "robust σ", "prior", "robocal.", "Jacobian")
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))
@@ -406,3 +406,23 @@ def test_observability_index_of_any_magnitude_is_shown_with_significant_digits(
     assert r.observability is not None
     tiny = replace(r, observability=replace(r.observability, value=1.8337e-08))
     assert "= 1.834e-08" in render_markdown(tiny, run="lm") and "= 0.0000" not in render_markdown(tiny, run="lm")
+
+
+def test_a_set_up_problem_is_never_accepted(results: dict[str, dict[str, Any]]) -> None:
+    """Issue 13 (independent walk): a red 'set-up problem' verdict above a green PASS. A run whose cable lengths fit
+    but whose set-up is wrong is NOT ACCEPTED — in the verdict, the runs table and the wizard's stored record."""
+    from app.state import acceptance_record
+    from robocal.report import graded, runs_table
+
+    setup = _typed(results["per-plane"], model_selection__kinematics="nominal")
+    assert outcome(setup).kind == SETUP and setup.test_rmse_mm is not None
+    thr = 10 * setup.test_rmse_mm
+    ok, label, sentence = graded(setup, thr)
+    assert ok is False and label == "NOT ACCEPTED" and sentence.startswith("NOT ACCEPTED: the cable lengths fit")
+    assert runs_table([("lm", setup)], thr).rows[0][5] == "NOT ACCEPTED"
+    assert "NOT ACCEPTED" in render_text(setup, threshold_mm=thr) and "PASS" not in render_text(setup, threshold_mm=thr)
+    rec = acceptance_record(setup.to_json(), thr)
+    assert rec["passed"] is False and rec["sentence"] == sentence
+    good = CalibrationResult.from_json(results["auto"])
+    assert graded(good, 10 * (good.test_rmse_mm or 1))[:2] == (True, "PASS")
+    assert graded(good, 0.0)[:2] == (False, "FAIL")

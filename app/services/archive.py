@@ -34,7 +34,8 @@ def _run_summary(session: store.Session, run: str) -> dict[str, Any] | None:
         except (OSError, ValueError):
             return None
         hit = {"run": run, "method": r.method, "test_rmse_mm": r.test_rmse_mm, "before_rmse_mm": r.before_rmse_mm,
-               "threshold_mm": r.acceptance.threshold_mm if r.acceptance is not None else None}
+               "threshold_mm": r.acceptance.threshold_mm if r.acceptance is not None else None,
+               "setup_problem": rpt.outcome(r).kind == rpt.SETUP}
         _SUMMARY_CACHE[key] = hit
     return hit
 
@@ -66,7 +67,8 @@ def archive_rows(root: str | Path | None = None) -> list[dict[str, Any]]:
             thr = graded_threshold({"acceptance": {"threshold_mm": best["threshold_mm"]}}, state.threshold_mm)
             ok, _ = rpt.acceptance(float(best["test_rmse_mm"]), thr)
             row["best test RMSE (mm)"] = round(float(best["test_rmse_mm"]), 4)
-            row["acceptance"] = "PASS" if ok else "FAIL"
+            row["acceptance"] = "NOT ACCEPTED (set-up problem)" if ok and best["setup_problem"] else \
+                "PASS" if ok else "FAIL"
         rows.append(row)
     return rows
 

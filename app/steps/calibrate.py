@@ -86,7 +86,7 @@ def status_line(snap: worker.Snapshot) -> str:
                          f"({len(recs)} steps in all)")
         elif recs:
             ph = worker.final_phase(recs) or ""
-            parts.append(f"{run}: {worker.final_iterations(recs)} iterations of the "
+            parts.append(f"{saved or run}: {worker.final_iterations(recs)} iterations of the "
                          f"{figures.PHASE_NAMES.get(ph, ph)} so far")
     return "  \n".join(parts)
 
@@ -101,7 +101,8 @@ def live() -> None:
     if snap.choice is not None:
         done, total, label = snap.choice
         if snap.choice_reused:
-            st.caption(f"Model choice: taken from the pose selection of step 4 ({label}).")
+            st.caption(f"Model choice: reused — made earlier in this app session on the same data and settings "
+                       f"(pose selection or an earlier run): {label}.")
         else:
             st.progress(min(done / max(total, 1), 1.0),
                         text=f"Model choice by cross-validation: {label} ({done} of {total})")
@@ -110,19 +111,28 @@ def live() -> None:
     st.markdown(status_line(snap))
     # drawing the figure anew costs ~50 ms of the solver's GIL time per redraw: while its layout (runs, phase bands)
     # stays the same, the new iterations are put into the figure drawn before (~20x cheaper)
-    layout = (id(cur), figures.convergence_layout(snap.records))
+    shown = {snap.names.get(r, r): v for r, v in snap.records.items()}  # the names the runs are saved under
+    layout = (id(cur), figures.convergence_layout(shown))
     cached = st.session_state.get("cal.fig")
     if cached is None or cached[0] != layout:
-        cached = (layout, figures.convergence_figure(snap.records))
+        cached = (layout, figures.convergence_figure(shown))
         st.session_state["cal.fig"] = cached
     else:
-        figures.update_convergence_figure(cached[1], snap.records)
+        figures.update_convergence_figure(cached[1], shown)
     st.plotly_chart(cached[1], key="cal.live", width="stretch")
-    first = next((r for r, v in snap.records.items() if v), None)
+    first = next((r for r, v in shown.items() if v), None)
     if first is not None:
-        st.caption(f"Shaded ({first}): the set-up fit on the nominal kinematics (blue), the noise model and robust "
-                   "weights (orange), the final solve with the chosen method (green). A step is one iteration of any "
-                   "phase; the iterations reported for a run are those of its final solve.")
+        words = {"setup": "the set-up fit on the nominal kinematics (blue)",
+                 "weights": "the noise model and robust weights (orange)",
+                 "solve": "the final solve with the chosen method (green)"}
+        seen = list(dict.fromkeys(ph for ph, _, _ in figures.phase_spans(shown[first])))
+        shown = [words[ph] for ph in seen if ph in words]
+        note = "" if "solve" in seen or running else (
+            " No final solve of the kinematics: the model choice kept the nominal kinematics, so the set-up fit is the "
+            "result (the same for every method).")
+        st.caption(f"Shaded ({first}): " + ", ".join(shown) + "." + note + " A step is one iteration of any phase; "
+                   "the misfit is re-weighted when the noise model changes, so it can step up between phases (within "
+                   "a phase it only falls). The iterations reported for a run are those of its final solve.")
     if snap.error:
         st.error(snap.error)
     if running and snap.state != "running":

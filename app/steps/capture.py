@@ -164,7 +164,9 @@ if s.source == "upload":
                 st.session_state["capture.table.v"] = st.session_state.get("capture.table.v", 0) + 1
                 st.rerun()
             except (DataFormatError, ValueError, OSError) as exc:
-                st.session_state["capture.upload.error"] = f"{up.name} cannot be used: {exc}"
+                msg = str(exc)
+                msg = msg[len(up.name) + 2:] if msg.startswith(f"{up.name}: ") else msg  # the name is said once
+                st.session_state["capture.upload.error"] = f"{up.name} cannot be used: {msg}"
     if st.session_state.get("capture.upload.error"):
         st.error(st.session_state["capture.upload.error"], icon=":material/error:")
     if s.upload_file:
@@ -253,9 +255,14 @@ else:
     if len(act) < MIN_SAMPLES:
         st.warning(services.min_samples_message(len(act)))
     summary = services.issue_summary(ds)
-    units = [i for i in ds.issues if i.row == 0]
-    for i in units:
-        st.warning(f"{i.column}: {i.message}")
+    src = s.upload_file or "the data"
+    for i in (i for i in ds.issues if i.row == 0):  # file-level: units, number format
+        st.warning(f"{src}{', column ' + i.column if i.column else ''}: {i.message}")
+    rejected = [i for i in ds.issues if i.excluded and i.row > 0 and i.kind == "invalid"]
+    if rejected:
+        st.warning(f"{len(rejected)} row(s) of {src} could not be read and are left out: "
+                   + "; ".join(i.message for i in rejected[:3]) + (" …" if len(rejected) > 3 else "")
+                   + " — the import report below lists every issue.", icon=":material/warning:")
     if summary:
         with st.expander(f"Import report: {sum(summary.values())} issue(s) — "
                          + ", ".join(f"{v} {k}" for k, v in summary.items())):

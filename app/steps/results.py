@@ -80,10 +80,10 @@ st.markdown("\n".join(f"- {md_escape(x[0].upper() + x[1:])}" for x in (*o.reason
 ok, sentence, thr = run_verdict(res, s.threshold_mm)
 graded = "" if abs(thr - s.threshold_mm) < 1e-12 else (
     f" (graded when the run finished; the threshold set in step 2 is now {s.threshold_mm:.3f} mm)")
-if ok and o.kind == rpt.SETUP:
-    graded += " — the cable lengths fit, but with the set-up problem above this is no calibration to rely on"
-box = st.warning if ok is None else st.error if not ok else st.info if o.kind == rpt.SETUP else st.success
-box(sentence + graded, icon=":material/help:" if ok is None else ":material/check:" if ok else ":material/close:")
+setup_problem = o.kind == rpt.SETUP
+box = st.warning if ok is None or setup_problem else st.error if not ok else st.success
+box(sentence + graded, icon=":material/help:" if ok is None or setup_problem else ":material/check:" if ok else
+    ":material/close:")
 if typed.stopped_by_operator or typed.status < 0:
     st.warning(f"The solver did not finish normally ({rpt.solver_words(typed.status, typed.stopped_by_operator)}); "
                "this is its best point so far.")
@@ -222,7 +222,10 @@ if len(runs) > 1:
 
 # -------------------------------------------------------------------------------------------------- export
 st.subheader("Export to the controller")
-if not typed.corrected:
+if not typed.corrected and o.kind == rpt.SETUP:
+    st.info("Nothing to export: fix the set-up problem above and measure again before changing the controller — "
+            "until then its DH table, zero offsets and programs stay as they are.", icon=":material/block:")
+elif not typed.corrected:
     st.info("Nothing to export: this run kept the nominal kinematics, so the controller needs no change — its DH "
             "table, zero offsets and programs stay as they are.", icon=":material/block:")
 else:
