@@ -75,6 +75,9 @@ def test_upload_select_calibrate_export(root: Path, tmp_path: Path) -> None:
     ok(at)
     assert {m.label: m.value for m in at.metric}["used"] == "75"
     goto(at, "select")
+    n_train = len(services.training_positions(ds, services.build_options(services.WizardState(), "lm")))
+    assert any(f"All 75 samples are used; {n_train} of them for training" in i.value for i in at.info), \
+        [i.value for i in at.info]  # the core's split, not an estimate of it
     at.toggle(key="w.select_enabled").set_value(True)
     at.run()
     at.number_input(key="w.select_k").set_value(10)

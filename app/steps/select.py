@@ -43,8 +43,12 @@ ui.bound(st.toggle, "Select a subset of the configurations (measurement configur
          "select_enabled", also={"selection_done": False})
 s = ui.ctx().state
 if not s.select_enabled:
-    st.info(f"All {len(act)} samples are used; {round(len(act) * (1 - s.test_fraction))} of them for training, "
-            "the rest are held out to test the calibration.")
+    try:
+        n_train = str(len(services.training_positions(act, services.build_options(s, s.method, select=False))))
+    except ValueError:  # too few samples for a split: step 5 says why
+        n_train = "—"
+    st.info(f"All {len(act)} samples are used; {n_train} of them for training (drawn per plane), the rest are held "
+            "out to test the calibration.")
 else:
     a, b, d = st.columns([3, 1, 3])
     with a:
