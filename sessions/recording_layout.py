@@ -203,6 +203,9 @@ def blueprint(runs: Sequence[str]) -> Any:
             ),
             column_shares=[3, 2],
         ),
+        # after a run the cost and RMS series (logged per solver iteration) are what to read first; the 3D cell of a
+        # run is static, so it shows on that timeline too
+        *([rrb.TimePanel(timeline="iteration")] if runs else []),
         collapse_panels=False,
     )
 

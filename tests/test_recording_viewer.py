@@ -193,3 +193,5 @@ def test_blueprint_a_technician_reads() -> None:
     assert cell_contents(["ampc", "lm"]) == ["+ /world/robot/nominal/**", "+ /world/selection",
                                              "+ /world/calibrated/lm/**"]  # fmt: skip
     assert "+ /world/**" in cell_contents([])
+    # after a run the viewer opens on the solver-iteration timeline: the cost and RMS series draw at once
+    assert getattr(bp, "time_panel", None) is not None and getattr(blueprint([]), "time_panel", None) is None

@@ -82,8 +82,10 @@ def status_line(snap: worker.Snapshot) -> str:
     for run, recs in snap.records.items():
         saved = snap.names.get(run)
         if saved is not None and saved in snap.iterations:
-            parts.append(f"{saved}: {snap.iterations[saved]} iterations in the final solve "
-                         f"({len(recs)} steps in all)")
+            ph = worker.final_phase(recs) or "solve"
+            where = "in the final solve" if ph == "solve" else (
+                f"in the final fit ({figures.PHASE_NAMES.get(ph, ph)}; the nominal kinematics were kept)")
+            parts.append(f"{saved}: {snap.iterations[saved]} iterations {where} ({len(recs)} steps in all)")
         elif recs:
             ph = worker.final_phase(recs) or ""
             parts.append(f"{saved or run}: {worker.final_iterations(recs)} iterations of the "
@@ -131,8 +133,8 @@ def live() -> None:
             " No final solve of the kinematics: the model choice kept the nominal kinematics, so the set-up fit is the "
             "result (the same for every method).")
         st.caption(f"Shaded ({first}): " + ", ".join(shown) + "." + note + " A step is one iteration of any phase; "
-                   "the misfit is re-weighted when the noise model changes, so it can step up between phases (within "
-                   "a phase it only falls). The iterations reported for a run are those of its final solve.")
+                   "the misfit is re-weighted each time the noise model is re-estimated, so it can step up. The "
+                   "iterations reported for a run are those of its final fit.")
     if snap.error:
         st.error(snap.error)
     if running and snap.state != "running":

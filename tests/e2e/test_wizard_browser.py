@@ -227,7 +227,7 @@ def test_hsrp_walk(page: Any, server: Server, hsrp_path: Path, tmp_path: Path) -
     _record("hsrp_mcs_calibration", live)
     assert live["points"] > 0, "the live plot drew nothing"  # issue 13.1
     assert "ampc-mcs" in live["message"] and " ampc " in live["message"] + " "  # the MCS run and all samples
-    it = re.search(r"ampc-mcs: (\d+) iterations in the final solve \((\d+) steps in all\)",
+    it = re.search(r"ampc-mcs: (\d+) iterations in the final (?:solve|fit \([^)]*\)) \((\d+) steps in all\)",
                    page.locator('[data-testid="stMain"]').inner_text())
     assert it, "the iteration count is not shown"
     no_errors(page)
@@ -237,12 +237,18 @@ def test_hsrp_walk(page: Any, server: Server, hsrp_path: Path, tmp_path: Path) -
     verdict = page.get_by_text(re.compile(r"^(Kinematics corrected|No correction supported|Set-up problem)")).first
     verdict.wait_for()
     text = verdict.inner_text()
-    page.get_by_text(re.compile(r"^(PASS|FAIL): test RMSE")).first.wait_for()
+    graded = page.get_by_text(re.compile(r"^(PASS|FAIL|NOT ACCEPTED): ")).first
+    graded.wait_for()
     res = json.loads(download(page, "RESULT.json").read_text(encoding="utf-8"))
+    # a set-up problem is never accepted, whatever the RMSE (independent walk: a PASS under a set-up problem)
+    assert graded.inner_text().startswith("NOT ACCEPTED") == (text.startswith("Set-up problem")
+                                                             and res["acceptance"]["test_rmse_mm"] <= 0.3)
+    assert res["acceptance"]["passed"] == graded.inner_text().startswith("PASS")
     assert res["method"] == "ampc" and len(res["selected_rows"]) == 300 and res["n_test"] > 0
     assert int(it.group(1)) == res["iterations"]  # the count shown is the result's
     assert res["acceptance"]["threshold_mm"] == 0.3 and res["all_samples_run"] == "ampc"
     assert res["selection_check"]["same"] is True  # the calibration fitted the poses the preview selected
+    assert res["selection_reused"] is True  # ... reusing the preview's selection, not selecting again (13.8)
     kin = res["model_selection"]["kinematics"]
     assert text.startswith("Kinematics corrected") == (kin != "nominal")
     if kin == "nominal":  # why, in words, and the next measurement planned (issue 13.2)
@@ -308,7 +314,7 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
     no_errors(page)
     shot(page, "5-calibrate")
     steps["calibrate→results"] = click_next(page, "6 · Results")
-    page.get_by_text(re.compile(r"^(PASS|FAIL): test RMSE")).first.wait_for()
+    page.get_by_text(re.compile(r"^(PASS|FAIL|NOT ACCEPTED): ")).first.wait_for()
     res = json.loads(download(page, "RESULT.json").read_text(encoding="utf-8"))
     for key in ("dh", "dh_table", "metrics", "identifiability", "summary", "selected_rows", "residuals", "accuracy"):
         assert key in res, key
