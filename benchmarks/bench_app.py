@@ -129,14 +129,13 @@ def main(argv: list[str] | None = None) -> int:
         f"Command: `.venv/bin/python benchmarks/bench_app.py --repeat {args.repeat}`"
         + ("" if args.no_browser else f"; browser run exit code {rc}") + ".",
         "",
-        f"**Measured on the shared, loaded development machine** (2 cores, other agents running; load average "
-        f"{load0[0]:.1f} at the start, {load1[0]:.1f} at the end): the numbers are upper bounds, to be rerun on a "
-        "quiet machine. One BLAS thread per process, as `make run` sets it.",
+        f"Machine: 2 cores, load average {load0[0]:.1f} at the start, {load1[0]:.1f} at the end (above 1: other "
+        "jobs shared the cores, the numbers are upper bounds). One BLAS thread per process, as `make run` sets it.",
         "",
         "What is timed: the selection = the model choice by cross-validation (once; the calibration reuses it) and "
-        "`robocal.mcs.select`; the calibration = `robocal.calibrate.calibrate` for the MCS run (it selects again "
-        "with the same model — the same rows, checked in `selection_check` — because calibrate() takes no chosen "
-        "rows yet) and for the all-samples run, written to the session.",
+        "`robocal.mcs.select`; the calibration = `robocal.calibrate.calibrate` for the MCS run (reusing the preview's "
+        "selection: `calibrate(selection=...)`, checked against its training samples and settings, "
+        "`selection_reused` in RESULT.json) and for the all-samples run, written to the session.",
         "",
         "| target | goal | measured |", "|---|---|---|",
         *[f"| {a} | {b} | {c} |" for a, b, c in rows],

@@ -281,8 +281,10 @@ def fit(
     prob = base.with_free(free)
     if rep is not None:
         prob = twin_prior(prob, rep, free)
-    if x_kin is None or kinematics == "nominal" or sres is None:
+    if x_kin is None or kinematics == "nominal":
         x_kin = x_ref
+    elif sres is None:  # a warm-started candidate: the DH parameters it does not estimate are held at nominal
+        x_kin = np.where(~free & (np.arange(base.n_params) < 24), base.x0, x_ref)
     else:
         x_kin = np.where(free, x_kin, sres.x)
     weights_cb = tracker.for_phase("solve" if method.lower() in ("lm", "m3") and kinematics != "nominal"

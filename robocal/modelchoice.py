@@ -196,8 +196,11 @@ def choose_model(train: Dataset, robot: RobotModel, *, anchor: str = "auto", dri
     def score(anc: str, order: int, kin: str) -> FloatArray:
         key = (anc, order, kin)
         if key not in cache:
+            # warm start from the nearest candidate fitted so far: the same grouping one drift order lower, the same
+            # structure with the kinematics of the structure search, else the noise-model fit
+            near = fits.get((anc, order - 1, kin)) or fits.get((anc, order, kin_for_structure))
             f = quick_fit(train, robot, replace(cfg, anchor=anc, drift_order=order), kin, noise, loss, f_scale,
-                          start_from=(pre.problem, pre.result.x))
+                          start_from=near or (pre.problem, pre.result.x))
             cache[key] = linear_cv(f.problem, f.result.x, fold_list, loss, f_scale) if fold_list else np.zeros(0)
             fits[key] = (f.problem, f.result.x)
             if f.report is not None:

@@ -667,9 +667,11 @@ def _swap_gains(X: FloatArray, B: FloatArray, S: IntArray, C: IntArray, crit: st
     Only r×r matrices per pair: all k·(N−k) swaps cost a few batched r×r products.
     """
     n, r, p = X.shape
-    XB = _gemm(X.reshape(n * r, p), B).reshape(n, r, p)
-    XS, XC, XBS, XBC = X[S], X[C], XB[S], XB[C]
+    XS, XC = X[S], X[C]
     ns, nc = S.size, C.size
+    # only the rows swapped in and out: a product over the whole pool (10⁴ candidates) would cost most of the time
+    XBS = _gemm(XS.reshape(ns * r, p), B).reshape(ns, r, p)
+    XBC = _gemm(XC.reshape(nc * r, p), B).reshape(nc, r, p)
     eye_r = np.eye(r)
 
     def cross(a: FloatArray, b: FloatArray) -> FloatArray:  # (ns, nc, r, r) of a_j b_cᵀ
