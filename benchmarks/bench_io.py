@@ -124,8 +124,8 @@ def main() -> int:
         "",
         f"Measured {time.strftime('%Y-%m-%d')} with `.venv/bin/python benchmarks/bench_io.py"
         f"{' --quick' if args.quick else ''}` on {os.cpu_count()} cores ({platform.machine()}), Python "
-        f"{platform.python_version()}; load average {load0[0]:.2f} at the start, {load1[0]:.2f} at the end (the "
-        f"machine was shared). Each case in a fresh process: wall-clock median of {repeat} `load_dataset` calls "
+        f"{platform.python_version()}; load average {load0[0]:.2f} at the start, {load1[0]:.2f} at the end (above "
+        f"1: the machine was shared). Each case in a fresh process: wall-clock median of {repeat} `load_dataset` calls "
         "(file read included), peak RSS above the process after imports. Target: every refused file within the "
         f"50 MB limit refused in ≤ {TARGET_S:g} s (before this change: 178 s and 1.3 GB for the 100k-column file).",
         "",
@@ -146,9 +146,9 @@ def main() -> int:
     lines += ["", "All refused files met the target." if ok_all else "Some targets were missed (see the table).", ""]
     if ref is not None:
         lines += ["Shapes (size, width, missing or repeated columns) are refused before any cell is parsed, a ragged row as soon as the CSV reader reaches it (no second parse). A file refused for its "
-                  "content (every row invalid) needs every cell of its first column parsed: it costs about half of "
-                  f"loading a valid file of the same size ({ref:.1f} s here), which on this shared machine is above "
-                  "the 1 s target for files of 40 MB.", ""]
+                  "content (every row invalid) needs every cell parsed: it costs a fraction of loading a valid file "
+                  f"of the same size ({ref:.1f} s here), and under load it can exceed the {TARGET_S:g} s target for "
+                  "files of 40 MB.", ""]
     OUT.write_text("\n".join(lines), encoding="utf-8")
     print(f"wrote {OUT.relative_to(REPO)}")
     return 0 if ok_all else 1
