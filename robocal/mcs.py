@@ -186,14 +186,22 @@ def select(
     kpg = {pl: min(int(k), int(np.sum(groups == pl))) for pl in planes} if per_plane else None
     kk = sum(kpg.values()) if kpg else int(k)
     g = groups if per_plane else None
+    curve_run: tuple[IntArray, FloatArray] | None = None
+    order: list[int] = []
+    if curve_k:
+        curve_run = greedy_curve(J, curve_k, index, groups=g, chosen_out=order)
+    # the curve's first k rounds are a greedy design with k per plane: the exchange starts from it (one greedy build)
+    n_g = len(planes) if per_plane else 1
+    first = np.asarray(order[: int(k) * n_g], dtype=np.intp) if (
+        kpg is not None and len(order) >= int(k) * n_g and all(v == int(k) for v in kpg.values())) else None
     if selector == "exchange":
-        res = select_exchange(J, kk, index, groups=g, k_per_group=kpg)
+        res = select_exchange(J, kk, index, groups=g, k_per_group=kpg, start=first)
     else:
         res = select_de(J, kk, index, seed=seed, groups=g, k_per_group=kpg)
     chosen = pool[np.asarray(res.indices, dtype=np.int64)]
     curve = None
-    if curve_k:
-        ks, vals = greedy_curve(J, curve_k, index, groups=g)
+    if curve_run is not None:
+        ks, vals = curve_run
         vals = np.where(ks == int(k), float(res.value), vals)  # the chosen k: the exchange optimum itself
         if index in MONOTONE_INDICES:  # the optimum is non-decreasing in k, so a bound at k bounds every k' > k
             vals = np.maximum.accumulate(vals)

@@ -717,7 +717,8 @@ def _shortlist(X: FloatArray, B: FloatArray, in_set: NDArray[np.bool_], group_of
     return keep & ~in_set
 
 
-def _exchange_fast(prep: _Prepared, crit: str, max_iter: int) -> tuple[IntArray, list[float], int]:
+def _exchange_fast(prep: _Prepared, crit: str, max_iter: int,
+                   start: IntArray | None = None) -> tuple[IntArray, list[float], int]:
     """Greedy + Fedorov exchange minimising trace(M⁻¹) ("A") or −log det M ("D").
 
     Swaps are scored within each group against a shortlist of the candidates that would add the most
@@ -729,7 +730,7 @@ def _exchange_fast(prep: _Prepared, crit: str, max_iter: int) -> tuple[IntArray,
     n, r, p = X.shape
     scale = float(np.einsum("nrp,nrp->", X, X)) / (n * p)
     reg0 = 1e-6 * scale if scale > 0 else 1.0
-    chosen, n_eval = _greedy(prep, crit, reg0)
+    chosen, n_eval = (start, 0) if start is not None else _greedy(prep, crit, reg0)
     in_set = np.zeros(n, dtype=bool)
     in_set[chosen] = True
     group_of = _group_of(prep)
@@ -837,8 +838,12 @@ def select_exchange(
     pooled: bool = True,
     max_iter: int = 1000,
     max_sweeps: int = 20,
+    start: ArrayLike | None = None,
 ) -> SelectionResult:
     """Choose k of the N configurations of J (N, r, p) maximising ``index`` by greedy build + Fedorov exchange.
+
+    ``start`` (k,): a design to exchange from instead of the greedy build (e.g. the first rounds of
+    :func:`greedy_curve`); it must hold k distinct configurations that respect the group plan.
 
     Greedy: add, k times, the configuration that most improves the criterion on M + ε·I (ε = 1e-6 × the
     average per-configuration information). Exchange: repeatedly apply the best of all (chosen, unchosen,
@@ -856,11 +861,22 @@ def select_exchange(
     if int(max_sweeps) != max_sweeps or max_sweeps < 0:
         raise ValueError(f"max_sweeps must be a non-negative integer, got {max_sweeps}")
 
+    first: IntArray | None = None
+    if start is not None:
+        first = np.asarray(start, dtype=np.intp).reshape(-1)
+        group_of = _group_of(prep)
+        inside = (first >= 0) & (first < prep.J.shape[0])
+        grp = group_of[first[inside]]
+        counts = np.bincount(grp[grp >= 0], minlength=len(prep.plan))
+        if (first.size != prep.k or not inside.all() or np.unique(first).size != first.size or np.any(grp < 0)
+                or [int(c) for c in counts] != [g.k for g in prep.plan]):
+            raise ValueError(f"start must hold {prep.k} distinct configurations that respect the group plan")
+
     def run(sub: _Prepared) -> SelectionResult:
         t_run = t0 if sub is prep else time.perf_counter()
         exact_a = sub.index == "O6" and sub.V == 2.0
         crit = "D" if sub.index == "O1" else "A"
-        chosen, history, n_eval = _exchange_fast(sub, crit, int(max_iter))
+        chosen, history, n_eval = _exchange_fast(sub, crit, int(max_iter), first if sub is prep else None)
         if not (exact_a or sub.index == "O1"):
             chosen, history, n2 = _exchange_exact(sub, chosen, int(max_sweeps))
             n_eval += n2
@@ -915,10 +931,11 @@ def index_curve(
 
 
 def greedy_curve(J: ArrayLike, ks_per_group: Sequence[int], index: str = "O6", *,
-                 groups: ArrayLike | None = None) -> tuple[IntArray, FloatArray]:
+                 groups: ArrayLike | None = None, chosen_out: list[int] | None = None) -> tuple[IntArray, FloatArray]:
     """Index vs k per group along one round-robin greedy build (a fast lower bound of :func:`index_curve`'s
     exchange optimum, paper Fig. 2a): each round adds to every group the configuration that lowers trace(M⁻¹)
-    most; the index is evaluated exactly (SVD) on the design after round k. Returns ``(ks (K,), values (K,))``."""
+    most; the index is evaluated exactly (SVD) on the design after round k. Returns ``(ks (K,), values (K,))``;
+    ``chosen_out`` receives the configurations in the order they were added (groups in sorted order per round)."""
     a = _check_J(J)
     n, r, p = a.shape
     check_index_name(index)
@@ -933,7 +950,7 @@ def greedy_curve(J: ArrayLike, ks_per_group: Sequence[int], index: str = "O6", *
     scale = float(np.einsum("nrp,nrp->", a, a)) / (n * p)
     XBt = Xt / (1e-6 * scale if scale > 0 else 1.0)
     avail = np.ones(n, dtype=bool)
-    chosen: list[int] = []
+    chosen = chosen_out if chosen_out is not None else []
     values = np.zeros(ks.size)
     for kp in range(1, kmax + 1):
         for grp in range(n_g):  # one configuration per group and round

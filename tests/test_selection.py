@@ -316,3 +316,25 @@ def test_blocked_gemm_matches_matmul() -> None:
     for m, q, n in [(3, 4, 5), (160, 160, 900), (900, 30, 30), (200, 30, 120)]:
         a, b = rng.normal(size=(m, q)), rng.normal(size=(q, n))
         np.testing.assert_allclose(sel._gemm(a, b), a @ b, rtol=1e-12, atol=1e-12)
+
+
+def test_exchange_from_a_given_start_design() -> None:
+    """mcs.select exchanges from the index curve's first k rounds instead of a second greedy build: the start must
+    respect the group plan, and the exchange only improves on it."""
+    rng = np.random.default_rng(3)
+    J = rng.normal(size=(90, 2, 6))
+    groups = np.repeat(["P1", "P2", "P3"], 30)
+    order: list[int] = []
+    sel.greedy_curve(J, [2, 4, 8], "O6", groups=groups, chosen_out=order)
+    assert len(order) == 8 * 3 and len(set(order)) == 24
+    start = np.asarray(order[:12])  # 4 rounds: 4 per plane
+    kpg = {"P1": 4, "P2": 4, "P3": 4}
+    res = sel.select_exchange(J, 12, "O6", groups=groups, k_per_group=kpg, start=start)
+    assert res.value >= sel.subset_index(J, start, "O6") * (1 - 1e-12)
+    assert {p: int(np.sum(groups[res.indices] == p)) for p in kpg} == kpg
+    fresh = sel.select_exchange(J, 12, "O6", groups=groups, k_per_group=kpg)
+    assert res.value == pytest.approx(fresh.value, rel=0.02)  # both reach (nearly) the same optimum
+    with pytest.raises(ValueError, match="start must hold 12 distinct configurations that respect the group plan"):
+        sel.select_exchange(J, 12, "O6", groups=groups, k_per_group=kpg, start=order[:11] + [order[0]])
+    with pytest.raises(ValueError, match="respect the group plan"):
+        sel.select_exchange(J, 12, "O6", groups=groups, k_per_group=kpg, start=np.arange(12))  # all in P1
