@@ -28,3 +28,21 @@ def root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     d = tmp_path / "data"
     monkeypatch.setenv("ROBOCAL_DATA", str(d))
     return d
+
+
+@pytest.fixture(scope="session")
+def sim_result() -> dict:
+    """A real RESULT.json dictionary (JSON types only): the simulated rig (seed 21), calibrated with the kinematics
+    corrected — shared by the export and compensation tests (copy it before changing it)."""
+    import json
+
+    from robocal.calibrate import CalibrationOptions, calibrate
+    from robocal.problem import ProblemConfig
+    from robocal.sim import make_rig
+
+    rig = make_rig(seed=21)
+    ds, _ = rig.dataset(40, seed=4)
+    res = calibrate(ds, rig.nominal, CalibrationOptions(drift="none", anchor="shared",
+                                                        config=ProblemConfig(sigma_L_mm=0.02, sigma_D_mm=0.005)))
+    assert res["model_selection"]["kinematics"] != "nominal"
+    return json.loads(json.dumps(res, default=lambda v: v.tolist() if hasattr(v, "tolist") else list(v)))

@@ -15,7 +15,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from robocal.calibrate import CalibrationOptions, calibrate
 from robocal.compensate import (
     IKOptions,
     Targets,
@@ -29,21 +28,16 @@ from robocal.compensate import (
 )
 from robocal.export import parse_result, rpy_matrix, tool_matrix
 from robocal.kinematics import PRESETS
-from robocal.problem import ProblemConfig
-from robocal.sim import HSRP_SEED_Q, make_rig
+from robocal.sim import HSRP_SEED_Q
 from robocal.targets_io import TargetsError, parse_targets, write_atomic
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def result() -> dict[str, Any]:
-    rig = make_rig(seed=21)
-    ds, _ = rig.dataset(40, seed=4)
-    res = calibrate(ds, rig.nominal, CalibrationOptions(drift="none", anchor="shared",
-                                                        config=ProblemConfig(sigma_L_mm=0.02, sigma_D_mm=0.005)))
-    assert res["model_selection"]["kinematics"] != "nominal"
-    return json.loads(json.dumps(res, default=lambda v: v.tolist() if hasattr(v, "tolist") else list(v)))
+def result(sim_result: dict[str, Any]) -> dict[str, Any]:
+    """A real RESULT.json dictionary (conftest: the simulated rig calibrated), this module's own copy."""
+    return copy.deepcopy(sim_result)
 
 
 @pytest.fixture(scope="module")

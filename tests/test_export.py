@@ -16,7 +16,6 @@ import pandas as pd
 import pytest
 import yourdfpy
 
-from robocal.calibrate import CalibrationOptions, calibrate
 from robocal.export import (
     FIXED,
     NOT_SIGNIFICANT,
@@ -33,8 +32,6 @@ from robocal.export import (
     with_robot,
 )
 from robocal.kinematics import DH_NAMES, PRESETS, fk
-from robocal.problem import ProblemConfig
-from robocal.sim import make_rig
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -44,14 +41,9 @@ def _plain(o: Any) -> Any:
 
 
 @pytest.fixture(scope="module")
-def result() -> dict[str, Any]:
-    """A real RESULT.json dictionary: a simulated rig, calibrated (kinematics 'strong')."""
-    rig = make_rig(seed=21)
-    ds, _ = rig.dataset(40, seed=4)
-    res = calibrate(ds, rig.nominal, CalibrationOptions(drift="none", anchor="shared",
-                                                        config=ProblemConfig(sigma_L_mm=0.02, sigma_D_mm=0.005)))
-    assert res["model_selection"]["kinematics"] != "nominal"
-    return _plain(res)
+def result(sim_result: dict[str, Any]) -> dict[str, Any]:
+    """A real RESULT.json dictionary (conftest: the simulated rig calibrated), this module's own copy."""
+    return copy.deepcopy(sim_result)
 
 
 def robocal(*args: str) -> subprocess.CompletedProcess[str]:
