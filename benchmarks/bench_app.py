@@ -55,8 +55,15 @@ def in_process(repeat: int) -> dict[str, Any]:
         assert loaded is not None
         act = services.active_dataset(loaded, st.excluded)
         robot = st.robot_model()
-        sel_s, choice_s, main_s, all_s, cold_main_s, cold_all_s = [], [], [], [], [], []
+        sel_s, choice_s, main_s, all_s, cold_main_s, cold_all_s, warm_s = [], [], [], [], [], [], []
         for _ in range(repeat):
+            # as the Select page does it: the model choice prefetched while the operator reads the page
+            model_cache.clear()
+            services.prefetch_model_choice(act, robot, st)
+            model_cache.get(act, robot, services.build_options(st, "lm", select=True), timeout=600)
+            t0 = time.perf_counter()
+            services.compute_selection(act, robot, st)
+            warm_s.append(time.perf_counter() - t0)
             model_cache.clear()
             t0 = time.perf_counter()
             sel = services.compute_selection(act, robot, st)
@@ -74,7 +81,7 @@ def in_process(repeat: int) -> dict[str, Any]:
                 main.append(snap.main_done_s)
                 total.append(snap.elapsed_s)
     med = statistics.median
-    return {"select_s": med(sel_s), "select_choice_s": med(choice_s), "select_all": sel_s,
+    return {"select_s": med(sel_s), "select_choice_s": med(choice_s), "select_all": sel_s, "warm_s": med(warm_s),
             "cal_main_s": med(main_s), "cal_all_s": med(all_s), "cal_main_all": main_s,
             "cold_main_s": med(cold_main_s), "cold_all_s": med(cold_all_s), "repeat": repeat}
 
@@ -110,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = [
         ("MCS 100 per plane on HSR-P, in the app's process: model choice + selection", "≤ 2 s",
          f"{s(p['select_s'])} (model choice {s(p['select_choice_s'])}; repeats {', '.join(f'{v:.2f}' for v in p['select_all'])})"),
+        ("… the same click with the model choice prefetched while the page is read (the app's path)", "≤ 2 s",
+         s(p["warm_s"])),
         ("… in the browser: click “Compute the selection” → result shown", "≤ 2 s", s(hs.get("MCS 100/plane click→shown"))),
         ("Calibration after the selection, in the app's process: click → MCS run saved", "≤ 3 s",
          f"{s(p['cal_main_s'])} (repeats {', '.join(f'{v:.2f}' for v in p['cal_main_all'])})"),

@@ -395,3 +395,20 @@ def test_candidate_upload_has_the_cli_bound() -> None:
     data = f"q1,q2,q3,q4,q5,q6\n{rows}\n".encode()
     with pytest.raises(ValueError, match=f"at most {MAX_CANDIDATES} are planned"):
         services.plan_from_candidates(data, "cands.csv", PRESETS["HSR-JR680"], 4, "O6", "exchange", 0)
+
+
+def test_model_choice_is_prefetched_while_the_page_is_read(root: Path, sim_csv: bytes) -> None:
+    """Issue 13.8: the Select and Calibrate pages start the model choice in the background; the click then finds it
+    made (or waits for the one in flight) instead of computing it after the click."""
+    from app import model_cache
+
+    model_cache.clear()
+    s, st, loaded = upload_session(root, sim_csv, select_enabled=True, select_k=8, method="lm")
+    robot = st.robot_model()
+    assert services.prefetch_model_choice(loaded.ds, robot, st) is True
+    assert services.prefetch_model_choice(loaded.ds, robot, st) is False  # known (or in flight): not started twice
+    opts = services.build_options(st, "lm", select=True)
+    _, known = model_cache.get(loaded.ds, robot, opts, timeout=120)
+    assert known  # the background thread made it
+    sel = services.compute_selection(loaded.ds, robot, st)
+    assert sel["time_s"]["model_choice"] < 0.05

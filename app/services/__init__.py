@@ -77,6 +77,7 @@ from .selection import (  # noqa: F401
     compute_selection,
     plan_from_candidates,
     poses_csv,
+    prefetch_model_choice,
     save_selection,
     selection_positions,
     training_positions,

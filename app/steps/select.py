@@ -38,6 +38,8 @@ loaded = services.load_session_data(session, s)
 assert loaded is not None
 act = services.active_dataset(loaded, s.excluded)
 robot = s.robot_model()
+if not c.readonly:
+    services.prefetch_model_choice(act, robot, s)  # while the operator reads this page
 
 ui.bound(st.toggle, "Select a subset of the configurations (measurement configuration selection, MCS)",
          "select_enabled", also={"selection_done": False})
