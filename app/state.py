@@ -288,11 +288,8 @@ def first_open_step(status: dict[str, StepStatus]) -> str:
 def test_rmse(result: Mapping[str, Any] | CalibrationResult) -> float | None:
     """Held-out cable RMSE (mm) of a result (glitches left out), None without one (or when the result cannot be
     read) — :attr:`robocal.result.CalibrationResult.test_rmse_mm`."""
-    try:
-        typed = result if isinstance(result, CalibrationResult) else CalibrationResult.from_json(dict(result))
-    except ValueError:
-        return None
-    return typed.test_rmse_mm
+    typed = _typed(result)
+    return None if typed is None else typed.test_rmse_mm
 
 
 def _typed(result: Mapping[str, Any] | CalibrationResult) -> CalibrationResult | None:

@@ -202,15 +202,18 @@ class CalibrationWorker:
                 with self._lock:
                     self._names[spec.run] = name
                 reuse = model_cache.selection_for(self.ds, self.robot, spec.options)
+
+                def run(selection: Any, spec: RunSpec = spec) -> dict[str, Any]:
+                    return calibrate(self.ds, self.robot, replace(spec.options), callback=self._callback(spec.run),
+                                     choice=choice, selection=selection)
+
                 try:
-                    res = calibrate(self.ds, self.robot, replace(spec.options), callback=self._callback(spec.run),
-                                    choice=choice, selection=reuse)
+                    res = run(reuse)
                 except ValueError as exc:
                     if reuse is None or not str(exc).startswith("cannot reuse the selection"):
                         raise
-                    reuse = None  # the preview's selection no longer fits this run: selected again
-                    res = calibrate(self.ds, self.robot, replace(spec.options), callback=self._callback(spec.run),
-                                    choice=choice)
+                    reuse = None  # the preview's selection does not fit this run (refused before any fit): select again
+                    res = run(None)
                 if spec.options.select_k:
                     res["selection_reused"] = reuse is not None
                 res["stopped_by_operator"] = bool(self._stop.is_set() and int(res.get("status", 0)) < 0)

@@ -51,14 +51,14 @@ s = ui.ctx().state
 loaded = services.load_session_data(session, s)
 assert loaded is not None
 act = services.active_dataset(loaded, s.excluded)
-if not c.readonly and not (worker.get_worker(session) is not None and worker.get_worker(session).running):
-    services.prefetch_model_choice(act, s.robot_model(), s)  # while the operator chooses the method
 sel_text = (f"{s.select_k} selected poses per plane (step 4), compared with a calibration on all samples"
             if s.select_enabled else "all samples")
 st.caption(f"{len(act)} samples in use; fitted on {sel_text}. Acceptance: held-out cable RMSE ≤ {s.threshold_mm:g} mm.")
 
 w = worker.get_worker(session)
 running = w is not None and w.running
+if not c.readonly and not running:
+    services.prefetch_model_choice(act, s.robot_model(), s)  # while the operator chooses the method
 b1, b2, _ = st.columns([2, 2, 4])
 if b1.button("Run calibration", key="cal.start", type="primary", icon=":material/play_arrow:",
              disabled=running or c.readonly):
