@@ -10,6 +10,7 @@ the same choice meanwhile waits for the first one instead of computing it twice.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import threading
 from collections import OrderedDict
@@ -86,6 +87,30 @@ def get(ds: Dataset, robot: RobotModel, opts: CalibrationOptions, progress: Prog
     """(the model choice, whether it was already known). Computes it here, with ``progress``, unless it is known
     or another thread is computing it (then waits for that one). Raises what choose_model raised (a failed
     computation is not kept)."""
+    k, fut, mine = _claim(ds, robot, opts)
+    if not mine:
+        return fut.result(timeout), True
+    return _compute(k, fut, ds, robot, opts, progress), False
+
+
+def prefetch(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> bool:
+    """Start computing the choice in a background thread, unless it is known or being computed (False). A caller
+    of :func:`get` meanwhile waits for it; a failure is not kept (the next :func:`get` computes it again)."""
+    k, fut, mine = _claim(ds, robot, opts)
+    if not mine:
+        return False
+
+    def work() -> None:
+        with contextlib.suppress(Exception):  # kept in the future for a waiting caller; the next get() retries
+            _compute(k, fut, ds, robot, opts, None)
+
+    threading.Thread(target=work, name="robocal-model-choice", daemon=True).start()
+    return True
+
+
+def _claim(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> tuple[str, Future[ModelChoice], bool]:
+    """(key, its future, whether the caller must compute it): registered under the lock, so that two callers never
+    both compute one choice."""
     k = key(ds, robot, opts)
     with _LOCK:
         fut = _FUTURES.get(k)
@@ -98,8 +123,11 @@ def get(ds: Dataset, robot: RobotModel, opts: CalibrationOptions, progress: Prog
         while len(_FUTURES) > _SIZE:
             _FUTURES.popitem(last=False)
     assert fut is not None
-    if not mine:
-        return fut.result(timeout), True
+    return k, fut, mine
+
+
+def _compute(k: str, fut: Future[ModelChoice], ds: Dataset, robot: RobotModel, opts: CalibrationOptions,
+             progress: Progress | None) -> ModelChoice:
     try:
         choice = choose_model(training_split(ds, opts), robot, opts, progress)
     except BaseException as exc:
@@ -109,7 +137,7 @@ def get(ds: Dataset, robot: RobotModel, opts: CalibrationOptions, progress: Prog
                 del _FUTURES[k]
         raise
     fut.set_result(choice)
-    return choice, False
+    return choice
 
 
 def clear() -> None:

@@ -28,25 +28,13 @@ from .setup import build_options
 def prefetch_model_choice(ds: Dataset, robot: RobotModel, state: WizardState) -> bool:
     """Start, in a background thread, the model choice that the selection preview and the calibration of these
     data and settings will need, so that the operator's click finds it made (``app.model_cache`` shares it; a
-    click while it runs waits for it instead of computing it twice). False when it is known or being computed.
-    A failure is not reported here: the click computes it again and shows the error."""
-    import threading
-
+    click while it runs waits for it instead of computing it twice). False when it is known or being computed, or
+    the data are too few. A failure is not reported here: the click computes it again and shows the error."""
     try:
         opts = build_options(state, "lm", select=True)
-        if model_cache.known(ds, robot, opts) or len(ds) < 12:
-            return False
     except ValueError:
         return False
-
-    def work() -> None:
-        try:
-            model_cache.get(ds, robot, opts)
-        except Exception:  # noqa: BLE001 - the click computes it again and reports it
-            pass
-
-    threading.Thread(target=work, name="robocal-model-choice", daemon=True).start()
-    return True
+    return len(ds) >= 12 and model_cache.prefetch(ds, robot, opts)
 
 
 def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_points: int = 8,
