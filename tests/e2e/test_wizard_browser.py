@@ -67,6 +67,21 @@ def no_errors(page: Any) -> None:
     assert "Traceback (most recent call last)" not in page.content()
 
 
+def select_poses(page: Any, k: int) -> float:
+    """Step 4: switch MCS on, set k per plane, compute the selection; returns the perf_counter time of the click."""
+    page.get_by_text("Select a subset of the configurations").click()
+    idle(page)
+    box = page.get_by_label("k per plane", exact=True).first
+    box.fill(str(k))
+    box.press("Enter")
+    idle(page)
+    t0 = time.perf_counter()
+    page.get_by_role("button", name="Compute the selection").click()
+    page.get_by_role("button", name=re.compile("Download the poses to measure")).wait_for(timeout=120_000)
+    idle(page)
+    return t0
+
+
 def shot(page: Any, name: str) -> None:
     """Screenshot of the whole page: the app scrolls inside its main area, so the viewport is made tall enough."""
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
@@ -208,16 +223,7 @@ def test_hsrp_walk(page: Any, server: Server, hsrp_path: Path, tmp_path: Path) -
     no_errors(page)
     shot(page, "3-capture-hsrp")
     steps["capture→select"] = click_next(page, "4 · Select poses")
-    page.get_by_text("Select a subset of the configurations").click()
-    idle(page)
-    k = page.get_by_label("k per plane", exact=True).first
-    k.fill("100")
-    k.press("Enter")
-    idle(page)
-    t0 = time.perf_counter()
-    page.get_by_role("button", name="Compute the selection").click()
-    page.get_by_role("button", name=re.compile("Download the poses to measure")).wait_for(timeout=120_000)
-    idle(page)
+    t0 = select_poses(page, 100)
     steps["MCS 100/plane click→shown"] = time.perf_counter() - t0
     assert page.get_by_text("300 (100 per plane)").count() == 1
     no_errors(page)
@@ -294,15 +300,7 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
     no_errors(page)
     shot(page, "3-capture-upload")
     steps["capture→select"] = click_next(page, "4 · Select poses")
-    page.get_by_text("Select a subset of the configurations").click()
-    idle(page)
-    k = page.get_by_label("k per plane", exact=True).first
-    k.fill("20")
-    k.press("Enter")
-    idle(page)
-    page.get_by_role("button", name="Compute the selection").click()
-    page.get_by_role("button", name=re.compile("Download the poses to measure")).wait_for()
-    idle(page)
+    select_poses(page, 20)
     poses = download(page, re.compile("Download the poses to measure")).read_text(encoding="utf-8").splitlines()
     assert poses[0] == "q1,q2,q3,q4,q5,q6,plane,pose_id" and len(poses) == 1 + 60  # 20 per plane × 3
     no_errors(page)
