@@ -17,6 +17,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -62,9 +63,7 @@ def remember_selection(ds: Dataset, robot: RobotModel, opts: CalibrationOptions,
     k = _selection_key(ds, robot, opts)
     with _LOCK:
         _SELECTIONS[k] = selection
-        _SELECTIONS.move_to_end(k)
-        while len(_SELECTIONS) > _SIZE:
-            _SELECTIONS.popitem(last=False)
+        _keep_newest(_SELECTIONS, k)
 
 
 def selection_for(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> Selection | None:
@@ -73,13 +72,6 @@ def selection_for(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> S
         return None
     with _LOCK:
         return _SELECTIONS.get(_selection_key(ds, robot, opts))
-
-
-def known(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> bool:
-    """True when this choice is computed (or being computed) in this process."""
-    with _LOCK:
-        fut = _FUTURES.get(key(ds, robot, opts))
-    return fut is not None and not (fut.done() and fut.exception() is not None)
 
 
 def get(ds: Dataset, robot: RobotModel, opts: CalibrationOptions, progress: Progress | None = None,
@@ -119,11 +111,16 @@ def _claim(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> tuple[st
             fut = Future()
             fut.set_running_or_notify_cancel()
             _FUTURES[k] = fut
-        _FUTURES.move_to_end(k)
-        while len(_FUTURES) > _SIZE:
-            _FUTURES.popitem(last=False)
+        _keep_newest(_FUTURES, k)
     assert fut is not None
     return k, fut, mine
+
+
+def _keep_newest(cache: OrderedDict[str, Any], k: str) -> None:
+    """Mark ``k`` as the newest entry and drop the oldest beyond _SIZE (call under _LOCK)."""
+    cache.move_to_end(k)
+    while len(cache) > _SIZE:
+        cache.popitem(last=False)
 
 
 def _compute(k: str, fut: Future[ModelChoice], ds: Dataset, robot: RobotModel, opts: CalibrationOptions,
