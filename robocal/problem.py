@@ -600,14 +600,20 @@ class CalibrationProblem:
 
     def transfer_by_name(self, x: FloatArray, other: CalibrationProblem) -> FloatArray:
         """A start point for ``other`` (another anchor grouping or drift order of the same data) from a solution of
-        this problem: every parameter ``other`` shares by name is copied; a per-plane anchor takes the shared one;
-        the rest keep ``other``'s initial values."""
+        this problem: every parameter ``other`` shares by name is copied; a per-plane anchor takes the shared one, a
+        shared anchor the mean of the per-plane ones; the rest keep ``other``'s initial values."""
         y = other.x0.copy()
         pos = {nm: i for i, nm in enumerate(self.names)}
         for i, nm in enumerate(other.names):
             src = pos.get(nm)
             if src is None and nm.startswith(("anchor[", "cable_offset[")):
-                src = pos.get(nm[: nm.index("[") + 1] + SHARED + nm[nm.index("]"):])
+                head, tail = nm[: nm.index("[") + 1], nm[nm.index("]"):]
+                src = pos.get(head + SHARED + tail)
+                if src is None:  # a shared anchor from per-plane ones: their mean
+                    each = [j for j, m in enumerate(self.names) if m.startswith(head) and m.endswith(tail)]
+                    if each:
+                        y[i] = float(np.mean(x[each]))
+                        continue
             if src is not None:
                 y[i] = x[src]
         return y

@@ -123,6 +123,32 @@ def test_linearised_cv_matches_exact_refits() -> None:
         np.testing.assert_allclose(lin, ex, rtol=0.03 if kin != "nominal" else 0.2)
 
 
+def test_one_step_candidates_match_exact_refits() -> None:
+    """The model choice takes one LM step per warm-started candidate (CANDIDATE_STEPS) and linearises its CV there:
+    another anchor grouping and drift order, started from a fitted neighbour, still score as exact refits do."""
+    from robocal.modelchoice import CANDIDATE_STEPS
+
+    assert CANDIDATE_STEPS == 1
+    rig = make_rig(3, sigma_q_deg=0.002)
+    ds, _ = rig.dataset(60, seed=4, tilt_deg=15.0)
+    folds = kfold(ds, 5, 0)
+    near = quick_fit(ds, rig.nominal, ProblemConfig(anchor="per-plane"), "identifiable", None, "soft_l1", 3.0)
+    for cfg in (ProblemConfig(anchor="shared"), ProblemConfig(anchor="shared", drift_order=1),
+                ProblemConfig(anchor="per-plane", drift_order=2)):
+        f = quick_fit(ds, rig.nominal, cfg, "identifiable", None, "soft_l1", 3.0,
+                      start_from=(near.problem, near.result.x), steps=CANDIDATE_STEPS)
+        assert f.result.nit <= CANDIDATE_STEPS
+        lin = linear_cv(f.problem, f.result.x, folds, "soft_l1", 3.0)
+        full = quick_fit(ds, rig.nominal, cfg, "identifiable", None, "soft_l1", 3.0,
+                         start_from=(near.problem, near.result.x))
+        lin_full = linear_cv(full.problem, full.result.x, folds, "soft_l1", 3.0)
+        ex = exact_cv(ds, rig.nominal, cfg, "identifiable", folds, None, "soft_l1", 3.0)
+        # the step costs far less than the linearisation itself (which misses exact refits by up to ~4 % a fold)
+        assert abs(lin.mean() / lin_full.mean() - 1) < 0.01, (cfg, lin, lin_full)
+        assert abs(lin.mean() / ex.mean() - 1) < 0.03, (cfg, lin, ex)
+        np.testing.assert_allclose(lin, ex, rtol=0.05, err_msg=str(cfg))
+
+
 def test_predicted_accuracy_matches_the_scatter_of_repeated_calibrations() -> None:
     """The covariance's gauge-free TCP error against the spread of 12 calibrations of the same poses with new noise."""
     rig = make_rig(11, sigma_q_deg=0.002, glitch_rate=0.0, drift_mm=0.0, dh_error_deg=0.15)
