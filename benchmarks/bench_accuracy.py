@@ -120,9 +120,11 @@ def rigid_tcp_error(model: RobotModel, truth: RobotModel, q: np.ndarray) -> floa
     return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
 
 
-def predicted_band(res: dict, model: RobotModel, q: np.ndarray, draws: int = 4000) -> tuple[float, float, float, float]:
+def predicted_band(res: dict, model: RobotModel, q: np.ndarray, draws: int = 4000,
+                   pred: float | None = None) -> tuple[float, float, float, float, float]:
     """What the result's own covariance says about the realized error at poses ``q`` (rigid fit over ``q``
-    removed, linearised): (predicted RMS, 5 % and 95 % quantiles of the realized RMS, effective degrees of freedom).
+    removed, linearised): (predicted RMS, 5 % and 95 % quantiles of the realized RMS, effective degrees of freedom,
+    the chance that realized / ``pred`` falls inside the target 0.6–1.6).
 
     RMS² = Σ λ_i χ²₁ with λ the eigenvalues of the gauge-free TCP error covariance: with few effective degrees of
     freedom, a realized error far from the predicted RMS is expected, and this band says how far.
@@ -134,7 +136,7 @@ def predicted_band(res: dict, model: RobotModel, q: np.ndarray, draws: int = 400
     names = cov.get("names") or []
     sel = [i for i, n in enumerate(names) if n in DH_NAMES]
     if not sel:
-        return float("nan"), float("nan"), float("nan"), float("nan")
+        return float("nan"), float("nan"), float("nan"), float("nan"), float("nan")
     C = np.asarray(cov["matrix"], dtype=float)[np.ix_(sel, sel)]
     p, A = tcp_jacobian(model, q, [DH_NAMES.index(names[i]) for i in sel])
     R = rigid_basis(p - p.mean(axis=0)).reshape(-1, 6)
@@ -146,8 +148,9 @@ def predicted_band(res: dict, model: RobotModel, q: np.ndarray, draws: int = 400
     lam = np.maximum(lam, 0.0)
     chi = np.random.default_rng(0).chisquare(1.0, size=(draws, lam.size))
     rms = np.sqrt(chi @ lam)
+    p_in = float(np.mean((rms >= 0.6 * pred) & (rms <= 1.6 * pred))) if pred else float("nan")
     return float(np.sqrt(lam.sum())), float(np.percentile(rms, 5)), float(np.percentile(rms, 95)), \
-        float(lam.sum() ** 2 / max((lam**2).sum(), 1e-300))
+        float(lam.sum() ** 2 / max((lam**2).sum(), 1e-300)), p_in
 
 
 def model_of(res: dict, nominal: RobotModel) -> RobotModel:
@@ -211,6 +214,21 @@ def plan_loop(seed: int) -> dict:
             "real": real, "captured": float(ok.mean())}
 
 
+def loss_rate(seeds: range) -> list[tuple[int, float, float]]:
+    """(seed, plain, default) distance ratios on the clean condition, in-process: how often a plain fit beats the
+    default on one seed by chance, over more seeds than the main table (the per-seed target's odds)."""
+    from robocal.calibrate import CalibrationOptions, calibrate
+
+    out = []
+    for seed in seeds:
+        rig = rig_for(seed, 0.0)
+        ds, _, q_hold = data_for(rig, seed)
+        m_plain, _ = plain_least_squares(ds, rig.nominal)
+        res = json.loads(json.dumps(calibrate(ds, rig.nominal, CalibrationOptions()), default=float))
+        out.append((seed, distance_ratio(m_plain, rig, q_hold), distance_ratio(model_of(res, rig.nominal), rig, q_hold)))
+    return out
+
+
 def ml_vs_forstner(seeds: int) -> list[tuple[int, float, float, float]]:
     """(seed, plain, Förstner, ML) distance ratios on the clean condition (in-process)."""
     from robocal.calibrate import CalibrationOptions, calibrate
@@ -233,6 +251,7 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--api", action="store_true", help="call robocal.calibrate in-process (no CLI start-up timing)")
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--loss-seeds", type=int, default=30, help="seeds of the in-process default-vs-plain loss rate")
     args = ap.parse_args()
     rows: dict[str, list[dict]] = {name: [] for name, _ in CONDITIONS}
     tmp = Path(tempfile.mkdtemp(prefix="robocal-bench-acc-"))
@@ -248,13 +267,13 @@ def main() -> int:
             m, mx = model_of(res, rig.nominal), model_of(res_x, rig.nominal)
             g_ex, c_ex = exclusion_stats(res_x, ds, glitch)
             acc = res.get("accuracy") or {}
-            band = predicted_band(res, m, q_hold)
+            band = predicted_band(res, m, q_hold, pred=acc.get("tcp_rms_mm"))
             row = {
                 "seed": seed, "plain": distance_ratio(m_plain, rig, q_hold), "default": distance_ratio(m, rig, q_hold),
                 "exclude": distance_ratio(mx, rig, q_hold), "t_plain": t_plain, "t_cli": t_cli, "t_x": t_x,
                 "t_choice": res["model_selection_time_s"], "t_calibrate": res["time_s"],
                 "pred": acc.get("tcp_rms_mm"), "real": rigid_tcp_error(m, rig.true, q_hold),
-                "pred_hold": band[0], "band_lo": band[1], "band_hi": band[2], "dof": band[3],
+                "pred_hold": band[0], "band_lo": band[1], "band_hi": band[2], "dof": band[3], "p_in": band[4],
                 "glitch_excluded": g_ex, "clean_excluded": c_ex, "n_glitch": int(glitch.sum()),
                 "kinematics": res["model_selection"]["kinematics"],
                 "noise": (res["noise"] or {}).get("sigma_q_deg", [None])[0],
@@ -286,6 +305,19 @@ def main() -> int:
           f"{lp['real'] / lp['planned']:.2f} | {lp['captured']:.0%} |" for lp in loops],
         "",
         f"Realized / planned: median {statistics.median(pr):.2f}, range {min(pr):.2f}–{max(pr):.2f} (target 0.6–1.6).",
+        "",
+    ])
+    lr = loss_rate(range(args.loss_seeds))
+    worse = [v for v in lr if v[2] > v[1]]
+    p_loss = len(worse) / len(lr)
+    md += "\n".join([
+        "### How often a plain fit wins one seed by chance",
+        "",
+        f"Clean condition, in-process, seeds 0–{len(lr) - 1}: the default is worse than the plain least_squares fit "
+        f"on {len(worse)} of {len(lr)} seeds ({', '.join(f'{s}: {d:.3f} vs {p:.3f}' for s, p, d in worse) or 'none'});"
+        f" mean ratio default / plain {np.mean([v[2] for v in lr]) / np.mean([v[1] for v in lr]):.2f}, median of the "
+        f"per-seed ratios {statistics.median([v[2] / v[1] for v in lr]):.2f}. At that rate, 10 seeds with no loss "
+        f"happen with probability {(1 - p_loss) ** 10:.2f}.",
         "",
     ])
     vc = ml_vs_forstner(min(args.seeds, 10))
@@ -352,7 +384,12 @@ def report(rows: dict[str, list[dict]], args: argparse.Namespace) -> str:
         f"{sum(r['band_lo'] <= r['real'] <= r['band_hi'] for r in allr if r['pred'])} of "
         f"{sum(1 for r in allr if r['pred'])} runs (90 % expected if the prediction is calibrated); "
         f"realized / predicted at the held-out poses: median "
-        f"{med([r['real'] / r['pred_hold'] for r in allr if r['pred']]):.2f}.",
+        f"{med([r['real'] / r['pred_hold'] for r in allr if r['pred']]):.2f}. "
+        "The chance that realized / predicted lands inside 0.6–1.6, from each run's own covariance: median "
+        f"{med([r['p_in'] for r in allr if r['pred']]):.2f}; expected runs inside: "
+        f"{sum(r['p_in'] for r in allr if r['pred']):.1f} of {sum(1 for r in allr if r['pred'])} "
+        f"(realized: {sum(0.6 <= r['real'] / r['pred'] <= 1.6 for r in allr if r['pred'])}); chance that all "
+        f"{len(rows['clean'])} clean seeds land inside: {float(np.prod([r['p_in'] for r in rows['clean'] if r['pred']])):.2f}.",
         "",
         "| wall time, median (s) | plain least_squares | robocal calibrate (command) | of which calibrate() | "
         "of which model choice | --exclude-outliers (command) |",
