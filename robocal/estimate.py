@@ -44,6 +44,11 @@ HARD_CUTOFF = 4.0  # then least squares on the rows within this many σ (a Gauss
 # empirical-Bayes prior spread stays within these multiples of the stated one
 PRIOR_RANGE = (0.05, 2.0)
 SETTLE = 0.02  # relative change of every σ below which the noise model has settled
+LOOSE_FTOL = 1e-7  # LM tolerance of the re-solves between re-weightings (the last solve uses the requested one)
+# LM's initial damping in the pipeline (relative to diag(JᵀJ)): its solves start near an optimum, where the
+# Gauss–Newton step is right; LMOptions' 1e-4 damps the weakly determined directions for several iterations (a
+# re-solve took 7 iterations where one Gauss–Newton step reaches the same cost). A rejected step raises it fast.
+PIPELINE_MU0 = 1e-8
 
 
 @dataclass(frozen=True)
@@ -239,7 +244,8 @@ def fit(
     the stated prior the empirical-Bayes spread is bounded around (default: ``config``'s); ``setup_from`` warm-starts
     the set-up-only fit (e.g. from the model choice's nominal candidate); ``cable_out`` (N,) leaves the cable
     readings of those samples out (``--exclude-outliers``; their dial readings stay); ``quick`` (model-choice
-    candidates) skips the set-up-only fit when it has a warm start and stops LM at a 1e-7 relative cost change;
+    candidates) skips the set-up-only fit when it has a warm start (and its redo under the final weights: nobody reads
+    it) and stops LM at a 1e-7 relative cost change;
     ``history=False`` leaves the per-block RMS out of the LM history (a fit whose history nobody reads).
     """
     if prior not in PRIOR_MODES:
@@ -291,12 +297,18 @@ def fit(
                                    else "weights")
 
     is_lm = method.lower() in ("lm", "m3")
-    lm_opts: dict[str, Any] = {"ftol": ftol, **(solver_options or {})} if is_lm else {"ftol": ftol}
+    lm_opts: dict[str, Any] = ({"ftol": ftol, "mu0": PIPELINE_MU0, **(solver_options or {})} if is_lm
+                               else {"ftol": ftol, "mu0": PIPELINE_MU0})
     if not history:  # e.g. a model-choice candidate: nobody reads its iteration history
         lm_opts["block_rms"] = False
 
+    # the re-solves between re-weightings stop at a looser tolerance (their weights change again); one polish at
+    # the requested tolerance ends the sequence
+    polish = ftol < LOOSE_FTOL and "ftol" not in (solver_options or {}) and (config.auto_weights or tukey)
+    inner_opts = {**lm_opts, "ftol": LOOSE_FTOL} if polish else lm_opts
+
     def lm(p: CalibrationProblem, x0: FloatArray) -> SolverResult:
-        return solve_lm(p, x0, loss=loss, f_scale=f_scale, callback=weights_cb, **lm_opts)
+        return solve_lm(p, x0, loss=loss, f_scale=f_scale, callback=weights_cb, **inner_opts)
 
     est: NoiseEstimate | None = None
     if config.auto_weights:
@@ -308,17 +320,19 @@ def fit(
         loss = "linear"  # from here on the robustness is in the row weights
 
         def lm_w(p: CalibrationProblem, x0: FloatArray) -> SolverResult:
-            return solve_lm(p, x0, loss="linear", callback=weights_cb, **lm_opts)
+            return solve_lm(p, x0, loss="linear", callback=weights_cb, **inner_opts)
 
         prob, res = redescend(prob, res, lm_w)
+    if polish and not tracker.stopped:
+        res = chain(res, solve_lm(prob, res.x, loss=loss, f_scale=f_scale, callback=weights_cb, **lm_opts))
     # the set-up-only fit again under the final noise model: the "before" reference and the methods' start
     sp = setup_only(prob)
     if kinematics == "nominal":
         return Fit(sp, res, res, sp, rep, kinematics, est)
     if sres is None:
         return Fit(prob, res, res, sp, rep, kinematics, est)
-    if est is not None or tukey:  # the weights moved since the set-up fit: redo it under the final ones
-        sres = solve_lm(sp, sres.x, loss=loss, f_scale=f_scale, max_iter=50, ftol=1e-7)
+    if (est is not None or tukey) and not quick:  # the weights moved since the set-up fit: redo it under the final ones
+        sres = solve_lm(sp, sres.x, loss=loss, f_scale=f_scale, max_iter=50, ftol=1e-7, mu0=PIPELINE_MU0)
     if not is_lm and not tracker.stopped:
         solver = get_solver(method)
         opts = dict(solver_options or {})

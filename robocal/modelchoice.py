@@ -131,12 +131,13 @@ def exact_cv(data: Dataset, robot: RobotModel, config: ProblemConfig, kinematics
 
 def quick_fit(data: Dataset, robot: RobotModel, config: ProblemConfig, kinematics: str,
               noise: NoiseLevels | None, loss: str = "linear", f_scale: float = 3.0,
-              start_from: tuple[CalibrationProblem, FloatArray] | None = None, steps: int | None = None) -> Fit:
+              start_from: tuple[CalibrationProblem, FloatArray] | None = None, steps: int | None = None,
+              setup_from: tuple[CalibrationProblem, FloatArray] | None = None) -> Fit:
     """A candidate's fit with the noise levels held: set-up LM, identifiability, kinematic LM (``steps``: at most
     that many LM steps, for a warm-started candidate whose CV is linearised at the result anyway)."""
     return fit(data, robot, replace(config, auto_weights=False), kinematics, "lm", loss=loss, f_scale=f_scale,
                noise=noise, report=kinematics != "nominal", start_from=start_from, quick=start_from is not None,
-               history=False, solver_options=None if steps is None else {"max_iter": steps})
+               history=False, solver_options=None if steps is None else {"max_iter": steps}, setup_from=setup_from)
 
 
 def better(cand: FloatArray, ref: FloatArray, margin: float = 0.02) -> bool:
@@ -213,7 +214,9 @@ def choose_model(train: Dataset, robot: RobotModel, *, anchor: str = "auto", dri
             near = fits.get((anc, order - 1, kin)) or fits.get((anc, order, kin_for_structure))
             f = quick_fit(train, robot, replace(cfg, anchor=anc, drift_order=order), kin, noise, loss, f_scale,
                           start_from=near or (pre.problem, pre.result.x),
-                          steps=None if kin == "nominal" else CANDIDATE_STEPS)
+                          steps=None if kin == "nominal" else CANDIDATE_STEPS,
+                          # the nominal candidate's set-up fit starts from the noise-model fit's (nominal kinematics)
+                          setup_from=(pre.setup_problem, pre.setup_result.x) if kin == "nominal" else None)
             cache[key] = linear_cv(f.problem, f.result.x, fold_list, loss, f_scale) if fold_list else np.zeros(0)
             fits[key] = (f.problem, f.result.x)
             if f.report is not None:

@@ -29,6 +29,7 @@ import pytest
 
 from robocal.calibrate import Fit, fit
 from robocal.data import Dataset
+from robocal.estimate import PIPELINE_MU0
 from robocal.kinematics import fk_batch, fk_jacobian
 from robocal.problem import CalibrationProblem, ProblemConfig
 from robocal.sim import SimRig, make_rig, tcp_distance_error
@@ -63,7 +64,9 @@ def _valid(method: str) -> str:
 
 
 def _seed_opts(method: str, seed: int) -> dict[str, Any]:
-    return {"seed": seed}  # every solver takes one (the deterministic ones ignore it)
+    # every solver takes a seed (the deterministic ones ignore it); LM gets the pipeline's initial damping, so that a
+    # direct call reproduces the pipeline's fit
+    return {"seed": seed, **({"mu0": PIPELINE_MU0} if method == "lm" else {})}
 
 
 def _rms(v: np.ndarray) -> float:
@@ -218,7 +221,7 @@ def test_stop_requested_by_the_callback_wins_over_convergence(method: str, fits:
     """A callback that asks to stop on the last iteration a run would take anyway: status -1, not converged."""
     f = _fit(fits, rig, data, method)
     last = f.result.nit
-    res = get_solver(method)(f.problem, f.setup_result.x, callback=lambda rec: rec.nit >= last, seed=0)
+    res = get_solver(method)(f.problem, f.setup_result.x, callback=lambda rec: rec.nit >= last, **_seed_opts(method, 0))
     assert res.status == -1 and res.nit == last and res.cost == f.result.cost
 
 
