@@ -400,8 +400,8 @@ def report(rows: dict[str, list[dict]], args: argparse.Namespace) -> str:
         "",
         f"Per run, calibrate() / plain fit (both in this process, the same data): median "
         f"{med([r['t_calibrate'] / r['t_plain'] for r in allr]):.2f}× (target ≤ 0.5×); the command / plain fit: median "
-        f"{med([r['t_cli'] / r['t_plain'] for r in allr]):.2f}× (the command includes Python's start-up and imports, "
-        "≈ 0.9 s).",
+        f"{med([r['t_cli'] / r['t_plain'] for r in allr]):.2f}× (the command adds Python's start-up, imports and I/O: "
+        f"median {med([r['t_cli'] - r['t_calibrate'] for r in allr]):.2f} s).",
         "",
         "Per seed (clean): " + ", ".join(f"{r['seed']}: {r['default']:.3f} vs {r['plain']:.3f}" for r in rows["clean"]),
         "",
