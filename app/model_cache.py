@@ -32,6 +32,12 @@ _FUTURES: OrderedDict[str, Future[ModelChoice]] = OrderedDict()
 _LOCK = threading.Lock()
 _SIZE = 8
 _SELECTIONS: OrderedDict[str, Selection] = OrderedDict()
+_NEWEST_PREFETCH: dict[str, str] = {}  # owner (a wizard session) → the key of its latest prefetch
+_WAITED: set[str] = set()  # keys of background computations a caller of get() waits for
+
+
+class Superseded(Exception):  # noqa: N818 - what happened, not an error to report
+    """A background prefetch stopped because a newer one was asked for and nobody waits for it."""
 
 
 def key(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> str:
@@ -79,30 +85,49 @@ def get(ds: Dataset, robot: RobotModel, opts: CalibrationOptions, progress: Prog
     """(the model choice, whether it was already known). Computes it here, with ``progress``, unless it is known
     or another thread is computing it (then waits for that one). Raises what choose_model raised (a failed
     computation is not kept)."""
-    k, fut, mine = _claim(ds, robot, opts)
-    if not mine:
-        return fut.result(timeout), True
-    return _compute(k, fut, ds, robot, opts, progress), False
+    while True:
+        k, fut, mine = _claim(ds, robot, opts, wait=True)
+        if mine:
+            return _compute(k, fut, ds, robot, opts, progress), False
+        try:
+            return fut.result(timeout), True
+        except Superseded:  # it stopped before it saw this caller wait: compute it here
+            continue
 
 
-def prefetch(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> bool:
+def prefetch(ds: Dataset, robot: RobotModel, opts: CalibrationOptions, owner: str = "") -> bool:
     """Start computing the choice in a background thread, unless it is known or being computed (False). A caller
-    of :func:`get` meanwhile waits for it; a failure is not kept (the next :func:`get` computes it again)."""
+    of :func:`get` meanwhile waits for it; a failure is not kept (the next :func:`get` computes it again).
+
+    Only the newest prefetch of an ``owner`` (a wizard session) keeps running: an older one of the same owner that
+    no caller waits for stops at its next candidate (:class:`Superseded`), so that editing the data (each
+    exclusion is a new data set) does not pile up computations on the cores."""
     k, fut, mine = _claim(ds, robot, opts)
+    with _LOCK:
+        _NEWEST_PREFETCH[owner] = k
+        while len(_NEWEST_PREFETCH) > 4 * _SIZE:  # owners of sessions long gone
+            del _NEWEST_PREFETCH[next(iter(_NEWEST_PREFETCH))]
     if not mine:
         return False
 
+    def superseded(done: int, total: int, label: str) -> None:
+        with _LOCK:
+            stop = _NEWEST_PREFETCH.get(owner) != k and k not in _WAITED
+        if stop:
+            raise Superseded(k)
+
     def work() -> None:
         with contextlib.suppress(Exception):  # kept in the future for a waiting caller; the next get() retries
-            _compute(k, fut, ds, robot, opts, None)
+            _compute(k, fut, ds, robot, opts, superseded)
 
     threading.Thread(target=work, name="robocal-model-choice", daemon=True).start()
     return True
 
 
-def _claim(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> tuple[str, Future[ModelChoice], bool]:
+def _claim(ds: Dataset, robot: RobotModel, opts: CalibrationOptions,
+           wait: bool = False) -> tuple[str, Future[ModelChoice], bool]:
     """(key, its future, whether the caller must compute it): registered under the lock, so that two callers never
-    both compute one choice."""
+    both compute one choice. ``wait``: the caller will wait for a computation in flight (it must not stop)."""
     k = key(ds, robot, opts)
     with _LOCK:
         fut = _FUTURES.get(k)
@@ -111,6 +136,8 @@ def _claim(ds: Dataset, robot: RobotModel, opts: CalibrationOptions) -> tuple[st
             fut = Future()
             fut.set_running_or_notify_cancel()
             _FUTURES[k] = fut
+        elif wait and not fut.done():
+            _WAITED.add(k)
         _keep_newest(_FUTURES, k)
     assert fut is not None
     return k, fut, mine
@@ -128,11 +155,14 @@ def _compute(k: str, fut: Future[ModelChoice], ds: Dataset, robot: RobotModel, o
     try:
         choice = choose_model(training_split(ds, opts), robot, opts, progress)
     except BaseException as exc:
-        fut.set_exception(exc)
         with _LOCK:
             if _FUTURES.get(k) is fut:
                 del _FUTURES[k]
+            _WAITED.discard(k)
+        fut.set_exception(exc)
         raise
+    with _LOCK:
+        _WAITED.discard(k)
     fut.set_result(choice)
     return choice
 
@@ -142,3 +172,5 @@ def clear() -> None:
     with _LOCK:
         _FUTURES.clear()
         _SELECTIONS.clear()
+        _WAITED.clear()
+        _NEWEST_PREFETCH.clear()

@@ -25,16 +25,17 @@ from .setup import build_options
 
 
 # ------------------------------------------------------------------------------------------------ selection
-def prefetch_model_choice(ds: Dataset, robot: RobotModel, state: WizardState) -> bool:
+def prefetch_model_choice(ds: Dataset, robot: RobotModel, state: WizardState, owner: str = "") -> bool:
     """Start, in a background thread, the model choice that the selection preview and the calibration of these
     data and settings will need, so that the operator's click finds it made (``app.model_cache`` shares it; a
     click while it runs waits for it instead of computing it twice). False when it is known or being computed, or
-    the data are too few. A failure is not reported here: the click computes it again and shows the error."""
+    the data are too few. A failure is not reported here: the click computes it again and shows the error.
+    ``owner`` (the wizard session's id): its older prefetch that nobody waits for stops (the data changed)."""
     try:
         opts = build_options(state, "lm", select=True)
     except ValueError:
         return False
-    return len(ds) >= 12 and model_cache.prefetch(ds, robot, opts)
+    return len(ds) >= 12 and model_cache.prefetch(ds, robot, opts, owner)
 
 
 def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_points: int = 8,

@@ -58,7 +58,7 @@ st.caption(f"{len(act)} samples in use; fitted on {sel_text}. Acceptance: held-o
 w = worker.get_worker(session)
 running = w is not None and w.running
 if not c.readonly and not running:
-    services.prefetch_model_choice(act, s.robot_model(), s)  # while the operator chooses the method
+    services.prefetch_model_choice(act, s.robot_model(), s, session.id)  # while the operator chooses the method
 b1, b2, _ = st.columns([2, 2, 4])
 if b1.button("Run calibration", key="cal.start", type="primary", icon=":material/play_arrow:",
              disabled=running or c.readonly):

@@ -326,5 +326,7 @@ else:
             services.save_fields(session, planes=check.fitted)
             ui.flash("Plane tilts set from the data: " + ", ".join(diff) + ".", "success")
             st.rerun()
+    if s.source == "upload" and not c.readonly:  # an uploaded file's data are complete: step 4's model choice
+        services.prefetch_model_choice(act, robot, s, session.id)  # is made while the operator reads on
 
 ui.next_button("capture")

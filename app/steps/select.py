@@ -39,7 +39,7 @@ assert loaded is not None
 act = services.active_dataset(loaded, s.excluded)
 robot = s.robot_model()
 if not c.readonly:
-    services.prefetch_model_choice(act, robot, s)  # while the operator reads this page
+    services.prefetch_model_choice(act, robot, s, session.id)  # if step 3 has not: while the operator reads this
 
 ui.bound(st.toggle, "Select a subset of the configurations (measurement configuration selection, MCS)",
          "select_enabled", also={"selection_done": False})

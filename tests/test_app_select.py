@@ -1,0 +1,167 @@
+"""The Select page's speed (issue 13.8): the model choice is made before the click (from the Capture page on, and
+only the newest prefetch of a session keeps running)."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from streamlit.testing.v1 import AppTest
+
+import sessions as store
+from app import model_cache, services
+from app.state import WizardState
+from robocal.data import Dataset
+from robocal.io import write_csv
+from robocal.kinematics import PRESETS
+from robocal.sim import make_rig
+
+MAIN = str(Path(__file__).resolve().parents[1] / "app" / "main.py")
+
+
+@pytest.fixture(scope="module")
+def sim_csv(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    ds, _ = make_rig(0).dataset(20, seed=11)
+    p = tmp_path_factory.mktemp("sim") / "sim.csv"
+    write_csv(ds, p)
+    return p.read_bytes()
+
+
+@pytest.fixture()
+def fresh_cache() -> Any:
+    model_cache.clear()
+    yield
+    model_cache.clear()
+
+
+def upload_session(root: Path, data: bytes, **kw: Any) -> tuple[store.Session, WizardState, services.LoadedData]:
+    st = WizardState(operator="tester", robot=PRESETS["HSR-JR680"].to_dict(), planes_confirmed=True)
+    s, _ = services.create_wizard_session(replace(st, **kw), root)
+    st, _, _ = services.import_upload(s, "sim.csv", data)
+    loaded = services.load_session_data(s, st)
+    assert loaded is not None
+    return s, st, loaded
+
+
+def ok(at: AppTest) -> None:
+    assert not at.exception, [e.value for e in at.exception]
+
+
+# ------------------------------------------------------------------------------------- model choice prefetch
+class Gate:
+    """A stand-in for choose_model whose progress steps are released one by one (the test decides the timing)."""
+
+    def __init__(self) -> None:
+        self.started = threading.Event()
+        self.go = threading.Event()
+        self.calls: list[int] = []
+
+    def __call__(self, train: Dataset, robot: Any, opts: Any, progress: Any = None) -> Any:
+        self.calls.append(len(train))
+        self.started.set()
+        for step in range(3):
+            assert self.go.wait(30)
+            if progress is not None:
+                progress(step + 1, 3, f"candidate {step + 1}")
+        return ("choice", len(train))
+
+
+def two_datasets(root: Path, sim_csv: bytes) -> tuple[WizardState, Dataset, Dataset, Any]:
+    _, st, loaded = upload_session(root, sim_csv)
+    return st, loaded.ds, loaded.ds.subset(np.arange(len(loaded.ds) - 3)), services.build_options(st, "lm", select=True)
+
+
+def test_a_newer_prefetch_of_the_session_stops_the_older_one(root: Path, sim_csv: bytes, fresh_cache: None,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each exclusion on the Capture page is a new data set: the prefetch of the data no longer shown stops at its
+    next candidate instead of computing on; the newest one completes."""
+    gate = Gate()
+    monkeypatch.setattr(model_cache, "choose_model", gate)
+    st, a, b, opts = two_datasets(root, sim_csv)
+    robot = st.robot_model()
+    assert model_cache.prefetch(a, robot, opts, "s1")
+    assert gate.started.wait(30)
+    fut_a = model_cache._FUTURES[model_cache.key(a, robot, opts)]
+    assert model_cache.prefetch(b, robot, opts, "s1")
+    fut_b = model_cache._FUTURES[model_cache.key(b, robot, opts)]
+    gate.go.set()
+    assert isinstance(fut_a.exception(30), model_cache.Superseded)
+    assert fut_b.result(30) == ("choice", len(model_cache.training_split(b, opts)))
+    assert model_cache.key(a, robot, opts) not in model_cache._FUTURES  # not kept: a later get() computes it
+    assert model_cache.get(a, robot, opts) == (("choice", len(model_cache.training_split(a, opts))), False)
+
+
+def test_a_prefetch_someone_waits_for_is_not_stopped(root: Path, sim_csv: bytes, fresh_cache: None,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """A click waiting for the prefetch in flight gets its result even when a newer prefetch is asked for; and
+    another session's prefetch never stops this one's."""
+    gate = Gate()
+    monkeypatch.setattr(model_cache, "choose_model", gate)
+    st, a, b, opts = two_datasets(root, sim_csv)
+    robot = st.robot_model()
+    assert model_cache.prefetch(a, robot, opts, "s1")
+    assert gate.started.wait(30)
+    got: list[Any] = []
+    waiter = threading.Thread(target=lambda: got.append(model_cache.get(a, robot, opts, timeout=30)))
+    waiter.start()
+    k = model_cache.key(a, robot, opts)
+    for _ in range(300):
+        if k in model_cache._WAITED:
+            break
+        threading.Event().wait(0.01)
+    assert k in model_cache._WAITED
+    assert model_cache.prefetch(b, robot, opts, "s1")  # newer, same session: a is wanted, it goes on
+    assert model_cache.prefetch(b, robot, replace(opts, seed=3), "s2")  # another session
+    gate.go.set()
+    waiter.join(30)
+    assert got == [(("choice", len(model_cache.training_split(a, opts))), True)]
+    assert len(gate.calls) == 3  # a once (not again for the waiter), b, and s2's
+
+
+def test_other_sessions_prefetches_do_not_stop_each_other(root: Path, sim_csv: bytes, fresh_cache: None,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    gate = Gate()
+    monkeypatch.setattr(model_cache, "choose_model", gate)
+    st, a, b, opts = two_datasets(root, sim_csv)
+    robot = st.robot_model()
+    assert model_cache.prefetch(a, robot, opts, "tab-1")
+    assert gate.started.wait(30)
+    fut_a = model_cache._FUTURES[model_cache.key(a, robot, opts)]
+    assert model_cache.prefetch(b, robot, opts, "tab-2")
+    gate.go.set()
+    assert fut_a.result(30) == ("choice", len(model_cache.training_split(a, opts)))
+
+
+def test_the_capture_page_prefetches_the_model_choice_of_an_upload(root: Path, sim_csv: bytes,
+                                                                    fresh_cache: None) -> None:
+    """The model choice does not depend on step 4's settings (k, index, search): it is started as soon as an
+    uploaded file's samples are shown, so the Select page's click finds it made (the browser walk clicks about
+    ten seconds after the upload: the choice is done by then)."""
+    at = AppTest.from_file(MAIN, default_timeout=120)
+    at.run()
+    at.text_input(key="new.operator").set_value("prefetch")
+    next(b for b in at.button if b.label == "Create session").click()
+    at.run()
+    at.switch_page("steps/planes.py")
+    at.run()
+    next(b for b in at.button if b.label == "Confirm planes and settings").click()
+    at.run()
+    at.switch_page("steps/capture.py")
+    at.run()
+    at.file_uploader(key="capture.upload").set_value(("sim.csv", sim_csv, "text/csv"))
+    at.run()
+    ok(at)
+    s = store.open_session(at.session_state["robocal.sid"])
+    st = services.load_state(s)
+    loaded = services.load_session_data(s, st)
+    assert loaded is not None
+    opts = services.build_options(st, "lm", select=True)
+    k = model_cache.key(loaded.ds, st.robot_model(), opts)
+    assert k in model_cache._FUTURES  # started by the page (in flight or made)
+    model_cache._FUTURES[k].result(120)
+    sel = services.compute_selection(loaded.ds, st.robot_model(), replace(st, select_enabled=True, select_k=8))
+    assert sel["time_s"]["model_choice"] < 0.05  # the click did not make it
