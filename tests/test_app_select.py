@@ -1,5 +1,5 @@
 """The Select page's speed (issue 13.8): the model choice is made before the click (from the Capture page on, and
-only the newest prefetch of a session keeps running)."""
+only the newest prefetch of a session keeps running) and the index-vs-k curve is not longer than it needs to be."""
 
 from __future__ import annotations
 
@@ -165,3 +165,20 @@ def test_the_capture_page_prefetches_the_model_choice_of_an_upload(root: Path, s
     model_cache._FUTURES[k].result(120)
     sel = services.compute_selection(loaded.ds, st.robot_model(), replace(st, select_enabled=True, select_k=8))
     assert sel["time_s"]["model_choice"] < 0.05  # the click did not make it
+
+
+# ------------------------------------------------------------------------------------------------ the curve
+def test_index_curve_reaches_twice_k(root: Path, tmp_path: Path) -> None:
+    """The curve runs from 2 to 2k per plane (its greedy build beyond k is work done in the click; 3k took twice
+    as long on HSR-P), with k and 1.5k among its points; capped by the smallest plane's training samples."""
+    ds, _ = make_rig(0).dataset(40, seed=11)
+    write_csv(ds, tmp_path / "sim40.csv")
+    _, st, loaded = upload_session(root, (tmp_path / "sim40.csv").read_bytes(), select_enabled=True, method="lm")
+    robot = st.robot_model()
+    sel = services.compute_selection(loaded.ds, robot, replace(st, select_k=8))
+    assert sel["k"][0] == 2 and sel["k"][-1] == 16 and {8, 12} <= set(sel["k"]), sel["k"]
+    assert sel["k"] == sorted(set(sel["k"])) and len(sel["values"]) == len(sel["k"]) <= 9
+    train = loaded.ds.subset(services.training_positions(loaded.ds, services.build_options(st, "lm", select=True)))
+    smallest = min(int(np.sum(train.plane == p)) for p in train.planes)
+    capped = services.compute_selection(loaded.ds, robot, replace(st, select_k=20))
+    assert 20 in capped["k"] and capped["k"][-1] == smallest < 40, (capped["k"], smallest)

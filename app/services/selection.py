@@ -38,12 +38,17 @@ def prefetch_model_choice(ds: Dataset, robot: RobotModel, state: WizardState, ow
     return len(ds) >= 12 and model_cache.prefetch(ds, robot, opts, owner)
 
 
+CURVE_REACH = 2  # the index-vs-k curve runs to this many times k (what more poses would add; 3k took twice as long)
+
+
 def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_points: int = 8,
                       progress: model_cache.Progress | None = None) -> dict[str, Any]:
     """MCS preview on the training split: robocal.mcs.select with the model calibrate() will use (the same model
     choice — computed here once, with ``progress``, and reused by the calibration — the same noise levels and
     fit, so the same rows, glitches skipped alike). Returns the selected sample positions in ``ds``, their
-    rows/lines/keys, the index value, and the index-vs-k curve."""
+    rows/lines/keys, the index value, and the index-vs-k curve (about ``curve_points`` values of k per plane:
+    from 2 to the chosen k, then 1.5k and CURVE_REACH·k, capped by the smallest plane; the curve's greedy build is the exchange's start, so every
+    round beyond k is extra work in the click)."""
     import time
 
     from robocal.mcs import select
@@ -60,8 +65,11 @@ def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_
     smallest = min(int(np.sum(train.plane == p)) for p in train.planes)
     n_pl = len(train.planes)
     start = choice.starts.get("kinematic")
-    kmax = max(2, min(smallest, 3 * k))
-    ks_per = sorted({int(round(v)) for v in np.geomspace(2, kmax, curve_points)} | {min(k, smallest)})
+    kmax = max(2, min(smallest, CURVE_REACH * k))
+    k_in = max(2, min(k, kmax))
+    beyond = np.linspace(k_in, kmax, 3)[1:] if kmax > k_in else []
+    ks_per = sorted({int(round(v)) for v in (*np.geomspace(2, k_in, max(curve_points - 2, 2)), *beyond)}
+                    | {min(k, smallest)})
     if progress is not None:
         progress(1, 1, f"selecting {k} poses per plane from {len(train)} training samples")
     sel = select(train, robot, choice.config, choice.kinematics, k, index=state.select_index, selector=state.selector,
