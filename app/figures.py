@@ -23,13 +23,15 @@ from robocal_plots import (
     residual_figure,
     update_convergence_figure,
 )
+from robocal_plots import plane_map_figure as _plane_map_figure
 from robocal_plots import tcp_figure as _tcp_figure
 
 from .services import tcp_points
 from .state import PlaneSpec
 
 __all__ = ["PHASE_NAMES", "accuracy_map_figure", "convergence_figure", "convergence_layout", "correction_figure",
-           "dh_delta_figure", "index_curve_figure", "phase_spans", "residual_figure", "tcp_figure", "update_convergence_figure"]
+           "dh_delta_figure", "index_curve_figure", "phase_spans", "plane_map_figure", "residual_figure", "tcp_figure",
+           "update_convergence_figure"]
 
 
 def tcp_figure(ds: Dataset, robot: RobotModel, planes: Sequence[PlaneSpec] = (),
@@ -40,3 +42,12 @@ def tcp_figure(ds: Dataset, robot: RobotModel, planes: Sequence[PlaneSpec] = (),
     tcp, contact = tcp_points(ds, robot)
     normals = {p.label: np.array(p.normal()) for p in planes}
     return _tcp_figure(ds, tcp, contact, normals, selected=selected, excluded=excluded, height=height)
+
+
+def plane_map_figure(ds: Dataset, robot: RobotModel, planes: Sequence[PlaneSpec] = (),
+                     selected: np.ndarray | None = None, height: int = 420) -> go.Figure:
+    """Each plane seen face-on: the dial contact points (nominal kinematics of ``robot``) in the plane's own
+    coordinates, the selected poses as rings (a flat figure: drawn at once, where the 3D view takes seconds)."""
+    _, contact = tcp_points(ds, robot)
+    normals = {p.label: np.array(p.normal()) for p in planes}
+    return _plane_map_figure(ds, contact, normals, selected=selected, height=height)

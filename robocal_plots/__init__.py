@@ -5,6 +5,9 @@ Files: :func:`write_html` (self-contained, plotly.js inline: works offline) and 
 export through kaleido, which needs Chrome or Chromium — Debian's ``chromium``, ``make browser``). PNGs are
 written only where a picture file is needed: the benchmark's fig2–fig5.png (docs/figures); the app and the
 report show the interactive figures.
+
+The module is over 500 lines because it is the one place figures are drawn (the architecture test keeps plotly
+out of every other module): the wizard's and report's figures first, the benchmark's Figs. 2–5 at the end.
 """
 
 from __future__ import annotations
@@ -62,11 +65,7 @@ def _patch(points: np.ndarray, normal_hint: np.ndarray) -> tuple[np.ndarray, np.
     """A rectangle (2×2 grid) on the best-fit plane covering ``points`` (M,3), 10 % margin."""
     if points.shape[0] < 3:
         return None
-    n, _ = fit_plane_svd(points, normal_hint)
-    c = points.mean(axis=0)
-    e1 = np.cross(n, [0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
+    c, e1, e2 = _plane_basis(points, normal_hint)
     u, v = (points - c) @ e1, (points - c) @ e2
     du, dv = 0.1 * (np.ptp(u) + 1.0), 0.1 * (np.ptp(v) + 1.0)
     us = np.array([u.min() - du, u.max() + du])
@@ -133,6 +132,66 @@ def tcp_figure(ds: Dataset, tcp: np.ndarray, contact: np.ndarray, normals: Mappi
                       legend={"orientation": "h", "y": 1.0, "x": 0.0, "yanchor": "bottom"},
                       title="Tool points (nominal kinematics) and the planes fitted to the dial contact points")
     return fig
+
+
+def _plane_basis(points: np.ndarray, normal_hint: np.ndarray,
+                 principal: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centre (3,), e1 (3,), e2 (3,)): the centre of ``points`` (M,3) and two orthogonal unit directions in their
+    best-fit plane, e1 × e2 along its normal (sign towards ``normal_hint``). ``principal``: e1 along the points'
+    largest extent (else a direction fixed by the normal)."""
+    n, _ = fit_plane_svd(points, normal_hint)
+    c = points.mean(axis=0)
+    if principal:
+        e1 = np.linalg.svd(points - c, full_matrices=False)[2][0]
+    else:
+        e1 = np.cross(n, [0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
+    e1 = e1 / np.linalg.norm(e1)
+    return c, e1, np.cross(n, e1)
+
+
+def plane_map_figure(ds: Dataset, contact: np.ndarray, normals: Mapping[str, np.ndarray] | None = None,
+                     selected: np.ndarray | None = None, height: int = 420) -> go.Figure:
+    """Each plane seen face-on: where the dial touched it (``contact`` (N,3) mm, in the plane's own coordinates:
+    mm from the centre of its samples, along two directions of the plane fitted to them), every sample as a small
+    dot in the plane's colour and the ``selected`` poses (indices) as rings. A flat (2D, SVG) picture: it is drawn
+    at once where a 3D view needs WebGL (seconds in a browser without a GPU). Hover: the sample's line."""
+    hint = dict(normals or {})
+    labels = list(ds.planes)
+    sel = np.zeros(len(ds), dtype=bool)
+    if selected is not None and len(selected):
+        sel[np.asarray(selected, dtype=np.int64)] = True
+    fig = make_subplots(rows=1, cols=max(len(labels), 1), horizontal_spacing=0.06,
+                        subplot_titles=[f"{lab}: {int(np.sum(sel & (ds.plane == lab)))} of "
+                                        f"{int(np.sum(ds.plane == lab))} poses" for lab in labels] or None)
+    for i, lab in enumerate(labels):
+        m = np.flatnonzero(ds.plane == lab)
+        pts = contact[m]
+        if len(m) >= 3:
+            c, e1, e2 = _plane_basis(pts, np.asarray(hint.get(lab, (0.0, 0.0, 1.0)), dtype=float), principal=True)
+            u, v = (pts - c) @ e1, (pts - c) @ e2
+        else:
+            u, v = pts[:, 0] - pts[:, 0].mean(), pts[:, 1] - pts[:, 1].mean()
+        sheets, lines = ds.sheet[m].astype(str), ds.line[m].astype(np.int64)
+        where = np.char.add(np.where(sheets == "", "", np.char.add(sheets, " ")), np.char.add("line ", lines.astype(str)))
+        fig.add_trace(go.Scatter(x=u, y=v, mode="markers", name=f"{lab} ({len(m)})", hovertext=where,
+                                 hoverinfo="text", marker={"size": 4, "color": colour(i), "opacity": 0.45}),
+                      row=1, col=i + 1)
+        s = sel[m]
+        if s.any():
+            fig.add_trace(go.Scatter(x=u[s], y=v[s], mode="markers", name="selected poses",
+                                     legendgroup="selected", showlegend=i == 0, hovertext=where[s], hoverinfo="text",
+                                     marker={"size": 8, "color": "#000000", "symbol": "circle-open",
+                                             "line": {"width": 1.5}}),
+                          row=1, col=i + 1)
+        ax = "" if i == 0 else str(i + 1)
+        fig.update_yaxes(scaleanchor=f"x{ax}", scaleratio=1.0, row=1, col=i + 1)
+    fig.update_xaxes(title_text="mm along the plane", tickformat=".0f")
+    fig.update_yaxes(tickformat=".0f")
+    fig.update_yaxes(title_text="mm across", row=1, col=1)
+    fig.update_layout(height=height, margin={"l": 10, "r": 10, "t": 70, "b": 10},
+                      legend={"orientation": "h", "y": -0.22, "x": 0.0, "yanchor": "top", "xanchor": "left"},
+                      title="Selected poses on each plane, seen face-on (where the dial touched it)")
+    return _readable(fig)
 
 
 def _curve(x: Sequence[float], y: Sequence[float], name: str, col: str, **kw: Any) -> go.Scatter:

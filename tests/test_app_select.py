@@ -1,8 +1,10 @@
 """The Select page's speed (issue 13.8): the model choice is made before the click (from the Capture page on, and
-only the newest prefetch of a session keeps running) and the index-vs-k curve is not longer than it needs to be."""
+only the newest prefetch of a session keeps running), the index-vs-k curve is not longer than it needs to be,
+and the page drawn after the click is flat (each plane face-on) with the WebGL 3D view on request."""
 
 from __future__ import annotations
 
+import json
 import threading
 from dataclasses import replace
 from pathlib import Path
@@ -13,12 +15,13 @@ import pytest
 from streamlit.testing.v1 import AppTest
 
 import sessions as store
-from app import model_cache, services
-from app.state import WizardState
+from app import figures, model_cache, services
+from app.state import PlaneSpec, WizardState
 from robocal.data import Dataset
 from robocal.io import write_csv
 from robocal.kinematics import PRESETS
 from robocal.sim import make_rig
+from robocal_plots import plane_map_figure
 
 MAIN = str(Path(__file__).resolve().parents[1] / "app" / "main.py")
 
@@ -49,6 +52,15 @@ def upload_session(root: Path, data: bytes, **kw: Any) -> tuple[store.Session, W
 
 def ok(at: AppTest) -> None:
     assert not at.exception, [e.value for e in at.exception]
+
+
+def charts(at: AppTest) -> dict[str, dict[str, Any]]:
+    """The page's plotly charts by widget key (their figure JSON)."""
+    out = {}
+    for el in at.get("plotly_chart"):
+        spec = json.loads(el.proto.spec)
+        out[el.proto.id.split("-")[-1] if not el.key else el.key] = spec
+    return out
 
 
 # ------------------------------------------------------------------------------------- model choice prefetch
@@ -182,3 +194,72 @@ def test_index_curve_reaches_twice_k(root: Path, tmp_path: Path) -> None:
     smallest = min(int(np.sum(train.plane == p)) for p in train.planes)
     capped = services.compute_selection(loaded.ds, robot, replace(st, select_k=20))
     assert 20 in capped["k"] and capped["k"][-1] == smallest < 40, (capped["k"], smallest)
+
+
+# ----------------------------------------------------------------------------------------- the plane map
+def test_plane_map_shows_each_plane_face_on_with_the_selected_poses() -> None:
+    """One flat (SVG) panel per plane; in-plane coordinates keep the distances between the contact points (the
+    map is the plane seen face-on, not a projection that squashes it); the selected poses ringed, per plane."""
+    rng = np.random.default_rng(3)
+    n = 30
+    labels = np.repeat(["P1", "P2"], n)
+    # two tilted planes of points, each in its own orientation
+    e = {"P1": (np.array([1.0, 0, 0]), np.array([0, 0.6, 0.8])), "P2": (np.array([0, 1.0, 0]), np.array([0.8, 0, 0.6]))}
+    contact = np.vstack([100 * i + rng.uniform(-50, 50, (n, 1)) * e[p][0] + rng.uniform(-20, 20, (n, 1)) * e[p][1]
+                         for i, p in enumerate(("P1", "P2"))])
+    ds = Dataset(q_deg=np.zeros((2 * n, 6)), L_mm=np.ones(2 * n), D_mm=np.zeros(2 * n), plane=labels,
+                 order=np.arange(2.0 * n), row=np.arange(1, 2 * n + 1), sheet=np.full(2 * n, ""),
+                 line=np.arange(2, 2 * n + 2))
+    selected = np.array([1, 5, 7, 40])
+    fig = plane_map_figure(ds, contact, selected=selected)
+    assert {t.type for t in fig.data} == {"scatter"}  # no WebGL trace
+    names = [t.name for t in fig.data]
+    assert names == ["P1 (30)", "selected poses", "P2 (30)", "selected poses"]
+    assert [len(t.x) for t in fig.data] == [30, 3, 30, 1]
+    assert [a.text for a in fig.layout.annotations] == ["P1: 3 of 30 poses", "P2: 1 of 30 poses"]
+    for t, p in ((fig.data[0], "P1"), (fig.data[2], "P2")):
+        uv = np.column_stack([t.x, t.y])
+        pts = contact[labels == p]
+        d2 = np.linalg.norm(uv[:, None] - uv[None], axis=-1)
+        d3 = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+        np.testing.assert_allclose(d2, d3, atol=1e-9)
+        assert np.ptp(t.x) >= np.ptp(t.y)  # the longer extent across the page
+    ring = np.column_stack([fig.data[1].x, fig.data[1].y])
+    np.testing.assert_allclose(ring, np.column_stack([fig.data[0].x, fig.data[0].y])[[1, 5, 7]])
+    assert fig.data[1].hovertext[0] == "line 3"
+    assert fig.layout.yaxis.scaleanchor == "x" and fig.layout.yaxis2.scaleanchor == "x2"  # true proportions
+
+
+# ------------------------------------------------------------------------------------------------- the page
+def test_select_page_draws_the_plane_map_and_the_3d_view_on_request(root: Path, sim_csv: bytes) -> None:
+    """After "Compute the selection": the index curve and the flat plane map (no WebGL: the 3D view took 4–7 s to
+    draw in the browser walk, the map a few tenths), the 3D view once asked for."""
+    s, st, loaded = upload_session(root, sim_csv, select_enabled=True, select_k=8, method="lm",
+                                   planes=(PlaneSpec("P1"), PlaneSpec("P2"), PlaneSpec("P3")))
+    at = AppTest.from_file(MAIN, default_timeout=120)
+    at.query_params["session"] = s.id
+    at.run()
+    at.switch_page("steps/select.py")
+    at.run()
+    ok(at)
+    next(b for b in at.button if b.label == "Compute the selection").click()
+    at.run()
+    ok(at)
+    assert {m.label: m.value for m in at.metric}["poses selected"] == "24 (8 per plane)"
+    ch = charts(at)
+    assert set(ch) == {"select.curve", "select.map"}, set(ch)
+    types = {t.get("type", "scatter") for t in ch["select.map"]["data"]}
+    assert types == {"scatter"}
+    rings = [t for t in ch["select.map"]["data"] if t["name"] == "selected poses"]
+    assert len(rings) == 3
+    at.toggle(key="select.show3d").set_value(True)
+    at.run()
+    ok(at)
+    ch = charts(at)
+    assert set(ch) == {"select.curve", "select.map", "select.3d"}
+    assert any(t.get("type") == "scatter3d" and t["name"] == "selected poses (24)" for t in ch["select.3d"]["data"])
+    # the map's points are the selection's (the same contact points the 3D view draws)
+    sel = store.load_selection(s)
+    pos = services.selection_positions(sel, loaded, loaded.ds)
+    fig = figures.plane_map_figure(loaded.ds, st.robot_model(), st.planes, selected=pos)
+    assert sum(len(t.x) for t in fig.data if t.name == "selected poses") == 24

@@ -1,5 +1,5 @@
-"""Step 4 · Select poses (MCS): observability index, k, DE or exchange; index-vs-k curve; selected poses in 3D;
-export of the poses to measure. Optional: planning from candidate poses before measuring."""
+"""Step 4 · Select poses (MCS): observability index, k, DE or exchange; index-vs-k curve; selected poses on each
+plane (in 3D on request); export of the poses to measure. Optional: planning from candidate poses before measuring."""
 
 from __future__ import annotations
 
@@ -102,7 +102,11 @@ else:
                    f"{len(sel['parameters'])} parameters.{skipped}{took_txt}")
         st.plotly_chart(figures.index_curve_figure(sel["k"], sel["values"], sel["index"], sel["k_per_plane"]),
                         key="select.curve", width="stretch")
-        st.plotly_chart(figures.tcp_figure(act, robot, s.planes, selected=pos), key="select.3d", width="stretch")
+        st.plotly_chart(figures.plane_map_figure(act, robot, s.planes, selected=pos), key="select.map",
+                        width="stretch")
+        # the 3D view on request only: WebGL takes seconds to draw in a browser without a GPU (issue 13.8)
+        if st.toggle("Show the selected poses in 3D", key="select.show3d"):
+            st.plotly_chart(figures.tcp_figure(act, robot, s.planes, selected=pos), key="select.3d", width="stretch")
         table = pd.DataFrame({"plane": act.plane[pos], "line": act.line[pos],
                               **{f"q{i + 1} (deg)": act.q_deg[pos, i] for i in range(6)}})
         if act.sheet.astype(bool).any():
