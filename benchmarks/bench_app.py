@@ -109,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     load1 = os.getloadavg()
     hs = t.get("hsrp_step_response_s") or {}
     cal = t.get("hsrp_mcs_calibration") or {}
+    sel = t.get("hsrp_selection") or {}
     demo = t.get("sim900_sa_pso_pf") or {}
 
     def s(v: Any, unit: str = " s") -> str:
@@ -119,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
          f"{s(p['select_s'])} (model choice {s(p['select_choice_s'])}; repeats {', '.join(f'{v:.2f}' for v in p['select_all'])})"),
         ("… the same click with the model choice prefetched while the page is read (the app's path)", "≤ 2 s",
          s(p["warm_s"])),
-        ("… in the browser: click “Compute the selection” → result shown", "≤ 2 s", s(hs.get("MCS 100/plane click→shown"))),
+        ("… in the browser: click “Compute the selection” → result shown", "≤ 2 s",
+         f"{s(hs.get('MCS 100/plane click→shown'))} (server {s(sel.get('server_s'))})"),
         ("Calibration after the selection, in the app's process: click → MCS run saved", "≤ 3 s",
          f"{s(p['cal_main_s'])} (repeats {', '.join(f'{v:.2f}' for v in p['cal_main_all'])})"),
         ("… and the all-samples comparison run saved too (issue 13.3)", "—", s(p["cal_all_s"])),
@@ -149,10 +151,16 @@ def main(argv: list[str] | None = None) -> int:
         "| target | goal | measured |", "|---|---|---|",
         *[f"| {a} | {b} | {c} |" for a, b, c in rows],
         "",
-        "Where the time goes: the selection's time is mostly the model choice (robocal.modelchoice on the 1,919 "
-        "training samples of HSR-P: per-plane anchors, drift and kinematic candidates); `robocal.mcs.select` is the "
-        "rest. In the browser, the page drawn after the click (3D view of 2,400 points, the selected poses, the "
-        "table) and the competition for the two cores with Chromium come on top. The calibration in the served app "
+        "Where the time goes: cold, the selection's time is mostly the model choice (robocal.modelchoice on the "
+        "1,919 training samples of HSR-P: per-plane anchors, drift and kinematic candidates); `robocal.mcs.select` "
+        "is the rest (the exchange about half, the greedy index-vs-k curve to 2k per plane, whose first k rounds "
+        "start the exchange, the other half). The app makes the model choice before the click, in the background: "
+        "from the moment an uploaded file's samples are shown (step 3), else when the Select page opens; the browser "
+        "walk clicks about ten seconds after the upload, so the click finds it made unless other jobs slow it down "
+        "(then the click waits for the rest). “server” is the click's computation as the page reports it. The page "
+        "drawn after the click (metrics, the index curve, each plane face-on with the selected poses, the table) "
+        "adds a few tenths in the browser; the 3D view (WebGL: seconds to draw in a browser without a GPU) is drawn "
+        "only on request. The calibration in the served app "
         "is slower than in the app's process because the live plot, Streamlit and Chromium share the two cores "
         "with the solver (the live figure is refreshed in place, not drawn anew: that halved it).",
     ]
