@@ -107,6 +107,19 @@ def test_a_newer_prefetch_of_the_session_stops_the_older_one(root: Path, sim_csv
     assert model_cache.get(a, robot, opts) == (("choice", len(model_cache.training_split(a, opts))), False)
 
 
+def test_the_real_model_choice_stops_when_superseded(root: Path, sim_csv: bytes, fresh_cache: None) -> None:
+    """robocal's choose_model lets the Superseded raised in its progress callback through (it does not take it for
+    a failed candidate): the older prefetch ends with it, the newer one with a model choice."""
+    st, a, b, opts = two_datasets(root, sim_csv)
+    robot = st.robot_model()
+    assert model_cache.prefetch(a, robot, opts, "s1")
+    fut_a = model_cache._FUTURES[model_cache.key(a, robot, opts)]
+    assert model_cache.prefetch(b, robot, opts, "s1")  # long before a's first candidate is fitted
+    fut_b = model_cache._FUTURES[model_cache.key(b, robot, opts)]
+    assert isinstance(fut_a.exception(120), model_cache.Superseded)
+    assert fut_b.result(120).kinematics in ("nominal", "strong", "identifiable")
+
+
 def test_a_prefetch_someone_waits_for_is_not_stopped(root: Path, sim_csv: bytes, fresh_cache: None,
                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     """A click waiting for the prefetch in flight gets its result even when a newer prefetch is asked for; and
