@@ -121,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
         ("… the same click with the model choice prefetched while the page is read (the app's path)", "≤ 2 s",
          s(p["warm_s"])),
         ("… in the browser: click “Compute the selection” → result shown", "≤ 2 s",
-         f"{s(hs.get('MCS 100/plane click→shown'))} (server {s(sel.get('server_s'))})"),
+         f"{s(hs.get('MCS 100/plane click→shown'))} (server {s(sel.get('server_s'))}, of which waiting for the "
+         f"model choice {s(sel.get('model_choice_s'))})"),
         ("Calibration after the selection, in the app's process: click → MCS run saved", "≤ 3 s",
          f"{s(p['cal_main_s'])} (repeats {', '.join(f'{v:.2f}' for v in p['cal_main_all'])})"),
         ("… and the all-samples comparison run saved too (issue 13.3)", "—", s(p["cal_all_s"])),
@@ -157,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         "start the exchange, the other half). The app makes the model choice before the click, in the background: "
         "from the moment an uploaded file's samples are shown (step 3), else when the Select page opens; the browser "
         "walk clicks about ten seconds after the upload, so the click finds it made unless other jobs slow it down "
-        "(then the click waits for the rest). “server” is the click's computation as the page reports it. The page "
+        "(then the click waits for the rest). “server” is the click's computation in the app (selection.json). The page "
         "drawn after the click (metrics, the index curve, each plane face-on with the selected poses, the table) "
         "adds a few tenths in the browser; the 3D view (WebGL: seconds to draw in a browser without a GPU) is drawn "
         "only on request. The calibration in the served app "
