@@ -47,7 +47,8 @@ def tcp_figure(ds: Dataset, robot: RobotModel, planes: Sequence[PlaneSpec] = (),
 def plane_map_figure(ds: Dataset, robot: RobotModel, planes: Sequence[PlaneSpec] = (),
                      selected: np.ndarray | None = None, height: int = 420) -> go.Figure:
     """Each plane seen face-on: the dial contact points (nominal kinematics of ``robot``) in the plane's own
-    coordinates, the selected poses as rings (a flat figure: drawn at once, where the 3D view takes seconds)."""
+    coordinates as shaded cells, the selected poses as rings (flat: drawn at once, where the 3D view takes
+    seconds)."""
     _, contact = tcp_points(ds, robot)
     normals = {p.label: np.array(p.normal()) for p in planes}
     return _plane_map_figure(ds, contact, normals, selected=selected, height=height)

@@ -134,6 +134,12 @@ def tcp_figure(ds: Dataset, tcp: np.ndarray, contact: np.ndarray, normals: Mappi
     return fig
 
 
+def _tint(hex_colour: str, alpha: float) -> str:
+    """``#rrggbb`` as ``rgba(r,g,b,alpha)``."""
+    r, g, b = (int(hex_colour[j:j + 2], 16) for j in (1, 3, 5))
+    return f"rgba({r},{g},{b},{alpha})"
+
+
 def _plane_basis(points: np.ndarray, normal_hint: np.ndarray,
                  principal: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(centre (3,), e1 (3,), e2 (3,)): the centre of ``points`` (M,3) and two orthogonal unit directions in their
@@ -152,9 +158,10 @@ def _plane_basis(points: np.ndarray, normal_hint: np.ndarray,
 def plane_map_figure(ds: Dataset, contact: np.ndarray, normals: Mapping[str, np.ndarray] | None = None,
                      selected: np.ndarray | None = None, height: int = 420) -> go.Figure:
     """Each plane seen face-on: where the dial touched it (``contact`` (N,3) mm, in the plane's own coordinates:
-    mm from the centre of its samples, along two directions of the plane fitted to them), every sample as a small
-    dot in the plane's colour and the ``selected`` poses (indices) as rings. A flat (2D, SVG) picture: it is drawn
-    at once where a 3D view needs WebGL (seconds in a browser without a GPU). Hover: the sample's line."""
+    mm from the centre of its samples along their longest extent in the fitted plane, and across it), the samples
+    as shaded square cells (how many fell in each) in the plane's colour and the ``selected`` poses (indices) as
+    rings (hover: the sample's line). Flat and light to draw: a 3D view needs WebGL (seconds in a browser without
+    a GPU), and 2,400 SVG dots took about a second more than the cells in the loaded test browser."""
     hint = dict(normals or {})
     labels = list(ds.planes)
     sel = np.zeros(len(ds), dtype=bool)
@@ -171,15 +178,19 @@ def plane_map_figure(ds: Dataset, contact: np.ndarray, normals: Mapping[str, np.
             u, v = (pts - c) @ e1, (pts - c) @ e2
         else:
             u, v = pts[:, 0] - pts[:, 0].mean(), pts[:, 1] - pts[:, 1].mean()
-        sheets, lines = ds.sheet[m].astype(str), ds.line[m].astype(np.int64)
-        where = np.char.add(np.where(sheets == "", "", np.char.add(sheets, " ")), np.char.add("line ", lines.astype(str)))
-        fig.add_trace(go.Scatter(x=u, y=v, mode="markers", name=f"{lab} ({len(m)})", hovertext=where,
-                                 hoverinfo="text", marker={"size": 4, "color": colour(i), "opacity": 0.45}),
+        cell = max(float(np.ptp(u)) if len(u) else 1.0, 1e-6) / 40  # square cells (the axes have one scale)
+        fig.add_trace(go.Histogram2d(x=u, y=v, name=f"{lab}: samples ({len(m)})", showscale=False, showlegend=True,
+                                     xbins={"size": cell}, ybins={"size": cell}, zmin=0,
+                                     colorscale=[[0, "rgba(255,255,255,0)"], [1e-9, _tint(colour(i), 0.25)],
+                                                 [1, _tint(colour(i), 0.85)]],
+                                     hovertemplate="%{z} sample(s) here<extra></extra>"),
                       row=1, col=i + 1)
         s = sel[m]
         if s.any():
+            sheets, lines = ds.sheet[m[s]].astype(str), ds.line[m[s]].astype(str)
+            where = np.char.add(np.where(sheets == "", "", np.char.add(sheets, " ")), np.char.add("line ", lines))
             fig.add_trace(go.Scatter(x=u[s], y=v[s], mode="markers", name="selected poses",
-                                     legendgroup="selected", showlegend=i == 0, hovertext=where[s], hoverinfo="text",
+                                     legendgroup="selected", showlegend=i == 0, hovertext=where, hoverinfo="text",
                                      marker={"size": 8, "color": "#000000", "symbol": "circle-open",
                                              "line": {"width": 1.5}}),
                           row=1, col=i + 1)

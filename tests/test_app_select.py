@@ -211,8 +211,9 @@ def test_index_curve_reaches_twice_k(root: Path, tmp_path: Path) -> None:
 
 # ----------------------------------------------------------------------------------------- the plane map
 def test_plane_map_shows_each_plane_face_on_with_the_selected_poses() -> None:
-    """One flat (SVG) panel per plane; in-plane coordinates keep the distances between the contact points (the
-    map is the plane seen face-on, not a projection that squashes it); the selected poses ringed, per plane."""
+    """One flat panel per plane: the samples as cells (one image, not one SVG dot each), the selected poses ringed;
+    in-plane coordinates keep the distances between the contact points (the map is the plane seen face-on, not a
+    projection that squashes it)."""
     rng = np.random.default_rng(3)
     n = 30
     labels = np.repeat(["P1", "P2"], n)
@@ -225,9 +226,10 @@ def test_plane_map_shows_each_plane_face_on_with_the_selected_poses() -> None:
                  line=np.arange(2, 2 * n + 2))
     selected = np.array([1, 5, 7, 40])
     fig = plane_map_figure(ds, contact, selected=selected)
-    assert {t.type for t in fig.data} == {"scatter"}  # no WebGL trace
+    assert [t.type for t in fig.data] == ["histogram2d", "scatter"] * 2  # no WebGL trace, no dot per sample
     names = [t.name for t in fig.data]
-    assert names == ["P1 (30)", "selected poses", "P2 (30)", "selected poses"]
+    assert names == ["P1: samples (30)", "selected poses", "P2: samples (30)", "selected poses"]
+    assert fig.data[0].xbins.size == fig.data[0].ybins.size  # square cells
     assert [len(t.x) for t in fig.data] == [30, 3, 30, 1]
     assert [a.text for a in fig.layout.annotations] == ["P1: 3 of 30 poses", "P2: 1 of 30 poses"]
     for t, p in ((fig.data[0], "P1"), (fig.data[2], "P2")):
@@ -246,7 +248,7 @@ def test_plane_map_shows_each_plane_face_on_with_the_selected_poses() -> None:
 # ------------------------------------------------------------------------------------------------- the page
 def test_select_page_draws_the_plane_map_and_the_3d_view_on_request(root: Path, sim_csv: bytes) -> None:
     """After "Compute the selection": the index curve and the flat plane map (no WebGL: the 3D view took 4–7 s to
-    draw in the browser walk, the map a few tenths), the 3D view once asked for."""
+    draw in the loaded browser walk), the 3D view once asked for."""
     s, st, loaded = upload_session(root, sim_csv, select_enabled=True, select_k=8, method="lm",
                                    planes=(PlaneSpec("P1"), PlaneSpec("P2"), PlaneSpec("P3")))
     at = AppTest.from_file(MAIN, default_timeout=120)
@@ -262,7 +264,7 @@ def test_select_page_draws_the_plane_map_and_the_3d_view_on_request(root: Path, 
     ch = charts(at)
     assert set(ch) == {"select.curve", "select.map"}, set(ch)
     types = {t.get("type", "scatter") for t in ch["select.map"]["data"]}
-    assert types == {"scatter"}
+    assert types == {"scatter", "histogram2d"}
     rings = [t for t in ch["select.map"]["data"] if t["name"] == "selected poses"]
     assert len(rings) == 3
     at.toggle(key="select.show3d").set_value(True)
