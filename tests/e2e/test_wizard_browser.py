@@ -68,7 +68,8 @@ def no_errors(page: Any) -> None:
 
 
 def select_poses(page: Any, k: int) -> float:
-    """Step 4: switch MCS on, set k per plane, compute the selection; returns the perf_counter time of the click."""
+    """Step 4: switch MCS on, set k per plane, compute the selection; returns the seconds from the click until the
+    result is shown and the app idle (as :func:`click_next` counts: to the start of the quiet period)."""
     page.get_by_text("Select a subset of the configurations").click()
     idle(page)
     box = page.get_by_label("k per plane", exact=True).first
@@ -78,8 +79,7 @@ def select_poses(page: Any, k: int) -> float:
     t0 = time.perf_counter()
     page.get_by_role("button", name="Compute the selection").click()
     page.get_by_role("button", name=re.compile("Download the poses to measure")).wait_for(timeout=120_000)
-    idle(page)
-    return t0
+    return idle(page) - t0
 
 
 def shot(page: Any, name: str) -> None:
@@ -223,8 +223,7 @@ def test_hsrp_walk(page: Any, server: Server, hsrp_path: Path, tmp_path: Path) -
     no_errors(page)
     shot(page, "3-capture-hsrp")
     steps["capture→select"] = click_next(page, "4 · Select poses")
-    t0 = select_poses(page, 100)
-    steps["MCS 100/plane click→shown"] = time.perf_counter() - t0
+    steps["MCS 100/plane click→shown"] = select_poses(page, 100)
     assert page.get_by_text("300 (100 per plane)").count() == 1
     sid = re.search(r"[?&]session=([^&#]+)", page.url)
     assert sid, page.url
