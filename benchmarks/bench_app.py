@@ -158,10 +158,11 @@ def main(argv: list[str] | None = None) -> int:
         "start the exchange, the other half). The app makes the model choice before the click, in the background: "
         "from the moment an uploaded file's samples are shown (step 3), else when the Select page opens; the browser "
         "walk clicks about ten seconds after the upload, so the click finds it made unless other jobs slow it down "
-        "(then the click waits for the rest). “server” is the click's computation in the app (selection.json). The page "
-        "drawn after the click (metrics, the index curve, each plane face-on with the selected poses, the table) "
-        "adds a few tenths in the browser; the 3D view (WebGL: seconds to draw in a browser without a GPU) is drawn "
-        "only on request. The calibration in the served app "
+        "(then the click waits for the rest). “server” is the click's computation in the app (selection.json); the rest "
+        "of click → shown is Streamlit's rerun and the browser drawing the page (metrics, the index curve, each plane "
+        "face-on with the selected poses, the table): about 1 s while other jobs keep the load near 5, more above. "
+        "The 3D view (WebGL: 4–7 s to draw in this browser without a GPU) is drawn only on request. The calibration "
+        "in the served app "
         "is slower than in the app's process because the live plot, Streamlit and Chromium share the two cores "
         "with the solver (the live figure is refreshed in place, not drawn anew: that halved it).",
     ]
