@@ -5,6 +5,9 @@ Files: :func:`write_html` (self-contained, plotly.js inline: works offline) and 
 export through kaleido, which needs Chrome or Chromium — Debian's ``chromium``, ``make browser``). PNGs are
 written only where a picture file is needed: the benchmark's fig2–fig5.png (docs/figures); the app and the
 report show the interactive figures.
+
+The module is over 500 lines because it is the one place figures are drawn (the architecture test keeps plotly
+out of every other module): the wizard's and report's figures first, the benchmark's Figs. 2–5 at the end.
 """
 
 from __future__ import annotations
@@ -62,11 +65,7 @@ def _patch(points: np.ndarray, normal_hint: np.ndarray) -> tuple[np.ndarray, np.
     """A rectangle (2×2 grid) on the best-fit plane covering ``points`` (M,3), 10 % margin."""
     if points.shape[0] < 3:
         return None
-    n, _ = fit_plane_svd(points, normal_hint)
-    c = points.mean(axis=0)
-    e1 = np.cross(n, [0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
+    c, e1, e2 = _plane_basis(points, normal_hint)
     u, v = (points - c) @ e1, (points - c) @ e2
     du, dv = 0.1 * (np.ptp(u) + 1.0), 0.1 * (np.ptp(v) + 1.0)
     us = np.array([u.min() - du, u.max() + du])
@@ -133,6 +132,77 @@ def tcp_figure(ds: Dataset, tcp: np.ndarray, contact: np.ndarray, normals: Mappi
                       legend={"orientation": "h", "y": 1.0, "x": 0.0, "yanchor": "bottom"},
                       title="Tool points (nominal kinematics) and the planes fitted to the dial contact points")
     return fig
+
+
+def _tint(hex_colour: str, alpha: float) -> str:
+    """``#rrggbb`` as ``rgba(r,g,b,alpha)``."""
+    r, g, b = (int(hex_colour[j:j + 2], 16) for j in (1, 3, 5))
+    return f"rgba({r},{g},{b},{alpha})"
+
+
+def _plane_basis(points: np.ndarray, normal_hint: np.ndarray,
+                 principal: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centre (3,), e1 (3,), e2 (3,)): the centre of ``points`` (M,3) and two orthogonal unit directions in their
+    best-fit plane, e1 × e2 along its normal (sign towards ``normal_hint``). ``principal``: e1 along the points'
+    largest extent (else a direction fixed by the normal)."""
+    n, _ = fit_plane_svd(points, normal_hint)
+    c = points.mean(axis=0)
+    if principal:
+        e1 = np.linalg.svd(points - c, full_matrices=False)[2][0]
+    else:
+        e1 = np.cross(n, [0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
+    e1 = e1 / np.linalg.norm(e1)
+    return c, e1, np.cross(n, e1)
+
+
+def plane_map_figure(ds: Dataset, contact: np.ndarray, normals: Mapping[str, np.ndarray] | None = None,
+                     selected: np.ndarray | None = None, height: int = 420) -> go.Figure:
+    """Each plane seen face-on: where the dial touched it (``contact`` (N,3) mm, in the plane's own coordinates:
+    mm from the centre of its samples along their longest extent in the fitted plane, and across it), the samples
+    as shaded square cells (how many fell in each) in the plane's colour and the ``selected`` poses (indices) as
+    rings (hover: the sample's line). Flat and light to draw: a 3D view needs WebGL (seconds in a browser without
+    a GPU), and 2,400 SVG dots took about a second more than the cells in the loaded test browser."""
+    hint = dict(normals or {})
+    labels = list(ds.planes)
+    sel = np.zeros(len(ds), dtype=bool)
+    if selected is not None and len(selected):
+        sel[np.asarray(selected, dtype=np.int64)] = True
+    fig = make_subplots(rows=1, cols=max(len(labels), 1), horizontal_spacing=0.06,
+                        subplot_titles=[f"{lab}: {int(np.sum(sel & (ds.plane == lab)))} of "
+                                        f"{int(np.sum(ds.plane == lab))} poses" for lab in labels] or None)
+    for i, lab in enumerate(labels):
+        m = np.flatnonzero(ds.plane == lab)
+        pts = contact[m]
+        if len(m) >= 3:
+            c, e1, e2 = _plane_basis(pts, np.asarray(hint.get(lab, (0.0, 0.0, 1.0)), dtype=float), principal=True)
+            u, v = (pts - c) @ e1, (pts - c) @ e2
+        else:
+            u, v = pts[:, 0] - pts[:, 0].mean(), pts[:, 1] - pts[:, 1].mean()
+        cell = max(float(np.ptp(u)) if len(u) else 1.0, 1e-6) / 40  # square cells (the axes have one scale)
+        fig.add_trace(go.Histogram2d(x=u, y=v, name=f"{lab}: samples ({len(m)})", showscale=False, showlegend=True,
+                                     xbins={"size": cell}, ybins={"size": cell}, zmin=0,
+                                     colorscale=[[0, "rgba(255,255,255,0)"], [1e-9, _tint(colour(i), 0.25)],
+                                                 [1, _tint(colour(i), 0.85)]],
+                                     hovertemplate="%{z} sample(s) here<extra></extra>"),
+                      row=1, col=i + 1)
+        s = sel[m]
+        if s.any():
+            sheets, lines = ds.sheet[m[s]].astype(str), ds.line[m[s]].astype(str)
+            where = np.char.add(np.where(sheets == "", "", np.char.add(sheets, " ")), np.char.add("line ", lines))
+            fig.add_trace(go.Scatter(x=u[s], y=v[s], mode="markers", name="selected poses",
+                                     legendgroup="selected", showlegend=i == 0, hovertext=where, hoverinfo="text",
+                                     marker={"size": 8, "color": "#000000", "symbol": "circle-open",
+                                             "line": {"width": 1.5}}),
+                          row=1, col=i + 1)
+        ax = "" if i == 0 else str(i + 1)
+        fig.update_yaxes(scaleanchor=f"x{ax}", scaleratio=1.0, row=1, col=i + 1)
+    fig.update_xaxes(title_text="mm along the plane", tickformat=".0f")
+    fig.update_yaxes(tickformat=".0f")
+    fig.update_yaxes(title_text="mm across", row=1, col=1)
+    fig.update_layout(height=height, margin={"l": 10, "r": 10, "t": 70, "b": 10},
+                      legend={"orientation": "h", "y": -0.22, "x": 0.0, "yanchor": "top", "xanchor": "left"},
+                      title="Selected poses on each plane, seen face-on (where the dial touched it)")
+    return _readable(fig)
 
 
 def _curve(x: Sequence[float], y: Sequence[float], name: str, col: str, **kw: Any) -> go.Scatter:
