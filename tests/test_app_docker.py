@@ -11,6 +11,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import pytest
@@ -124,11 +125,30 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _link_dependencies(venv: Path, into: Path) -> None:
+    """Make the test venv's installed distributions visible to ``venv`` (a .pth line naming a folder of links), all
+    but robocal's own (its editable install) and pip: ``pip install .`` then finds the dependencies satisfied and
+    builds and installs the package itself, which is what the build context decides. Unpacking numpy, scipy,
+    pandas, streamlit and rerun again (about 45 s) would test pip, not this project."""
+    site = Path(sysconfig.get_paths()["purelib"])
+    into.mkdir(parents=True)
+    for entry in site.iterdir():
+        name = entry.name.lower()
+        if name.startswith(("robocal", "__editable__", "pip", "_distutils_hack", "__pycache__")) or name.endswith(".pth"):
+            continue
+        (into / entry.name).symlink_to(entry)
+    (site_of(venv) / "_robocal_test_dependencies.pth").write_text(f"{into}\n", encoding="utf-8")
+
+
+def site_of(venv: Path) -> Path:
+    return next((venv / "lib").glob("python3*/site-packages"))
+
+
 @pytest.mark.slow
 def test_same_install_steps_in_a_fresh_venv(tmp_path: Path) -> None:
-    """COPY the build context (honouring .dockerignore), `pip install .` into a fresh venv, run the image's CMD from
-    a working directory holding only .streamlit/ (as in the image), and its HEALTHCHECK. About a minute with the
-    local wheelhouse."""
+    """COPY the build context (honouring .dockerignore), `pip install .` into a fresh venv (its dependencies linked
+    from the test venv), run the image's CMD from a working directory holding only .streamlit/ (as in the image),
+    and its HEALTHCHECK."""
     ctx = tmp_path / "src"
     pats = dockerignore()
     for src, dest in copies():
@@ -145,7 +165,11 @@ def test_same_install_steps_in_a_fresh_venv(tmp_path: Path) -> None:
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
     py = venv / "bin" / "python"
+    deps = tmp_path / "deps" / "site-packages"  # streamlit runs in development mode outside a "site-packages" path
+    _link_dependencies(venv, deps)
     subprocess.run([str(py), "-m", "pip", "install", "-q", "."], cwd=ctx, check=True, timeout=600)
+    # installed into the fresh venv, not found in the linked test venv (its robocal is left out of the links)
+    assert list(site_of(venv).glob("robocal-*.dist-info")) and not list(deps.glob("robocal*"))
     site = subprocess.run([str(py), "-c", "import app, pathlib; print(pathlib.Path(app.__file__).parent)"],
                           cwd=tmp_path, check=True, capture_output=True, text=True, timeout=60).stdout.strip()
     assert (Path(site) / "steps" / "capture.py").exists() and str(venv) in site  # the installed copy, not the repo
