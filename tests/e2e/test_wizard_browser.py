@@ -2,8 +2,9 @@
 downloads, the next measurement), an uploaded CSV with exports and "exclude and recalibrate", capture from the
 simulated rig, the archive in the Rerun viewer.
 
-Screenshots of each step go to a temporary folder; ``make screenshots`` (``$ROBOCAL_SCREENSHOTS``) writes them to
-docs/screenshots/ instead, so ``make test`` never rewrites tracked files. Timings (launch → health, step responses,
+``make screenshots`` (``$ROBOCAL_SCREENSHOTS``) writes a screenshot of each step to docs/screenshots/; ``make test``
+takes none (they assert nothing and cost a settle and a full-page redraw each: about a minute in all), so it never
+rewrites tracked files; a failing test still keeps its screenshot (tests/e2e/conftest.py). Timings (launch → health, step responses,
 calibration after the click) are printed (and written as JSON to $ROBOCAL_E2E_TIMINGS if set); the live plot's
 refresh rate is asserted (at least LIVE_MIN_HZ on the loaded 2-core machine).
 """
@@ -13,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
 import time
 import urllib.request
 from pathlib import Path
@@ -23,7 +23,7 @@ import pytest
 
 pytestmark = pytest.mark.e2e
 
-SCREENSHOTS = Path(os.environ.get("ROBOCAL_SCREENSHOTS") or Path(tempfile.gettempdir()) / "robocal-e2e-screenshots")
+SCREENSHOTS = Path(os.environ["ROBOCAL_SCREENSHOTS"]) if os.environ.get("ROBOCAL_SCREENSHOTS") else None
 Server = Any  # tests/e2e/conftest.py: url, data, proc, ready_s, log
 LIVE_MIN_HZ = 1.0  # the live plot redraws every 0.4 s; under load at least once a second
 
@@ -82,14 +82,17 @@ def select_poses(page: Any, k: int) -> float:
     return t0
 
 
-def shot(page: Any, name: str) -> None:
-    """Screenshot of the whole page: the app scrolls inside its main area, so the viewport is made tall enough."""
+def shot(page: Any, name: str, settle_s: float = 1.0) -> None:
+    """Screenshot of the whole page after ``settle_s`` (``make screenshots`` only): the app scrolls inside its main
+    area, so the viewport is made tall enough."""
+    if SCREENSHOTS is None:
+        return
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
     size = page.viewport_size
     h = page.evaluate("() => { const m = document.querySelector('[data-testid=\"stMain\"]');"
                       " return m ? m.scrollHeight : document.body.scrollHeight; }")
     page.set_viewport_size({"width": size["width"], "height": int(min(max(h, size["height"]), 7000))})
-    time.sleep(1.0)
+    time.sleep(settle_s)
     page.screenshot(path=str(SCREENSHOTS / f"{name}.png"))
     page.set_viewport_size(size)
 
@@ -359,16 +362,6 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
     assert page.get_by_role("button", name="Exclude the flagged samples and recalibrate").count() == 0
     no_errors(page)
     steps["results→archive"] = click_next(page, "7 · Archive")
-    page.get_by_role("button", name="Open in the Rerun viewer").click()
-    frame = page.locator("iframe").first
-    frame.wait_for(timeout=60_000)
-    src = frame.get_attribute("src") or ""
-    assert src.startswith("http://127.0.0.1:")
-    with urllib.request.urlopen(src.split("?")[0], timeout=10) as r:
-        assert b"Rerun" in r.read()
-    time.sleep(3.0)  # let the viewer draw
-    no_errors(page)
-    shot(page, "7-archive-rerun")
     page.get_by_role("button", name="Prepare the recording (.rrd)").click()
     assert download(page, "Download recording.rrd").read_bytes()[:3] == b"RRF"
     page.get_by_role("button", name="Prepare the session archive (.zip)").click()
@@ -377,6 +370,16 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
     with zipfile.ZipFile(download(page, "Download session.zip")) as zf:
         names = zf.namelist()
     assert any(n.endswith("/manifest.json") for n in names) and any(n.endswith("/upload/sim.csv") for n in names)
+    # the viewer last: its WebGL canvas keeps the (software-rendered) browser busy while it is shown
+    page.get_by_role("button", name="Open in the Rerun viewer").click()
+    frame = page.locator("iframe").first
+    frame.wait_for(timeout=60_000)
+    src = frame.get_attribute("src") or ""
+    assert src.startswith("http://127.0.0.1:")
+    with urllib.request.urlopen(src.split("?")[0], timeout=10) as r:
+        assert b"Rerun" in r.read()
+    no_errors(page)
+    shot(page, "7-archive-rerun", settle_s=4.0)  # let the viewer draw
     _record("step_response_s", {k: round(v, 2) for k, v in steps.items()})
 
 
