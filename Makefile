@@ -34,14 +34,16 @@ lint: install-test
 	$(VENV)/bin/ruff check robocal robocal_plots drivers sessions app tests benchmarks
 	$(VENV)/bin/mypy robocal robocal_plots
 
+# the suite on TEST_WORKERS processes (pytest-xdist), one file per worker at a time, longest files first
+TEST_WORKERS ?= 2
 test: install-test browser lint
-	$(PY) -m pytest -q -p no:cacheprovider
+	$(PY) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 # The wizard on 127.0.0.1: the first free port from 8501 on, or `make run PORT=8600`; the URL is printed.
 run: install
 	$(PY) -m app.launch $(if $(PORT),--server.port $(PORT))
 
-# Refresh docs/screenshots/*.png from the browser walk (make test writes its screenshots to a temporary folder).
+# Refresh docs/screenshots/*.png from the browser walk (make test takes no screenshots, except of a failing step).
 screenshots: install-test browser
 	ROBOCAL_SCREENSHOTS=$(CURDIR)/docs/screenshots $(PY) -m pytest tests/e2e -q -p no:cacheprovider
 

@@ -46,3 +46,40 @@ def sim_result() -> dict:
                                                         config=ProblemConfig(sigma_L_mm=0.02, sigma_D_mm=0.005)))
     assert res["model_selection"]["kinematics"] != "nominal"
     return json.loads(json.dumps(res, default=lambda v: v.tolist() if hasattr(v, "tolist") else list(v)))
+
+
+# ------------------------------------------------------------------------------------------ parallel runs (xdist)
+# `make test` runs the suite on 2 workers with ``--dist loadfile --no-loadscope-reorder``: each file runs on one
+# worker (its module fixtures are built once, its tests keep their order) and files are handed out in collection
+# order, so the longest go first (longest-first keeps the two workers busy to the end). Measured per-file times
+# (`pytest --durations=0`); a file not listed runs after these, in its usual order. Scheduling only: no test
+# depends on this order.
+LONGEST_FIRST = (
+    "e2e/test_wizard_browser.py",
+    "test_app_docker.py",
+    "test_capture_session.py",
+    "test_drivers_cli.py",
+    "test_capture_concurrency.py",
+    "test_cli_reliability.py",
+    "test_session_integrity.py",
+    "test_benchmark.py",
+    "test_app_pages.py",
+    "test_engine.py",
+    "test_drivers_faults.py",
+    "test_app_rig.py",
+    "test_compensate.py",
+    "test_app_flow.py",
+    "test_solvers.py",
+    "test_cli.py",
+    "test_drivers_capture.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+
+    def key(item: pytest.Item) -> int:
+        rel = item.path.relative_to(REPO / "tests").as_posix()
+        return rank.get(rel, len(rank))
+
+    items.sort(key=key)  # stable: within a file the order is unchanged

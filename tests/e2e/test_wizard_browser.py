@@ -84,8 +84,10 @@ def select_poses(page: Any, k: int) -> float:
 
 def shot(page: Any, name: str, settle_s: float = 1.0) -> None:
     """Screenshot of the whole page after ``settle_s`` (``make screenshots`` only): the app scrolls inside its main
-    area, so the viewport is made tall enough."""
+    area, so the viewport is made tall enough. Without screenshots, waits until the app is idle (the walks go on
+    from a settled page either way)."""
     if SCREENSHOTS is None:
+        idle(page)
         return
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
     size = page.viewport_size
