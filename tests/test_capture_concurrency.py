@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from procutil import wait_for
+from procutil import run_module, wait_for
 
 from drivers.sim_server import SimulatedRigServer
 from robocal.io import write_csv
@@ -20,8 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def run(module: str, *args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=timeout,
-                          cwd=REPO)  # fmt: skip
+    return run_module(module, *args, timeout=timeout, cwd=REPO)
 
 
 def popen(*args: str) -> subprocess.Popen[str]:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from procutil import run_module
 
 from robocal.io import write_csv
 from robocal.sim import make_rig
@@ -18,8 +18,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def robocal(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, timeout=300,
-                          cwd=cwd or REPO)
+    return run_module("app.cli", *args, timeout=300, cwd=cwd or REPO)
 
 
 @pytest.fixture(scope="module")

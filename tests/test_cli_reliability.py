@@ -6,12 +6,12 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import openpyxl
 import pytest
+from procutil import run_module
 
 from robocal.io import load_dataset, write_csv
 from robocal.kinematics import PRESETS
@@ -21,8 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def robocal(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, timeout=300,
-                          cwd=REPO)
+    return run_module("app.cli", *args, timeout=300, cwd=REPO)
 
 
 def one_line_error(p: subprocess.CompletedProcess[str], *needles: str) -> str:

@@ -6,7 +6,6 @@ import copy
 import io
 import json
 import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -14,6 +13,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pytest
+from procutil import run_module
 
 from robocal.compensate import (
     IKOptions,
@@ -61,8 +61,7 @@ def euler_xyz(R: np.ndarray) -> np.ndarray:
 
 
 def robocal(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, timeout=120,
-                          cwd=REPO)
+    return run_module("app.cli", *args, timeout=120, cwd=REPO)
 
 
 # --------------------------------------------------------------------------- rotations and the IK

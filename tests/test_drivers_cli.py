@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from procutil import wait_for
+from procutil import run_module, wait_for
 
 from drivers.capture import CsvSink, load_captured_dataset
 from drivers.joints import read_poses
@@ -21,9 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "drivers.cli", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout
-    )
+    return run_module("drivers.cli", *args, cwd=REPO, timeout=timeout)
 
 
 def popen(*args: str) -> subprocess.Popen[str]:

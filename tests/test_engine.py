@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from procutil import run_module
 
 from robocal.accuracy import predict_tcp
 from robocal.calibrate import CalibrationOptions, calibrate, screen_planes, split_indices
@@ -33,7 +33,7 @@ def model_of(res: dict) -> RobotModel:
 
 
 def robocal(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, timeout=300, cwd=REPO)
+    return run_module("app.cli", *args, timeout=300, cwd=REPO)
 
 
 @pytest.fixture(scope="module")

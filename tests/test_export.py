@@ -6,7 +6,6 @@ import copy
 import io
 import json
 import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -15,6 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yourdfpy
+from procutil import run_module
 
 from robocal.export import (
     FIXED,
@@ -47,8 +47,7 @@ def result(sim_result: dict[str, Any]) -> dict[str, Any]:
 
 
 def robocal(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, timeout=120,
-                          cwd=REPO)
+    return run_module("app.cli", *args, timeout=120, cwd=REPO)
 
 
 # --------------------------------------------------------------------------- parsing

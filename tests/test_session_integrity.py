@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from procutil import run_module
 
 from robocal.io import load_dataset, write_csv
 from robocal.kinematics import PRESETS
@@ -31,8 +32,7 @@ MIX_MESSAGE = "this session holds samples of good.csv: start a new session or ad
 
 
 def robocal(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, timeout=timeout,
-                          cwd=REPO)  # fmt: skip
+    return run_module("app.cli", *args, timeout=timeout, cwd=REPO)
 
 
 @pytest.fixture(scope="module")

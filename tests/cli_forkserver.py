@@ -1,0 +1,59 @@
+"""Fork server for the tests' one-shot CLI runs (tests/procutil.py: run_module).
+
+``python -m app.cli ...`` spends most of a short command importing numpy, scipy and pandas (about 0.8 s of CPU
+each time, ~100 runs in the suite). This process imports those third-party libraries once, then for each request
+forks a child that is set up as ``python -m MODULE ARGS`` would be: its own working directory, environment,
+``sys.argv`` and ``sys.path[0]``, stdin from /dev/null, stdout and stderr to files, the module run as
+``__main__`` (runpy), and the normal interpreter exit (exit status, atexit, flushed streams). The project's own
+modules are imported afresh in each child (none is imported here), so what they read from the environment at
+import is the request's. Requests and answers are JSON lines on stdin / stdout.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+PRELOAD = ("numpy", "scipy.linalg", "scipy.optimize", "pandas", "openpyxl")  # third-party only, no threads of note
+
+
+def _child(req: dict) -> None:
+    """In the forked child: become ``python -m module argv...`` and exit with its status (never returns)."""
+    import runpy
+
+    os.chdir(req["cwd"])
+    os.environ.clear()
+    os.environ.update(req["env"])
+    fds = [os.open(os.devnull, os.O_RDONLY), os.open(req["stdout"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600),
+           os.open(req["stderr"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)]
+    for target, fd in enumerate(fds):
+        os.dup2(fd, target)
+        os.close(fd)
+    sys.path[0] = os.getcwd()  # as `python -m` sets it
+    sys.argv = [req["module"], *req["argv"]]
+    runpy.run_module(req["module"], run_name="__main__", alter_sys=True)
+    raise SystemExit(0)  # fell off the end of the module
+
+
+def main() -> None:
+    for name in PRELOAD:
+        __import__(name)
+    proto_in, proto_out = sys.stdin, sys.stdout
+    for line in proto_in:
+        req = json.loads(line)
+        proto_out.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:
+            _child(req)  # SystemExit (or an uncaught exception) ends the child like any interpreter
+        proto_out.write(json.dumps({"pid": pid}) + "\n")
+        proto_out.flush()
+        _, status = os.waitpid(pid, 0)
+        code = os.waitstatus_to_exitcode(status)  # -N when killed by signal N, as subprocess reports it
+        proto_out.write(json.dumps({"returncode": code}) + "\n")
+        proto_out.flush()
+
+
+if __name__ == "__main__":
+    main()
