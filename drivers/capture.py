@@ -15,11 +15,14 @@ durability) with the reason, and the capture goes on. A failed pose is not "done
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
 import termios
+import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
@@ -281,6 +284,29 @@ def _ask_operator(rig: Rig, pose: Pose, prompt: Callable[[str], str]) -> None:
         raise _Skipped
 
 
+@contextlib.contextmanager
+def _stop_held() -> Iterator[None]:
+    """Ctrl-C / SIGTERM held until the block ends (main thread only; signals go nowhere else): a stop that lands
+    while a sample is written (its fsync can take a while) takes effect once the sample is counted too, so the
+    report counts every sample on disk."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[tuple[int, object]] = []
+    old = {n: signal.signal(n, lambda num, frame: got.append((num, frame))) for n in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for n, handler in old.items():
+            signal.signal(n, handler)
+        for num, frame in got[:1]:  # the first stop, handled as it would have been
+            handler = old[signal.Signals(num)]
+            if callable(handler):
+                handler(num, frame)  # type: ignore[arg-type]
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(num)
+
+
 def capture_poses(
     rig: Rig,
     poses: Sequence[Pose],
@@ -390,8 +416,9 @@ def capture_poses(
                 if pose.pose_id not in still_flagged:
                     screen.add(sample.plane, sample.q_deg, sample.L_mm)
             if sample is not None:
-                sink.append(sample)
-                captured += 1
+                with _stop_held():
+                    sink.append(sample)
+                    captured += 1
             else:
                 assert last is not None
                 kind = getattr(last, "kind", "error")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import re
+import time
 from collections.abc import Iterable
 from dataclasses import replace
 from pathlib import Path
@@ -261,3 +262,32 @@ def test_closed_stdin_stops_cleanly(tmp_path: Path) -> None:
     report = capture_poses(rig, [Pose("a", "P1", Q0)], sink, prompt=eof, progress=False, log=lambda m: None)
     assert report.aborted and report.captured == 0 and report.remaining == 1
     assert "stopped: run again to resume" in report.summary()
+
+
+def test_a_stop_during_the_write_still_counts_the_written_sample(tmp_path: Path) -> None:
+    """SIGTERM/Ctrl-C landing while a sample is being written (the fsync can take a while on a loaded disk) used to
+    abort after the write and before the count: "1 captured ... 29 remaining" with 2 samples on disk (seen in
+    test_capture_stops_cleanly_on_sigterm under load). The report counts every sample on disk."""
+    import os
+    import signal
+
+    class StoppedWhileWriting(CsvSink):
+        def append(self, sample: Sample) -> None:
+            super().append(sample)
+            if len(self.done_pose_ids()) == 2:
+                os.kill(os.getpid(), signal.SIGINT)  # the operator's Ctrl-C, delivered as the write returns
+                time.sleep(0.05)
+
+    with SimulatedRigServer(seed=12, repeatability_deg=0.0) as srv:
+        assert srv.config is not None
+        poses = plan_poses_for_config(srv.config, 5)
+        rig = build_rig(srv.config)
+        sink = StoppedWhileWriting(tmp_path / "samples.csv")
+        try:
+            report = capture_poses(rig, poses, sink, progress=False, log=lambda m: None)
+        finally:
+            rig.close()
+            sink.close()
+    on_disk = CsvSink(tmp_path / "samples.csv", read_only=True).samples()
+    assert report.aborted and len(on_disk) == 2
+    assert (report.captured, report.remaining) == (2, 3), report.summary()
