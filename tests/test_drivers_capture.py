@@ -283,9 +283,11 @@ def test_a_stop_during_the_write_still_counts_the_written_sample(tmp_path: Path)
         poses = plan_poses_for_config(srv.config, 5)
         rig = build_rig(srv.config)
         sink = StoppedWhileWriting(tmp_path / "samples.csv")
+        old = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in the CLI (xdist workers ignore it)
         try:
             report = capture_poses(rig, poses, sink, progress=False, log=lambda m: None)
         finally:
+            signal.signal(signal.SIGINT, old)
             rig.close()
             sink.close()
     on_disk = CsvSink(tmp_path / "samples.csv", read_only=True).samples()
