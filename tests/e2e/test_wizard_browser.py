@@ -3,8 +3,8 @@ downloads, the next measurement), an uploaded CSV with exports and "exclude and 
 simulated rig, the archive in the Rerun viewer.
 
 ``make screenshots`` (``$ROBOCAL_SCREENSHOTS``) writes a screenshot of each step to docs/screenshots/; ``make test``
-takes none (they assert nothing and cost a settle and a full-page redraw each: about a minute in all), so it never
-rewrites tracked files; a failing test still keeps its screenshot (tests/e2e/conftest.py). Timings (launch → health, step responses,
+takes none (they assert nothing and each cost two full-page redraws), so it never rewrites tracked files; a failing
+test still keeps its screenshot (tests/e2e/conftest.py). Timings (launch → health, step responses,
 calibration after the click) are printed (and written as JSON to $ROBOCAL_E2E_TIMINGS if set); the live plot's
 refresh rate is asserted (at least LIVE_MIN_HZ on the loaded 2-core machine).
 """
@@ -84,9 +84,11 @@ def select_poses(page: Any, k: int) -> float:
 
 def shot(page: Any, name: str, settle_s: float = 1.0) -> None:
     """Screenshot of the whole page after ``settle_s`` (``make screenshots`` only): the app scrolls inside its main
-    area, so the viewport is made tall enough. Without screenshots, waits until the app is idle (the walks go on
-    from a settled page either way)."""
+    area, so the viewport is made tall enough. Without screenshots it still settles for ``settle_s`` and waits
+    until the app is idle: the walks go on from a settled page either way (without the pause a rerun that had not
+    yet shown its status closed the next dropdown under load)."""
     if SCREENSHOTS is None:
+        time.sleep(settle_s)
         idle(page)
         return
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
