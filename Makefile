@@ -34,7 +34,8 @@ lint: install-test
 	$(VENV)/bin/ruff check robocal robocal_plots drivers sessions app tests benchmarks
 	$(VENV)/bin/mypy robocal robocal_plots
 
-# the suite on TEST_WORKERS processes (pytest-xdist), one file per worker at a time, longest files first
+# the suite on TEST_WORKERS processes (pytest-xdist; `make test TEST_WORKERS=auto` for one per core), one file per
+# worker at a time, longest files first (tests/conftest.py)
 TEST_WORKERS ?= 2
 test: install-test browser lint
 	$(PY) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder

@@ -25,6 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "benchmarks-suite.md"
 BEFORE_S = 355.0  # the suite's wall time on a fresh clone when issue 12 was filed
 BEFORE_TESTS = 521  # tests then (issue 14 item 20: "1 failed, 520 passed")
+SERIAL_S, SERIAL_TESTS, SERIAL_AT = 562.0, 1273, "68420ab"  # the last fresh-clone run on one process (this script)
 
 
 def load() -> str:
@@ -50,6 +51,7 @@ def main() -> int:
     t0 = time.perf_counter()
     marks: dict[str, float] = {}
     lines: list[str] = []
+    pytest_cmd = ""
     proc = subprocess.Popen(["bash", ".ci/run"], cwd=clone, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     assert proc.stdout is not None
@@ -60,6 +62,7 @@ def main() -> int:
             marks["lint"] = now
         if "-m pytest" in line and "pytest" not in marks:
             marks["pytest"] = now
+            pytest_cmd = line.strip()
     rc = proc.wait()
     total = time.perf_counter() - t0
     load1 = load()
@@ -89,6 +92,10 @@ def main() -> int:
         f"Exit status {rc}; pytest's last line: `{summary}`. When issue 12 was filed the suite took ≈ {BEFORE_S:.0f} s "
         f"with {BEFORE_TESTS} tests; pytest now takes {pytest_s / BEFORE_S:.2f}× that for {n_passed / BEFORE_TESTS:.1f}× the "
         f"tests ({pytest_s / max(n_passed, 1):.2f} s per test, then {BEFORE_S / BEFORE_TESTS:.2f} s).",
+        "",
+        f"pytest ran as `{pytest_cmd.replace('.venv/bin/python', 'python')}`. The last run on one process took "
+        f"{SERIAL_S:.0f} s for {SERIAL_TESTS} tests (commit {SERIAL_AT}): now {pytest_s / SERIAL_S:.2f}× that. The "
+        "machine is shared with other work: the load averages above say how busy it was.",
         "",
     ])
     print(md)
