@@ -65,13 +65,15 @@ def main() -> int:
             pytest_cmd = line.strip()
     rc = proc.wait()
     total = time.perf_counter() - t0
+    (tmp / "make-test.log").write_text("".join(lines), encoding="utf-8")  # kept with --keep
+    failed = [ln.strip() for ln in lines if ln.startswith(("FAILED ", "ERROR "))]
     load1 = load()
     m = None
     for line in reversed(lines):
         m = re.search(r"(\d+) passed.*? in ([\d.]+)s", line)
         if m:
             break
-    summary = lines[-1].strip() if lines else ""
+    summary = m.string.strip() if m else (lines[-1].strip() if lines else "")
     n_passed, pytest_s = (int(m.group(1)), float(m.group(2))) if m else (0, float("nan"))
     install_s = marks.get("lint", float("nan"))
     lint_s = marks.get("pytest", float("nan")) - install_s
@@ -93,6 +95,7 @@ def main() -> int:
         f"with {BEFORE_TESTS} tests; pytest now takes {pytest_s / BEFORE_S:.2f}× that for {n_passed / BEFORE_TESTS:.1f}× the "
         f"tests ({pytest_s / max(n_passed, 1):.2f} s per test, then {BEFORE_S / BEFORE_TESTS:.2f} s).",
         "",
+        *([f"Failed: {'; '.join(f'`{f}`' for f in failed)}", ""] if failed else []),
         f"pytest ran as `{pytest_cmd.replace('.venv/bin/python', 'python')}`. The last run on one process took "
         f"{SERIAL_S:.0f} s for {SERIAL_TESTS} tests (commit {SERIAL_AT}): now {pytest_s / SERIAL_S:.2f}× that. The "
         "machine is shared with other work: the load averages above say how busy it was.",
