@@ -176,14 +176,15 @@ def _cmd_view(args: argparse.Namespace) -> int:
         print(f"building {session.recording_path} from the session files", file=sys.stderr)
         rebuild_recording(session)
     proc, url = viewer.start_viewer(session.recording_path, port=args.port)  # bind: $ROBOCAL_VIEWER_BIND
-    print(url, flush=True)
-    print("serving the Rerun web viewer; press Ctrl-C to stop", file=sys.stderr, flush=True)
 
     def on_term(signum: int, frame: FrameType | None) -> None:
         raise _Stop
 
+    # the handler before the URL: whoever reads the URL may send SIGTERM at once
     previous = signal.signal(signal.SIGTERM, on_term) if threading.current_thread() is threading.main_thread() else None
     try:
+        print(url, flush=True)
+        print("serving the Rerun web viewer; press Ctrl-C to stop", file=sys.stderr, flush=True)
         return int(proc.wait() or 0)
     except (KeyboardInterrupt, _Stop):
         return 0

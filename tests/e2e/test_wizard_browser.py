@@ -144,9 +144,21 @@ def confirm_planes(page: Any) -> None:
     idle(page)
 
 
-def choose(page: Any, label: str, option: str) -> None:
-    page.get_by_label(label, exact=True).first.click()
-    page.get_by_role("option", name=re.compile(option)).first.click()
+def choose(page: Any, label: str, option: str, attempts: int = 3) -> None:
+    """Open a select box and pick an option. A rerun still under way from the step before (a download button's,
+    late under load) can close the open list: then it is opened again, at most ``attempts`` times."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    for i in range(attempts):
+        page.get_by_label(label, exact=True).first.click()
+        try:
+            page.get_by_role("option", name=re.compile(option)).first.click(timeout=15_000)
+            break
+        except PlaywrightTimeout:
+            if i == attempts - 1:
+                raise
+            page.keyboard.press("Escape")
+            idle(page)
     idle(page)
 
 
