@@ -48,6 +48,19 @@ def sim_result() -> dict:
     return json.loads(json.dumps(res, default=lambda v: v.tolist() if hasattr(v, "tolist") else list(v)))
 
 
+@pytest.fixture(scope="session")
+def sim_csv(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    """A small CSV of the simulated rig (seed 0, 20 poses per plane), as an upload's bytes (the app tests;
+    tests/test_cli.py has its own, a path)."""
+    from robocal.io import write_csv
+    from robocal.sim import make_rig
+
+    ds, _ = make_rig(0).dataset(20, seed=11)
+    p = tmp_path_factory.mktemp("sim") / "sim.csv"
+    write_csv(ds, p)
+    return p.read_bytes()
+
+
 # ------------------------------------------------------------------------------------------ parallel runs (xdist)
 # `make test` runs the suite on 2 workers with ``--dist loadfile --no-loadscope-reorder``: each file runs on one
 # worker (its module fixtures are built once, its tests keep their order) and files are handed out in collection

@@ -26,14 +26,6 @@ from robocal_plots import plane_map_figure
 MAIN = str(Path(__file__).resolve().parents[1] / "app" / "main.py")
 
 
-@pytest.fixture(scope="module")
-def sim_csv(tmp_path_factory: pytest.TempPathFactory) -> bytes:
-    ds, _ = make_rig(0).dataset(20, seed=11)
-    p = tmp_path_factory.mktemp("sim") / "sim.csv"
-    write_csv(ds, p)
-    return p.read_bytes()
-
-
 @pytest.fixture()
 def fresh_cache() -> Any:
     model_cache.clear()

@@ -27,14 +27,6 @@ from robocal.result import CalibrationResult
 from robocal.sim import make_rig
 
 
-@pytest.fixture(scope="module")
-def sim_csv(tmp_path_factory: pytest.TempPathFactory) -> bytes:
-    ds, _ = make_rig(0).dataset(20, seed=11)
-    p = tmp_path_factory.mktemp("sim") / "sim.csv"
-    write_csv(ds, p)
-    return p.read_bytes()
-
-
 def new_session(root: Path, **kw: object) -> store.Session:
     st = WizardState(operator="tester", robot=PRESETS["HSR-JR680"].to_dict(), planes_confirmed=True)
     session, _ = services.create_wizard_session(replace(st, **kw), root)  # type: ignore[arg-type]
