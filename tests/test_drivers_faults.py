@@ -101,7 +101,10 @@ def test_unplug_and_replug(device: str) -> None:
 
 def test_unstable_readings_are_waited_out(tmp_path: Path) -> None:
     """Every move is followed by 0.3 s of wandering readings (±0.5 mm on L): the samples must be the settled ones."""
-    with SimulatedRigServer(seed=4, faults=1.0, fault_kinds=["unstable"], wander_s=0.3, repeatability_deg=0.0) as srv:
+    # timeout_s: no timeout faults here, and the direct move below is not retried: a write descheduled past the
+    # 0.2 s default of a faulty rig (a loaded machine, parallel tests) failed the test
+    with SimulatedRigServer(seed=4, faults=1.0, fault_kinds=["unstable"], wander_s=0.3, repeatability_deg=0.0,
+                            timeout_s=1.0) as srv:
         assert srv.config is not None
         poses = plan_poses_for_config(srv.config, 6)
         rig = _rig(srv)

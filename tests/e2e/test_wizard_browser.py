@@ -144,10 +144,27 @@ def confirm_planes(page: Any) -> None:
     idle(page)
 
 
-def choose(page: Any, label: str, option: str) -> None:
-    page.get_by_label(label, exact=True).first.click()
-    page.get_by_role("option", name=re.compile(option)).first.click()
-    idle(page)
+def choose(page: Any, label: str, option: str, tries: int = 4) -> None:
+    """Pick the option matching ``option`` in the selectbox ``label``; the dropdown is opened again when it shows
+    no such option within 15 s (under load a late rerun closed it: seen in parallel runs), and the options shown
+    are named if it never does."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    want = page.get_by_role("option", name=re.compile(option)).first
+    shown: list[str] = []
+    for _ in range(tries):
+        idle(page)
+        page.get_by_label(label, exact=True).first.click()
+        try:
+            want.wait_for(state="visible", timeout=15_000)
+        except PlaywrightTimeout:
+            shown = page.get_by_role("option").all_inner_texts()
+            page.keyboard.press("Escape")
+            continue
+        want.click()
+        idle(page)
+        return
+    raise AssertionError(f"{label!r}: no option matching {option!r} after {tries} tries (last shown: {shown})")
 
 
 def download(page: Any, name: str | re.Pattern[str]) -> Path:
