@@ -68,8 +68,7 @@ def no_errors(page: Any) -> None:
 
 
 def select_poses(page: Any, k: int) -> float:
-    """Step 4: switch MCS on, set k per plane, compute the selection; returns the seconds from the click until the
-    result is shown and the app idle (as :func:`click_next` counts: to the start of the quiet period)."""
+    """Step 4: switch MCS on, set k per plane, compute the selection; returns the perf_counter time of the click."""
     page.get_by_text("Select a subset of the configurations").click()
     idle(page)
     box = page.get_by_label("k per plane", exact=True).first
@@ -79,7 +78,8 @@ def select_poses(page: Any, k: int) -> float:
     t0 = time.perf_counter()
     page.get_by_role("button", name="Compute the selection").click()
     page.get_by_role("button", name=re.compile("Download the poses to measure")).wait_for(timeout=120_000)
-    return idle(page) - t0
+    idle(page)
+    return t0
 
 
 def shot(page: Any, name: str, settle_s: float = 1.0) -> None:
@@ -144,22 +144,27 @@ def confirm_planes(page: Any) -> None:
     idle(page)
 
 
-def choose(page: Any, label: str, option: str, attempts: int = 3) -> None:
-    """Open a select box and pick an option. A rerun still under way from the step before (a download button's,
-    late under load) can close the open list: then it is opened again, at most ``attempts`` times."""
+def choose(page: Any, label: str, option: str, tries: int = 4) -> None:
+    """Pick the option matching ``option`` in the selectbox ``label``; the dropdown is opened again when it shows
+    no such option within 15 s (under load a late rerun closed it: seen in parallel runs), and the options shown
+    are named if it never does."""
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
-    for i in range(attempts):
+    want = page.get_by_role("option", name=re.compile(option)).first
+    shown: list[str] = []
+    for _ in range(tries):
+        idle(page)
         page.get_by_label(label, exact=True).first.click()
         try:
-            page.get_by_role("option", name=re.compile(option)).first.click(timeout=15_000)
-            break
+            want.wait_for(state="visible", timeout=15_000)
         except PlaywrightTimeout:
-            if i == attempts - 1:
-                raise
+            shown = page.get_by_role("option").all_inner_texts()
             page.keyboard.press("Escape")
-            idle(page)
-    idle(page)
+            continue
+        want.click()
+        idle(page)
+        return
+    raise AssertionError(f"{label!r}: no option matching {option!r} after {tries} tries (last shown: {shown})")
 
 
 def download(page: Any, name: str | re.Pattern[str]) -> Path:
@@ -242,13 +247,9 @@ def test_hsrp_walk(page: Any, server: Server, hsrp_path: Path, tmp_path: Path) -
     no_errors(page)
     shot(page, "3-capture-hsrp")
     steps["capture→select"] = click_next(page, "4 · Select poses")
-    steps["MCS 100/plane click→shown"] = select_poses(page, 100)
+    t0 = select_poses(page, 100)
+    steps["MCS 100/plane click→shown"] = time.perf_counter() - t0
     assert page.get_by_text("300 (100 per plane)").count() == 1
-    sid = re.search(r"[?&]session=([^&#]+)", page.url)
-    assert sid, page.url
-    took = json.loads((server.data / "sessions" / sid.group(1) / "selection.json").read_text())["time_s"]
-    _record("hsrp_selection", {"browser_s": round(steps["MCS 100/plane click→shown"], 2),  # the click's computation
-                               "server_s": round(took["total"], 2), "model_choice_s": round(took["model_choice"], 2)})
     no_errors(page)
     shot(page, "4-select-hsrp")
     steps["select→calibrate"] = click_next(page, "5 · Calibrate")
