@@ -134,7 +134,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             method=args.method, anchor=args.anchor, drift=args.drift, kinematics=args.kinematics,
             test_fraction=args.test_fraction, seed=args.seed, per_plane=args.per_plane, select_k=args.select,
             index=args.index, selector=args.selector, loss=args.loss, exclude_outliers=args.exclude_outliers,
-            max_excluded=args.max_excluded, prior=args.prior, vce=args.vce,
+            max_excluded=args.max_excluded, prior=args.prior, vce=args.vce, refit_all=not args.train_only,
             config=_noise_config(args),
         )
     except ValueError as exc:
@@ -341,6 +341,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    help="DH prior spread: estimated from the data (auto) or the configured 2 mm / 0.5°")
     c.add_argument("--vce", default="forstner", choices=["forstner", "ml"],
                    help="variance component estimator of the noise model")
+    c.add_argument("--train-only", action="store_true",
+                   help="export the fit on the training samples alone (default: after the held-out check, the "
+                        "chosen model is refit on every sample for the exported kinematics)")
     c.add_argument("--session-dir", default=None)
     c.add_argument("--run-name", default=None)
     c.add_argument("--quiet", action="store_true")

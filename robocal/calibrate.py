@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from .accuracy import parameter_covariance, predicted_accuracy, with_prior_variance
 from .data import DataIssue, Dataset
-from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, free_mask, setup_only  # noqa: F401
+from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, free_mask, refit, setup_only  # noqa: F401
 from .geometry import drift_basis
 from .kinematics import DH_NAMES, RobotModel
 from .metrics import cable_metrics, robust_deviation, robust_sigma, within_robust
@@ -68,6 +68,7 @@ class CalibrationOptions:
     cv_folds: int = 5
     glitch_sigma: float = 5.0  # flag samples whose standardised cable residual exceeds this many robust σ
     exclude_outliers: bool = False  # leave flagged samples out and refit until none is new
+    refit_all: bool = True  # after the held-out check, refit the chosen model on train + test for the exported model
     max_excluded: float = 0.1  # at most this share of the training samples may be excluded as glitches
     vce: str = "forstner"  # variance components: forstner | ml
     prior: str = "auto"  # DH prior spread: auto (empirical Bayes) | fixed (config's)
@@ -285,6 +286,45 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     rc_train = rc_train[~fit_glitch]
     rc_test, _ = prob.predict(x, scored) if len(scored) else (np.zeros(0), None)
     rc_test_all, _ = prob.predict(x, test) if len(test) else (np.zeros(0), None)
+    glitches = _glitch_issues(fit_data, z_fit / scale, _cable_residual(prob, x, fit_data), fit_glitch, excluded, "train")
+    glitches += _glitch_issues(test, z_test / scale, _cable_residual(prob, x, test), test_glitch,
+                               test_glitch & opts.exclude_outliers, "test")
+    validation = f
+    final_info: dict[str, Any] = {"fitted_on": "selected" if opts.select_k is not None else "train",
+                                  "n_samples": int(len(fit_data) - excluded.sum())}
+    if not opts.refit_all:
+        final_info["why"] = "the refit on all samples was turned off (--train-only)"
+    elif not len(test):
+        final_info["why"] = "no samples were held out: the training samples are all the samples"
+    elif opts.select_k is not None:
+        final_info["why"] = "the MCS selection is the measurement plan this method calibrates from"
+    elif solver_name != "lm":
+        final_info["why"] = (f"the refit is the LM pipeline's; {opts.method} is kept as it fitted the training "
+                             "samples (a method comparison)")
+    if "why" not in final_info:
+        # the held-out check above scored the fit on the training rows; the exported model is the same model choice
+        # refit on every sample (the flagged ones left out as in the training fit), warm-started from that fit
+        t2 = time.perf_counter()
+        both = np.concatenate([train_idx, test_idx])
+        order = np.argsort(both, kind="stable")
+        all_data = ds.subset(both[order])
+        out = np.concatenate([excluded, test_glitch & opts.exclude_outliers])[order]
+        f = refit(f, all_data, loss=opts.loss, f_scale=opts.f_scale, cable_out=out if out.any() else None,
+                  solver_options=opts.solver_options)
+        x, prob = f.result.x, f.problem
+        model = prob.robot_of(x)
+        solve_time += time.perf_counter() - t2
+        final_info = {"fitted_on": "train+test", "n_samples": int(len(all_data) - out.sum()),
+                      "iterations": int(validation.result.nit), "status": int(validation.result.status), "message": validation.result.message,
+                      "time_s": float(time.perf_counter() - t2),
+                      "validation_dh": validation.problem.robot_of(validation.result.x).to_dict()["dh"]}
+    final_info["meaning"] = (
+        "the exported model (dh, set-up, noise, covariance, accuracy) is the chosen model fitted on "
+        + {"train+test": "every sample, training and held-out (flagged glitches left out as in training); metrics, "
+                         "residuals and iterations/history are those of the fit on the training samples alone "
+                         "(validation_dh), scored on the held-out samples",
+           "train": "the training samples, the fit the metrics score",
+           "selected": "the selected training samples (MCS), the fit the metrics score"}[final_info["fitted_on"]])
     cov = parameter_covariance(prob, x)
     std = np.full(prob.n_params, np.inf)
     std[np.flatnonzero(prob.free)] = cov.std()
@@ -302,9 +342,6 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     elif choice.kinematics == "strong":
         fixed += [{"name": v.name, "reason": v.reason + "; fixed: CV preferred the model without it"} for v in f.report.weak]
     setup = prob.setup_of(x)
-    glitches = _glitch_issues(fit_data, z_fit / scale, _cable_residual(prob, x, fit_data), fit_glitch, excluded, "train")
-    glitches += _glitch_issues(test, z_test / scale, _cable_residual(prob, x, test), test_glitch,
-                               test_glitch & opts.exclude_outliers, "test")
     if exclusion is not None:
         exclusion["test_rows_excluded"] = int(np.sum(test_glitch)) if opts.exclude_outliers else 0
     ms_evidence = dict(choice.evidence)
@@ -348,13 +385,14 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
                        "training data; before/train/test leave out the samples flagged as gross glitches "
                        "(data_issues), test_all keeps every held-out sample",
         },
-        "iterations": int(f.result.nit),
-        "status": int(f.result.status),
-        "message": f.result.message,
+        "iterations": int(validation.result.nit),
+        "status": int(validation.result.status),
+        "message": validation.result.message,
         "time_s": float(time.perf_counter() - t0),
         "solve_time_s": float(solve_time),
         "model_selection_time_s": float(t_choice),
-        "history": [h.to_dict() for h in f.result.history],
+        "history": [h.to_dict() for h in validation.result.history],
+        "final_fit": final_info,
         "n_train": int(len(fit_data)),
         "n_test": int(len(test)),
         "train_rows": _rows(fit_data),

@@ -134,6 +134,83 @@ def chain(first: SolverResult, second: SolverResult) -> SolverResult:
                         time_s=first.time_s + second.time_s, method=second.method)
 
 
+def weighted_solve(prob: CalibrationProblem, x0: FloatArray, stated: NoiseLevels, callback: Callback | None,
+                   tracker: Tracker, *, loss: str, f_scale: float, ftol: float,
+                   solver_options: dict[str, Any] | None, history: bool, vce: str, prior: str,
+                   prior_ref: tuple[float, float] | None, max_rounds: int, tukey: bool,
+                   biweight_rounds: int = 10) -> tuple[CalibrationProblem, SolverResult, NoiseEstimate | None, str]:
+    """LM on ``prob`` from ``x0`` with the noise model settled (``config.auto_weights``) and, with ``tukey``, the
+    robust row weights redescended (``biweight_rounds`` IRLS rounds, then the hard cut); returns the re-weighted
+    problem, the chained result, the noise estimate and the loss the result was solved with ("linear" after the
+    biweight: the robustness is then in the row weights)."""
+    lm_opts: dict[str, Any] = {"ftol": ftol, "mu0": PIPELINE_MU0, **(solver_options or {})}
+    if not history:  # e.g. a model-choice candidate: nobody reads its iteration history
+        lm_opts["block_rms"] = False
+    # the re-solves between re-weightings stop at a looser tolerance (their weights change again); one polish at
+    # the requested tolerance ends the sequence
+    polish = ftol < LOOSE_FTOL and "ftol" not in (solver_options or {}) and (prob.config.auto_weights or tukey)
+    inner_opts = {**lm_opts, "ftol": LOOSE_FTOL} if polish else lm_opts
+
+    def lm(p: CalibrationProblem, x: FloatArray) -> SolverResult:
+        return solve_lm(p, x, loss=loss, f_scale=f_scale, callback=callback, **inner_opts)
+
+    est: NoiseEstimate | None = None
+    if prob.config.auto_weights:
+        prob, res, est = settle_noise(prob, x0, stated, lm, vce=vce, prior=prior, max_rounds=max_rounds,
+                                      prior_ref=prior_ref)
+    else:
+        res = lm(prob, x0)
+    if tukey:
+        loss = "linear"  # from here on the robustness is in the row weights
+
+        def lm_w(p: CalibrationProblem, x: FloatArray) -> SolverResult:
+            return solve_lm(p, x, loss="linear", callback=callback, **inner_opts)
+
+        prob, res = redescend(prob, res, lm_w, max_rounds=biweight_rounds)
+    if polish and not tracker.stopped:
+        res = chain(res, solve_lm(prob, res.x, loss=loss, f_scale=f_scale, callback=callback, **lm_opts))
+    return prob, res, est, loss
+
+
+def refit(f: Fit, data: Dataset, *, loss: str = "linear", f_scale: float = 3.0,
+          cable_out: NDArray[np.bool_] | None = None, solver_options: dict[str, Any] | None = None,
+          callback: Callback | None = None) -> Fit:
+    """``f``'s model on other samples of the same set-up (e.g. training and held-out samples together): the same
+    free parameters, prior and noise model (the levels ``f`` settled), LM warm-started from ``f``'s solution. With
+    the biweight (``loss='tukey'``) the rows start at the hard cut at ``f``'s solution (within :data:`HARD_CUTOFF`
+    σ; ``f`` found the glitches with the biweight already) and the cut is redone until it is stable. The
+    identifiability report, the set-up-only fit and the noise estimate stay ``f``'s (they describe the model and
+    its noise, which are unchanged)."""
+    if loss not in LOSSES:
+        raise ValueError(f"loss must be one of {', '.join(LOSSES)}, got {loss!r}")
+    old = f.problem
+    if tuple(data.planes) != tuple(old.plane_labels):
+        raise ValueError(f"refit: the samples cover planes {list(data.planes)}, the fit {list(old.plane_labels)}")
+    tracker = Tracker(callback)
+    cb = tracker.for_phase("solve")
+    # the same plane tangent bases, drift scaling and tracker frame: the parameters keep their meaning
+    prob = CalibrationProblem(data, old.robot, old.config,
+                              plane_refs={pl: old.n0[j] for j, pl in enumerate(old.plane_labels)},
+                              order_span=old.order_span, base_ref=old.R0 if old.n_points else None)
+    if not np.all(old.prior_mult == 1.0):
+        prob = prob.with_prior_multiples(old.prior_mult)
+    x0 = old.transfer_by_name(f.result.x, prob)
+    prob = prob.with_free(old.free).with_noise(*levels_of(old).astuple(), x=x0)
+    if cable_out is not None and np.any(cable_out):
+        prob = prob.with_cable_readings_out(cable_out)
+    opts: dict[str, Any] = {"ftol": 1e-9, "mu0": PIPELINE_MU0, "block_rms": False, **(solver_options or {})}
+    tukey = loss == "tukey"
+    if tukey:
+        r = prob.residual(x0)[: prob.data_rows]
+        prob = prob.with_row_weights((np.abs(r) <= HARD_CUTOFF).astype(float))
+        loss = "linear"
+    res = solve_lm(prob, x0, loss=loss, f_scale=f_scale, callback=cb, **opts)
+    if tukey:
+        prob, res = redescend(prob, res, lambda p, x: solve_lm(p, x, loss="linear", callback=cb, **opts),
+                              max_rounds=0)
+    return Fit(prob, res, f.setup_result, f.setup_problem, f.report, f.kinematics, f.noise)
+
+
 def settle_noise(prob: CalibrationProblem, x: FloatArray, stated: NoiseLevels, solve: Callable[..., SolverResult],
                  *, vce: str = "forstner", prior: str = "fixed", prior_ref: tuple[float, float] | None = None,
                  max_rounds: int = 6) -> tuple[CalibrationProblem, SolverResult, NoiseEstimate]:
@@ -295,36 +372,11 @@ def fit(
         x_kin = np.where(free, x_kin, sres.x)
     weights_cb = tracker.for_phase("solve" if method.lower() in ("lm", "m3") and kinematics != "nominal"
                                    else "weights")
-
     is_lm = method.lower() in ("lm", "m3")
-    lm_opts: dict[str, Any] = ({"ftol": ftol, "mu0": PIPELINE_MU0, **(solver_options or {})} if is_lm
-                               else {"ftol": ftol, "mu0": PIPELINE_MU0})
-    if not history:  # e.g. a model-choice candidate: nobody reads its iteration history
-        lm_opts["block_rms"] = False
-
-    # the re-solves between re-weightings stop at a looser tolerance (their weights change again); one polish at
-    # the requested tolerance ends the sequence
-    polish = ftol < LOOSE_FTOL and "ftol" not in (solver_options or {}) and (config.auto_weights or tukey)
-    inner_opts = {**lm_opts, "ftol": LOOSE_FTOL} if polish else lm_opts
-
-    def lm(p: CalibrationProblem, x0: FloatArray) -> SolverResult:
-        return solve_lm(p, x0, loss=loss, f_scale=f_scale, callback=weights_cb, **inner_opts)
-
-    est: NoiseEstimate | None = None
-    if config.auto_weights:
-        prob, res, est = settle_noise(prob, x_kin, stated, lm, vce=vce, prior=prior, max_rounds=max_rounds,
-                                      prior_ref=prior_ref)
-    else:
-        res = lm(prob, x_kin)
-    if tukey:
-        loss = "linear"  # from here on the robustness is in the row weights
-
-        def lm_w(p: CalibrationProblem, x0: FloatArray) -> SolverResult:
-            return solve_lm(p, x0, loss="linear", callback=weights_cb, **inner_opts)
-
-        prob, res = redescend(prob, res, lm_w)
-    if polish and not tracker.stopped:
-        res = chain(res, solve_lm(prob, res.x, loss=loss, f_scale=f_scale, callback=weights_cb, **lm_opts))
+    prob, res, est, loss = weighted_solve(prob, x_kin, stated, weights_cb, tracker, loss=loss, f_scale=f_scale,
+                                          ftol=ftol, solver_options=solver_options if is_lm else None,
+                                          history=history, vce=vce, prior=prior, prior_ref=prior_ref,
+                                          max_rounds=max_rounds, tukey=tukey)
     # the set-up-only fit again under the final noise model: the "before" reference and the methods' start
     sp = setup_only(prob)
     if kinematics == "nominal":

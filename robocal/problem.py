@@ -743,7 +743,7 @@ class CalibrationProblem:
             parts.append((pp @ R.T + tb - self.point_meas).reshape(-1))
         r = np.concatenate(parts + [r_prior, r_dp])
         if not jac:
-            return (self.whiten(r, None)[0], None) if scaled else (r, None)
+            return (self._whiten_into(r, None)[0], None) if scaled else (r, None)
         assert Jp_ is not None and Jz_ is not None
         Jp, Jz = Jp_, Jz_
         J = np.zeros((self.n_rows, P))
@@ -777,23 +777,24 @@ class CalibrationProblem:
         J[np.arange(sl.start, sl.stop), self.i_drift + np.arange(sl.stop - sl.start)] = 1.0
         if not scaled:
             return r, J
-        rw, Jw = self.whiten(r, J)
-        return rw, Jw
+        return self._whiten_into(r, J)  # r and J are this call's own arrays
 
     def whiten(self, r: FloatArray, J: FloatArray | None) -> tuple[FloatArray, FloatArray | None]:
         """Raw rows (mm, deviations) → weighted rows: the noise model on the data rows (conditional whitening of
         each cable/plane pair, times √ of the robust row weight), σ_prior on the prior rows, σ_drift on the drift
         prior. Copies; (n_rows,), (n_rows, P)."""
+        return self._whiten_into(r.copy(), None if J is None else J.copy())
+
+    def _whiten_into(self, r: FloatArray, J: FloatArray | None) -> tuple[FloatArray, FloatArray | None]:
+        """:meth:`whiten` in place (``r`` and ``J`` are overwritten and returned)."""
         n, m = self.n_samples, self.data_rows
         scale = np.concatenate([np.sqrt(self.effective_weight) / self.row_sigma, 1.0 / self.prior_sigma[self.free[:24]],
                                 np.full(self.n_rows - m - int(self.free[:24].sum()), 1.0 / self.config.sigma_drift_mm)])
-        r = r.copy()
         if self.config.use_plane:
             r[:n] -= self.cross * r[n:2 * n]
         r *= scale
         if J is None:
             return r, None
-        J = J.copy()
         if self.config.use_plane:
             J[:n] -= self.cross[:, None] * J[n:2 * n]
         J *= scale[:, None]

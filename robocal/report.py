@@ -453,6 +453,13 @@ def facts_table(r: CalibrationResult, run: str | None = None,
         rows.append(("run", run))
     rows.append(("method", method_label(r.method)))
     rows.append(("samples", f"{r.n_train} training, {r.n_test} held-out"))
+    ff = r.final_fit
+    if ff is not None:
+        rows.append(("exported model", {
+            "train+test": f"refit on all {ff.n_samples} samples after the held-out check (the error figures are "
+                          "those of the fit on the training samples)",
+            "train": f"the fit on the {ff.n_samples} training samples",
+            "selected": f"the fit on the {ff.n_samples} selected samples"}.get(ff.fitted_on, ff.fitted_on)))
     rows.append(("solver", f"{solver_words(r.status, r.stopped_by_operator)} after {r.iterations} iterations"))
     rows.append(("time", f"{r.time_s:.2f} s (model choice {r.model_selection_time_s:.2f} s, final fit "
                          f"{r.solve_time_s:.2f} s)"))

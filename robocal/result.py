@@ -9,7 +9,11 @@ version does not declare are kept and written back).
 Versions (``schema_version``): 1 is the first versioned schema — the dictionary ``calibrate()`` wrote before the key
 existed, plus the key. Files without it (version 0) load the same way: the keys added on the way there (``noise``,
 ``accuracy``, ``covariance``, ``base_transform``, ``metrics.test_all``/``glitches_left_out``,
-``model_selection.prior``, ``drift.order_span``) may be absent and read as None. A file of a newer schema than
+``model_selection.prior``, ``drift.order_span``) may be absent and read as None. Version 2 adds ``final_fit``: the
+exported model (``dh``, set-up, ``noise``, ``covariance``, ``accuracy``) is by default the chosen model refit on the
+training and held-out samples together after the held-out check, while ``metrics``, ``residuals``, ``iterations``
+and ``history`` stay those of the training-only fit (``final_fit.validation_dh``); in versions 0 and 1 ``dh`` was
+the training-only fit (``final_fit`` absent, read as None). A file of a newer schema than
 :data:`SCHEMA_VERSION` is refused. ``to_json()`` writes the current version.
 
 :class:`FittedSetup` is the part prediction needs (``dh``, ``anchors``, ``planes``, ``drift``), read with the same
@@ -34,7 +38,7 @@ from .kinematics import DH_KINDS, DH_NAMES, N_JOINTS, RobotModel
 
 FloatArray = NDArray[np.float64]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 MAX_DRIFT_ORDER = 8
 # dh_table column stem per DH kind (alpha → alpha_deg, ...)
 TABLE_KEYS: dict[str, str] = {"alpha": "alpha_deg", "a": "a_mm", "d": "d_mm", "theta": "theta_offset_deg"}
@@ -42,7 +46,7 @@ TABLE_KEYS: dict[str, str] = {"alpha": "alpha_deg", "a": "a_mm", "d": "d_mm", "t
 __all__ = [
     "SCHEMA_VERSION", "TABLE_KEYS", "Acceptance", "AccuracyRegion", "Anchor", "AnchorEvidence", "BaseTransform", "CableMetrics",
     "CalibrationResult", "Covariance", "DHJoint", "DHTableRow", "DataIssueRecord", "Drift", "DriftEvidence",
-    "Evidence", "EvidenceNoise", "Exclusion", "ExpectedChange", "FittedSetup", "FrozenDict", "Gauge",
+    "Evidence", "EvidenceNoise", "Exclusion", "ExpectedChange", "FinalFit", "FittedSetup", "FrozenDict", "Gauge",
     "GlitchCounts", "Identifiability", "Iteration", "KinematicsEvidence", "Metrics", "ModelSelection", "Noise",
     "NoiseLevels", "Observability", "ParameterNote", "ParameterVerdict", "Plane", "PredictedAccuracy", "PriorChoice",
     "Record", "RecordError", "Residuals", "RowRef", "SelectionCheck", "check_shape", "shown",
@@ -461,6 +465,24 @@ class Exclusion(Record):
 
 
 @dataclass(frozen=True, kw_only=True)
+class FinalFit(Record):
+    """Which samples the exported model was fitted on (schema 2). ``fitted_on``: ``train+test`` (the chosen model
+    refit on every sample after the held-out check; ``validation_dh`` is the training-only fit the metrics score),
+    ``train`` or ``selected`` (the MCS selection)."""
+
+    fitted_on: str
+    n_samples: int
+    meaning: str
+    iterations: int | None = key(absent="omit")
+    status: int | None = key(absent="omit")
+    message: str | None = key(absent="omit")
+    time_s: float | None = key(absent="omit")
+    validation_dh: tuple[DHJoint, ...] | None = key(absent="omit", length=N_JOINTS,
+                                                    what=f"a list of {N_JOINTS} joints")
+    why: str | None = key(absent="omit")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Observability(Record):
     """The measurement configuration selection (MCS): index, its value, method, and the indices compared."""
 
@@ -549,6 +571,7 @@ class CalibrationResult(Record):
     solve_time_s: float
     model_selection_time_s: float
     history: tuple[Iteration, ...]
+    final_fit: FinalFit | None = key(absent="default")  # schema 2
     n_train: int
     n_test: int
     train_rows: tuple[RowRef, ...]

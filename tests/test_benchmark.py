@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import re
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -262,9 +263,11 @@ def test_held_out_residuals_are_metrics_test_all() -> None:
 
     rig = make_rig(seed=5, glitch_rate=0.08, glitch_mm=10.0)
     ds, _ = rig.dataset(40, seed=5)
-    opts = CalibrationOptions(test_fraction=0.3, seed=2, kinematics="nominal", drift="none")
+    opts = CalibrationOptions(test_fraction=0.3, seed=2, kinematics="nominal", drift="none", refit_all=False)
     res = calibrate(ds, rig.nominal, opts)
     _, test_idx = split_indices(ds, 0.3, 2)
+    with pytest.raises(ValueError, match="refit on every sample"):
+        held_out_residuals(calibrate(ds, rig.nominal, replace(opts, refit_all=True)), ds.subset(test_idx))
     got = held_out_residuals(res, ds.subset(test_idx))
     r, flagged = np.asarray(got["residual_mm"]), np.asarray(got["flagged"])
     assert r.size == res["n_test"] and flagged.sum() == res["metrics"]["glitches_left_out"]["test"] > 0

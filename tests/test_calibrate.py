@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from robocal.calibrate import CalibrationOptions, calibrate, fit, split_indices
-from robocal.kinematics import RobotModel
+from robocal.kinematics import DH_NAMES, RobotModel
 from robocal.problem import ProblemConfig
 from robocal.sim import make_rig, tcp_distance_error
 
@@ -80,7 +80,17 @@ def test_anchor_auto_detects_moved_sensor() -> None:
     res2 = calibrate(ds2, fixed_sensor.nominal, CalibrationOptions(seed=0))
     assert res2["model_selection"]["anchor"] == "shared"
     assert len(res2["anchors"]) == 1 and res2["anchors"][0]["planes"] == ["P1", "P2", "P3"]
-    np.testing.assert_allclose(res2["anchors"][0]["position_mm"], fixed_sensor.anchors["P1"], atol=2.0)
+    # d1 and θ1 are held at nominal (a gauge of the base frame with the anchor): the anchor absorbs their true errors
+    dd = fixed_sensor.true.params - fixed_sensor.nominal.params
+    th = np.radians(-dd[DH_NAMES.index("theta1")])
+    rz = np.array([[np.cos(th), -np.sin(th), 0.0], [np.sin(th), np.cos(th), 0.0], [0.0, 0.0, 1.0]])
+    expected = rz @ (np.asarray(fixed_sensor.anchors["P1"]) - [0.0, 0.0, dd[DH_NAMES.index("d1")]])
+    err = np.asarray(res2["anchors"][0]["position_mm"]) - expected
+    names = res2["covariance"]["names"]
+    idx = [names.index(f"anchor[shared].{c}") for c in "xyz"]
+    cov = np.asarray(res2["covariance"]["matrix"])[np.ix_(idx, idx)]
+    assert float(err @ np.linalg.solve(cov, err)) < 16.27  # χ²(3) at 99.9 %: within its own covariance
+    np.testing.assert_allclose(err, 0.0, atol=2.0)
 
 
 def test_never_worse_than_nominal_when_robot_is_nominal() -> None:

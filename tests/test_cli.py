@@ -46,6 +46,12 @@ def test_calibrate_writes_result(sim_csv: Path, tmp_path: Path) -> None:
         assert key in res
     assert res["metrics"]["test"]["rmse_mm"] < res["metrics"]["before"]["rmse_mm"]
     assert res["n_test"] == 30
+    assert res["final_fit"]["fitted_on"] == "train+test" and "exported model" in p.stdout
+    alone = tmp_path / "ALONE.json"
+    q = robocal("calibrate", str(sim_csv), "--seed", "3", "--train-only", "--quiet", "--out", str(alone))
+    assert q.returncode == 0, q.stderr
+    a = json.loads(alone.read_text())
+    assert a["final_fit"]["fitted_on"] == "train" and a["dh"] == res["final_fit"]["validation_dh"]
 
 
 def test_predict_scores_result(sim_csv: Path, tmp_path: Path) -> None:

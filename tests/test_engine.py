@@ -19,6 +19,7 @@ from robocal.kinematics import PRESETS, RobotModel, fk
 from robocal.modelchoice import exact_cv, kfold, linear_cv, quick_fit
 from robocal.nextplan import plan_measurement
 from robocal.problem import ProblemConfig
+from robocal.result import CalibrationResult
 from robocal.sim import make_rig, tcp_distance_error
 
 REPO = Path(__file__).resolve().parents[1]
@@ -69,6 +70,48 @@ def test_exclude_outliers_leaves_the_glitches_out(glitchy: tuple) -> None:
     ex = res["exclusion"]
     assert ex["excluded"] == len(excluded) and not ex["cap_reached"] and ex["cap"] == int(0.1 * len(train_rows))
     assert res["n_train"] == len(train_rows) and excluded <= train_rows  # the cable readings out, the dial ones in
+
+
+def test_exported_model_is_refit_on_every_sample_and_the_metrics_stay_held_out(glitchy: tuple) -> None:
+    rig, ds, glitch = glitchy
+    res = calibrate(ds, rig.nominal, CalibrationOptions(exclude_outliers=True))
+    alone = calibrate(ds, rig.nominal, CalibrationOptions(exclude_outliers=True, refit_all=False))
+    ff, fa = res["final_fit"], alone["final_fit"]
+    assert ff["fitted_on"] == "train+test" and fa["fitted_on"] == "train" and "--train-only" in fa["why"]
+    # the training-only fit is the same in both runs: it is what the metrics, residuals and history describe
+    assert ff["validation_dh"] == alone["dh"] and res["dh"] != alone["dh"]
+    assert res["metrics"] == alone["metrics"] and res["residuals"] == alone["residuals"]
+    assert res["iterations"] == alone["iterations"] and res["data_issues"] == alone["data_issues"]
+    # every sample but the glitches left out (training ones excluded, held-out ones flagged)
+    out = sum(1 for i in res["data_issues"] if i["kind"] == "glitch" and i["excluded"])
+    assert ff["n_samples"] == len(ds) - out and ff["status"] > 0 and ff["iterations"] >= 1
+    assert CalibrationResult.from_json(json.loads(json.dumps(res, default=float))).final_fit.fitted_on == "train+test"
+    # the refit is a converged fit of the same model on all samples: the training fit is no better there
+    from robocal.estimate import fit, refit
+
+    train_idx, test_idx = split_indices(ds, 0.2, 0)
+    f = fit(ds.subset(train_idx), rig.nominal, ProblemConfig(anchor="shared"), "identifiable", loss="tukey")
+    both = np.sort(np.concatenate([train_idx, test_idx]))
+    g = refit(f, ds.subset(both), loss="tukey")
+    start = f.problem.transfer_by_name(f.result.x, g.problem)
+    # the parameters keep their meaning (plane tangent bases, drift scaling): at the start, f's own residuals
+    for a, b in zip(g.problem.predict(start, ds.subset(train_idx)), f.problem.predict(f.result.x), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+    r0, r1 = g.problem.residual(start), g.problem.residual(g.result.x)
+    assert r1 @ r1 < r0 @ r0 and g.problem.names == f.problem.names
+    assert np.array_equal(g.problem.free, f.problem.free) and g.noise is f.noise
+    assert 0.95 * len(both) <= np.sum(g.problem.row_weight[: len(both)] > 0) < len(both)  # the glitches cut out
+
+
+def test_the_refit_is_skipped_where_it_does_not_apply() -> None:
+    rig = make_rig(4)
+    ds, _ = rig.dataset(30, seed=1)
+    sel = calibrate(ds, rig.nominal, CalibrationOptions(select_k=15))["final_fit"]
+    assert sel["fitted_on"] == "selected" and "measurement plan" in sel["why"]
+    other = calibrate(ds, rig.nominal, CalibrationOptions(method="ampc"))["final_fit"]
+    assert other["fitted_on"] == "train" and "method comparison" in other["why"]
+    none_out = calibrate(ds, rig.nominal, CalibrationOptions(test_fraction=0.0))["final_fit"]
+    assert none_out["fitted_on"] == "train" and none_out["n_samples"] == len(ds)
 
 
 def test_exclusion_cap_is_stated_when_hit() -> None:

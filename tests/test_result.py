@@ -108,7 +108,7 @@ def test_values_are_frozen_and_picklable(results: dict[str, dict[str, Any]]) -> 
 
 def test_older_files_load_and_newer_keys_are_kept(results: dict[str, dict[str, Any]]) -> None:
     old = copy.deepcopy(jsonable(results["auto"]))
-    for k in ("schema_version", "noise", "accuracy", "covariance", "base_transform"):
+    for k in ("schema_version", "noise", "accuracy", "covariance", "base_transform", "final_fit"):
         old.pop(k)
     for k in ("test_all", "glitches_left_out", "meaning"):
         old["metrics"].pop(k)
@@ -117,6 +117,7 @@ def test_older_files_load_and_newer_keys_are_kept(results: dict[str, dict[str, A
     old["drift"]["order"] = 0
     r = CalibrationResult.from_json(old, "old.json")
     assert r.schema_version == 0 and r.noise is None and r.accuracy is None and r.metrics.test_all is None
+    assert r.final_fit is None
     out = r.to_json()
     assert out["schema_version"] == SCHEMA_VERSION and out["noise"] is None  # written in the current layout
     assert render_text(r)  # and it renders
@@ -163,7 +164,7 @@ BAD: list[tuple[str, Any, str]] = [
     ("covariance.matrix.0.1", 5.0, "r.json: covariance.matrix is not symmetric"),
     ("covariance.names.1", "alpha1", "r.json: covariance.names has duplicates"),
     ("drift.order", 9, "r.json: drift.order must be an integer 0..8, got 9"),
-    ("schema_version", 99, "r.json: 'schema_version' is 99: this robocal reads RESULT.json schema 0..1"),
+    ("schema_version", 99, "r.json: 'schema_version' is 99: this robocal reads RESULT.json schema 0..2"),
     ("noise.stated", KeyError, "r.json: noise missing key 'stated'"),
 ]
 

@@ -111,7 +111,7 @@ class BenchmarkOptions:
         seed = {"seed": repeat} if "seed" in SOLVERS[spec.solver].options.names() else {}
         return CalibrationOptions(method=spec.solver, anchor=self.anchor, drift=self.drift, kinematics=self.kinematics,
                                   test_fraction=1.0 - self.train_fraction, seed=repeat, per_plane=self.per_plane,
-                                  select_k=spec.select_k, solver_options=seed)
+                                  select_k=spec.select_k, solver_options=seed, refit_all=False)
 
     def sorted_datasets(self) -> list[str]:
         """The datasets, smallest first (H1, H2, H3)."""

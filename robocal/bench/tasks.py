@@ -71,7 +71,11 @@ def metrics_record(dataset: str, method: str, solver: str, repeat: int, res: dic
 
 def held_out_residuals(res: dict[str, Any], test: Dataset) -> dict[str, Any]:
     """Cable residual (predicted − measured L, mm) of every held-out row under the result ``res``, in split order,
-    and which rows the calibration flagged as gross glitches (left out of ``metrics.test``)."""
+    and which rows the calibration flagged as gross glitches (left out of ``metrics.test``). ``res`` must be the fit
+    on the training samples alone (the benchmark's ``refit_all=False``): a model refit on every sample has seen them."""
+    if (res.get("final_fit") or {}).get("fitted_on") == "train+test":
+        raise ValueError("held-out residuals need the fit on the training samples alone; this result was refit on "
+                         "every sample (calibrate with refit_all=False, robocal calibrate --train-only)")
     L_pred, _ = predict_arrays(res, test, "calibration result")
     scored = {(str(r.get("sheet", "")), int(r["row"])) for r in res["test_rows"]}
     keys = [(str(s), int(r)) for s, r in zip(test.sheet, test.row, strict=True)]
