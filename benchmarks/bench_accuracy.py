@@ -37,8 +37,10 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
+from robocal.calibrate import CalibrationOptions  # noqa: E402
 from robocal.data import Dataset  # noqa: E402
 from robocal.kinematics import RobotModel, fk  # noqa: E402
+from robocal.problem import ProblemConfig  # noqa: E402
 from robocal.sim import SimRig, make_rig, tcp_distance_error  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -48,8 +50,11 @@ TILT_DEG = 20.0
 CONDITIONS = (("clean", 0.0), ("2% glitches", 0.02), ("5% glitches", 0.05))
 
 
+ERR_MM, ERR_DEG = 1.0, 0.15  # the rig's true DH errors: N(0, 1 mm) lengths, N(0, 0.15°) angles
+
+
 def rig_for(seed: int, glitch: float) -> SimRig:
-    return make_rig(seed, dh_error_mm=1.0, dh_error_deg=0.15, glitch_rate=glitch, sigma_q_deg=0.002, drift_mm=0.1)
+    return make_rig(seed, dh_error_mm=ERR_MM, dh_error_deg=ERR_DEG, glitch_rate=glitch, sigma_q_deg=0.002, drift_mm=0.1)
 
 
 def data_for(rig: SimRig, seed: int) -> tuple[Dataset, np.ndarray, np.ndarray]:
@@ -214,9 +219,21 @@ def plan_loop(seed: int) -> dict:
             "real": real, "captured": float(ok.mean())}
 
 
-def loss_rate(seeds: range) -> list[tuple[int, float, float]]:
-    """(seed, plain, default) distance ratios on the clean condition, in-process: how often a plain fit beats the
-    default on one seed by chance, over more seeds than the main table (the per-seed target's odds)."""
+def oracle_options(rig: SimRig) -> CalibrationOptions:
+    """The pipeline told the truth of the rig: its noise levels (fixed, no variance components), its DH error spread
+    as the prior, its drift order (linear), one shared anchor, every identifiable parameter, least squares (clean
+    data). No estimator of these data knows more; its per-seed losses to the plain fit are the data's, not the
+    estimator's."""
+    cfg = ProblemConfig(sigma_L_mm=rig.sigma_L_mm, sigma_D_mm=rig.sigma_D_mm, sigma_q_deg=rig.sigma_q_deg,
+                        prior_len_mm=ERR_MM, prior_ang_deg=ERR_DEG, auto_weights=False)
+    return CalibrationOptions(anchor="shared", drift="poly:1", kinematics="identifiable", prior="fixed",
+                              loss="linear", config=cfg)
+
+
+def loss_rate(seeds: range) -> list[tuple[int, float, float, float]]:
+    """(seed, plain, default, oracle) distance ratios on the clean condition, in-process: how often a plain fit beats
+    the default on one seed by chance, over more seeds than the main table (the per-seed target's odds), and how
+    often it beats the oracle (:func:`oracle_options`) on the same data."""
     from robocal.calibrate import CalibrationOptions, calibrate
 
     out = []
@@ -225,7 +242,9 @@ def loss_rate(seeds: range) -> list[tuple[int, float, float]]:
         ds, _, q_hold = data_for(rig, seed)
         m_plain, _ = plain_least_squares(ds, rig.nominal)
         res = json.loads(json.dumps(calibrate(ds, rig.nominal, CalibrationOptions()), default=float))
-        out.append((seed, distance_ratio(m_plain, rig, q_hold), distance_ratio(model_of(res, rig.nominal), rig, q_hold)))
+        orc = json.loads(json.dumps(calibrate(ds, rig.nominal, oracle_options(rig)), default=float))
+        out.append((seed, distance_ratio(m_plain, rig, q_hold), distance_ratio(model_of(res, rig.nominal), rig, q_hold),
+                    distance_ratio(model_of(orc, rig.nominal), rig, q_hold)))
     return out
 
 
@@ -318,6 +337,14 @@ def main() -> int:
         f" mean ratio default / plain {np.mean([v[2] for v in lr]) / np.mean([v[1] for v in lr]):.2f}, median of the "
         f"per-seed ratios {statistics.median([v[2] / v[1] for v in lr]):.2f}. At that rate, 10 seeds with no loss "
         f"happen with probability {(1 - p_loss) ** 10:.2f}.",
+        "",
+        "The oracle is the same pipeline told the rig's truth: its noise levels, its DH error spread as the prior, "
+        "its drift order, one anchor, least squares. It is worse than the plain fit on "
+        f"{sum(v[3] > v[1] for v in lr)} of {len(lr)} seeds; mean ratio oracle / plain "
+        f"{np.mean([v[3] for v in lr]) / np.mean([v[1] for v in lr]):.2f}; default / oracle: mean "
+        f"{np.mean([v[2] for v in lr]) / np.mean([v[3] for v in lr]):.2f}, median per seed "
+        f"{statistics.median([v[2] / v[3] for v in lr]):.2f}. Seeds where even the oracle loses are losses of the "
+        "data (the plain fit's error happens to fall small there), which no estimator of these samples avoids.",
         "",
     ])
     vc = ml_vs_forstner(min(args.seeds, 10))
