@@ -11,8 +11,10 @@
    point, then the chosen method. With ``exclude_outliers`` the samples flagged as gross glitches are left out
    and the fit redone until no new one is flagged (at most ``max_excluded`` of the training samples; a sample's
    dial reading stays in).
-6. Report: metrics before (nominal kinematics, set-up fitted on train) / train / test, the estimated noise with
-   its redundancy, the parameter covariance and the predicted TCP accuracy, glitches.
+6. Metrics before (nominal kinematics, set-up fitted on train) / train / test and the glitches, on that fit.
+7. The exported model (``refit_all``, LM): the same model refit on every sample (:func:`robocal.estimate.refit`),
+   warm-started; the estimated noise with its redundancy, the parameter covariance and the predicted TCP accuracy
+   are those of the exported model (``final_fit`` says which samples it rests on).
 """
 
 from __future__ import annotations
@@ -28,8 +30,9 @@ from .accuracy import parameter_covariance, predicted_accuracy, with_prior_varia
 from .data import DataIssue, Dataset
 from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, free_mask, refit, setup_only  # noqa: F401
 from .geometry import drift_basis
+from .glitches import cable_residual, cable_z, exclude_glitches, glitch_issues
 from .kinematics import DH_NAMES, RobotModel
-from .metrics import cable_metrics, robust_deviation, robust_sigma, within_robust
+from .metrics import cable_metrics, robust_sigma, within_robust
 from .modelchoice import ModelChoice, band95, better, kfold, significant  # noqa: F401 - re-exported
 from .modelchoice import choose_model as _choose_model
 from .noise import VCE_METHODS, levels_of
@@ -265,17 +268,17 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     excluded = np.zeros(len(fit_data), dtype=bool)
     exclusion: dict[str, Any] | None = None
     if opts.exclude_outliers:
-        excluded, exclusion, f = _exclude_glitches(f, fit_data, opts,
+        excluded, exclusion, f = exclude_glitches(f, fit_data, opts,
                                                    lambda out, start: final_fit(fit_data, None, start, out))
     solve_time = time.perf_counter() - t1
     x = f.result.x
     prob = f.problem
     model = prob.robot_of(x)
     # glitches of every sample (training rows left out included), on the final model
-    z_fit = _cable_z(prob, x, fit_data)
+    z_fit = cable_z(prob, x, fit_data)
     ref = z_fit[~excluded]  # the scale of the samples the fit kept
     scale = max(robust_sigma(ref), 1e-9)
-    z_test = _cable_z(prob, x, test) if len(test) else np.zeros(0)
+    z_test = cable_z(prob, x, test) if len(test) else np.zeros(0)
     test_glitch = ~within_robust(z_test, opts.glitch_sigma, ref)
     fit_glitch = ~within_robust(z_fit, opts.glitch_sigma, ref)
     # metrics on the held-out samples that are not gross glitches (those are data issues, listed and counted)
@@ -286,8 +289,8 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     rc_train = rc_train[~fit_glitch]
     rc_test, _ = prob.predict(x, scored) if len(scored) else (np.zeros(0), None)
     rc_test_all, _ = prob.predict(x, test) if len(test) else (np.zeros(0), None)
-    glitches = _glitch_issues(fit_data, z_fit / scale, _cable_residual(prob, x, fit_data), fit_glitch, excluded, "train")
-    glitches += _glitch_issues(test, z_test / scale, _cable_residual(prob, x, test), test_glitch,
+    glitches = glitch_issues(fit_data, z_fit / scale, cable_residual(prob, x, fit_data), fit_glitch, excluded, "train")
+    glitches += glitch_issues(test, z_test / scale, cable_residual(prob, x, test), test_glitch,
                                test_glitch & opts.exclude_outliers, "test")
     validation = f
     final_info: dict[str, Any] = {"fitted_on": "selected" if opts.select_k is not None else "train",
@@ -412,77 +415,6 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         result["selected_rows"] = selected_rows
         result["observability"] = observability
     return result
-
-
-def _cable_z(prob: CalibrationProblem, x: FloatArray, data: Dataset) -> FloatArray:
-    """Standardised cable residuals of ``data`` under the fitted model (own samples or others)."""
-    other, y = prob.for_data(data, x)
-    return other.cable_z(y)
-
-
-def _cable_residual(prob: CalibrationProblem, x: FloatArray, data: Dataset) -> FloatArray:
-    return prob.predict(x, data)[0] if len(data) else np.zeros(0)
-
-
-def _exclude_glitches(f: Fit, data: Dataset, opts: CalibrationOptions,
-                      refit: Any) -> tuple[NDArray[np.bool_], dict[str, Any], Fit]:
-    """Leave out the training samples flagged as glitches and refit, until no new one is flagged or the cap
-    (``opts.max_excluded`` of the samples) is reached; the worst go first when the cap binds."""
-    cap = int(np.floor(opts.max_excluded * len(data)))
-    excluded = np.zeros(len(data), dtype=bool)
-    rounds = 0
-    capped = False
-    for rounds in range(1, 11):  # noqa: B007 - the count is reported
-        z = _cable_z(f.problem, f.result.x, data)
-        dev = robust_deviation(z, z[~excluded])
-        new = (dev > opts.glitch_sigma) & ~excluded
-        if not new.any():
-            break
-        room = cap - int(excluded.sum())
-        if new.sum() > room:
-            capped = True
-            worst = np.flatnonzero(new)[np.argsort(-dev[new])][: max(room, 0)]
-            new = np.zeros_like(new)
-            new[worst] = True
-        if not new.any():
-            break
-        excluded |= new
-        f = refit(excluded, f)
-        if capped:
-            break
-    info: dict[str, Any] = {
-        "rounds": rounds, "excluded": int(excluded.sum()), "cap": cap, "cap_fraction": opts.max_excluded,
-        "cap_reached": capped,
-        "rule": f"the cable readings of the training samples beyond {opts.glitch_sigma:g} robust σ of the standardised "
-                "cable residual are left out (their dial readings stay) and the fit redone until no new one is flagged",
-    }
-    if capped:
-        info["message"] = (f"more samples look like gross glitches than the cap allows ({cap} = "
-                           f"{opts.max_excluded:.0%} of {len(data)}): only the {cap} worst were excluded. So many bad "
-                           "readings usually mean a set-up problem (anchor moved, wrong plane labels, wrong units), "
-                           "not glitches: check the set-up before trusting this calibration")
-    return excluded, info, f
-
-
-def _glitch_issues(ds: Dataset, z: FloatArray, rc: FloatArray, flagged: NDArray[np.bool_],
-                   excluded: NDArray[np.bool_], part: str) -> list[dict[str, Any]]:
-    """data_issues entries for the flagged samples of one part (train or test)."""
-    out: list[dict[str, Any]] = []
-    for i in np.flatnonzero(flagged):
-        ex = bool(excluded[i])
-        d: dict[str, Any] = {
-            "row": int(ds.row[i]), "line": int(ds.line[i]), "column": "L",
-            "message": (f"cable residual {rc[i]:+.3f} mm = {abs(z[i]):.1f} robust σ off the fitted model ({part} sample): a gross reading "
-                        "error — cable snag or slack, a mistyped value, or the tool not settled on the plane; "
-                        + ("excluded from the fit" if ex else "down-weighted by the robust fit; exclude it "
-                           "(--exclude-outliers) or re-measure the pose")),
-            "excluded": ex, "kind": "glitch", "residual_mm": float(rc[i]), "sigma_units": float(abs(z[i])), "part": part,
-            "plane": str(ds.plane[i]), "q_deg": [float(v) for v in ds.q_deg[i]],
-        }
-        if ds.sheet[i]:
-            d["sheet"] = str(ds.sheet[i])
-        out.append(d)
-    return out
 
 
 def _rows(ds: Dataset) -> list[dict[str, Any]]:
