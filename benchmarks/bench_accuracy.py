@@ -37,7 +37,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
-from robocal.calibrate import CalibrationOptions  # noqa: E402
+from robocal.calibrate import CalibrationOptions, calibrate  # noqa: E402
 from robocal.data import Dataset  # noqa: E402
 from robocal.kinematics import RobotModel, fk  # noqa: E402
 from robocal.problem import ProblemConfig  # noqa: E402
@@ -285,11 +285,20 @@ def main() -> int:
             res_x, t_x = run_calibrate(csv, tmp / "RX.json", ["--exclude-outliers"], args.api, ds, rig.nominal)
             m, mx = model_of(res, rig.nominal), model_of(res_x, rig.nominal)
             g_ex, c_ex = exclusion_stats(res_x, ds, glitch)
+            # the exclusion's reference: the clean recording of the same seed without the glitch rows (what a
+            # perfect exclusion leaves), in-process
+            minus = float("nan")
+            if glitch.any():
+                clean_ds, _, _ = data_for(rig_for(seed, 0.0), seed)
+                ref = json.loads(json.dumps(calibrate(clean_ds.subset(~glitch), rig.nominal, CalibrationOptions()),
+                                            default=float))
+                minus = distance_ratio(model_of(ref, rig.nominal), rig, q_hold)
             acc = res.get("accuracy") or {}
             band = predicted_band(res, m, q_hold, pred=acc.get("tcp_rms_mm"))
             row = {
                 "seed": seed, "plain": distance_ratio(m_plain, rig, q_hold), "default": distance_ratio(m, rig, q_hold),
-                "exclude": distance_ratio(mx, rig, q_hold), "t_plain": t_plain, "t_cli": t_cli, "t_x": t_x,
+                "exclude": distance_ratio(mx, rig, q_hold), "clean_minus": minus,
+                "t_plain": t_plain, "t_cli": t_cli, "t_x": t_x,
                 "t_choice": res["model_selection_time_s"], "t_calibrate": res["time_s"],
                 "pred": acc.get("tcp_rms_mm"), "real": rigid_tcp_error(m, rig.true, q_hold),
                 "pred_hold": band[0], "band_lo": band[1], "band_hi": band[2], "dof": band[3], "p_in": band[4],
@@ -374,12 +383,14 @@ def report(rows: dict[str, list[dict]], args: argparse.Namespace) -> str:
         f"Simulated rig, {args.seeds} seeds, {N_PER_PLANE} samples per plane, repeatability 0.002°/joint, 0.1 mm drift; "
         "score = held-out TCP-distance error vs truth, as a ratio to the nominal model (lower is better). "
         f"{'In-process (--api).' if args.api else 'robocal calibrate run as a command, default flags.'} "
+        "The scored model is the exported one: the chosen model refit on every sample after the held-out check "
+        "(RESULT.json `final_fit`), as the plain fit uses every sample. "
         "`.venv/bin/python benchmarks/bench_accuracy.py`",
         "",
         "| condition | plain least_squares (mean) | robocal default (mean) | default / plain: mean, worst seed | "
         "seeds worse than plain | --exclude-outliers (mean) | default / clean, worst | exclude / clean, worst | "
-        "glitch rows excluded (min) | clean rows excluded (max) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "glitch rows excluded (min) | clean rows excluded (max) | exclude / (clean minus the glitch rows), worst |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, _ in CONDITIONS:
         rs = rows[name]
@@ -388,15 +399,21 @@ def report(rows: dict[str, list[dict]], args: argparse.Namespace) -> str:
         xc = [r["exclude"] / clean[r["seed"]]["default"] for r in rs]
         ge = [r["glitch_excluded"] for r in rs if r["n_glitch"]]
         ce = [r["clean_excluded"] for r in rs]
+        xm = [r["exclude"] / r["clean_minus"] for r in rs if r["clean_minus"] == r["clean_minus"]]
         lines.append(
             f"| {name} | {np.mean([r['plain'] for r in rs]):.3f} | {np.mean([r['default'] for r in rs]):.3f} | "
             f"{np.mean([r['default'] for r in rs]) / np.mean([r['plain'] for r in rs]):.2f}, {max(ratio):.2f} | "
             f"{sum(x > 1 for x in ratio)} of {len(rs)} | {np.mean([r['exclude'] for r in rs]):.3f} | "
             f"{np.mean(dc):.2f}, {max(dc):.2f} | {np.mean(xc):.2f}, {max(xc):.2f} | "
-            f"{min(ge) if ge else float('nan'):.0%} | {max(ce):.2%} |")
+            f"{min(ge) if ge else float('nan'):.0%} | {max(ce):.2%} | "
+            + (f"{np.mean(xm):.2f}, {max(xm):.2f} |" if xm else "— |"))
     allr = [r for rs in rows.values() for r in rs]
     pr = [r["real"] / r["pred"] for r in allr if r["pred"]]
     lines += [
+        "",
+        "The last column compares --exclude-outliers with the clean recording of the same seed minus exactly the "
+        "glitch rows (what a perfect exclusion leaves): where exclude / clean exceeds 1.1 but this ratio is near 1, "
+        "the gap is the information those rows carried, not a flaw of the exclusion.",
         "",
         f"Predicted vs realized TCP error (realized / predicted, after the best rigid fit): median {med(pr):.2f}, "
         f"range {min(pr):.2f}–{max(pr):.2f} over {len(pr)} runs (target 0.6–1.6 on every seed).",
