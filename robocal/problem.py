@@ -240,7 +240,7 @@ class CalibrationProblem:
         self.drift_basis = drift_basis(s, K)  # (N, K)
 
         # initial set-up from the nominal robot, linear fits
-        p, z, _, _ = _FK.get(robot, data.q_deg, self.tool_T, jac=False)  # positions and axes only
+        p, z, _, _ = fk_jacobian(robot, data.q_deg)
         x0 = np.zeros(self.n_params)
         x0[:24] = robot.params
         for gi, grp in enumerate(self.groups):
