@@ -35,7 +35,8 @@ union and ``per_group`` holds the per-group results (``history`` is empty).
 The reported ``value`` is always the exact index (SVD of the stacked rows). Internal scores use M: its
 eigenvalues (σ_i below ≈ 1e-7·σ_max, i.e. λ below 10·p·eps·λ_max, count as 0) or, for O6 with V = 2,
 trace(M⁻¹). Mid-size matrix products are split into blocks below OpenBLAS's multithreading threshold (see
-``_gemm``): on the 2-core target machine, waking BLAS threads cost more than the products.
+``_gemm``) unless BLAS runs one thread anyway: on the 2-core target machine, waking BLAS threads cost more than
+the products.
 """
 
 from __future__ import annotations
@@ -44,8 +45,9 @@ import functools
 import inspect
 import math
 import multiprocessing
+import os
 import time
-from collections.abc import Callable, Hashable, Iterable, Sequence
+from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -526,16 +528,32 @@ def _crit_to_index(c: float, crit: str, p: int, k: int) -> float:
 _GEMM_BLOCK = 250_000  # m·n·k per block: OpenBLAS runs gemm single-threaded up to 65536·4 = 262144
 
 
+def _blas_single_threaded(env: Mapping[str, str] | None = None) -> bool:
+    """True when OpenBLAS was told to use one thread: the first of the variables it reads (OPENBLAS_NUM_THREADS,
+    GOTO_NUM_THREADS, OMP_NUM_THREADS) that is set is 1 — as every robocal entry point sets it
+    (:mod:`robocal.threads`) — or there is one CPU. Then :func:`_gemm` need not split its products."""
+    e = os.environ if env is None else env
+    for var in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS"):
+        v = e.get(var, "").strip()
+        if v and v != "0":
+            return v == "1"
+    return (os.cpu_count() or 1) == 1
+
+
+_SINGLE_THREADED = _blas_single_threaded()  # numpy (and its BLAS) is imported by now: the setting it started with
+
+
 def _gemm(a: FloatArray, b: FloatArray) -> FloatArray:
     """a (m, q) @ b (q, n), split along the longer of m and n into blocks that stay single-threaded in OpenBLAS.
 
     For the mid-size products here, a multithreaded gemm costs far more than the single-threaded product
     (measured on the 2-core machine: (200×26)·(26×120) 2–10 ms instead of 0.1 ms inside the exchange loop;
-    (160×160)·(160×900) 5–16 ms instead of 1–2 ms), worst when the other core is busy.
+    (160×160)·(160×900) 5–16 ms instead of 1–2 ms), worst when the other core is busy. Not split when BLAS runs
+    one thread anyway (``_SINGLE_THREADED``): then the blocks only cost calls and a copy.
     """
     m, q = a.shape
     n = b.shape[1]
-    if m * q * n <= _GEMM_BLOCK:
+    if _SINGLE_THREADED or m * q * n <= _GEMM_BLOCK:
         return np.asarray(a @ b, dtype=float)
     if n > m:
         cols = max(1, _GEMM_BLOCK // max(1, m * q))
@@ -599,17 +617,34 @@ def _pair_dots(a: FloatArray, b: FloatArray) -> FloatArray:
     return out
 
 
-def _add_gains(Xt: FloatArray, XBt: FloatArray, crit: str) -> tuple[FloatArray, FloatArray]:
-    """Criterion gain (N,) of adding each configuration, and G = I + X B Xᵀ (N, r, r); X and X·B given as
-    (r, N, p) (the residual row first, so each row block is contiguous)."""
+def _add_gains(Xt: FloatArray, XBt: FloatArray, crit: str) -> FloatArray:
+    """Criterion gain (N,) of adding each configuration to M (B = M⁻¹), with G = I + X B Xᵀ: tr(G⁻¹ X B² Xᵀ) (A) or
+    log det G (D, −inf where det G ≤ 0); X and X·B given as (r, N, p) (the residual row first, so each row block
+    is contiguous). For r ≤ 2 from the entries of the symmetric r×r matrices (six row-wise dot products for r = 2,
+    instead of r² per matrix and batched r×r algebra)."""
     r = Xt.shape[0]
-    G = np.eye(r) + _pair_dots(XBt, Xt)
-    if crit == "A":
-        gain = np.sum(_inv_small(G) * _pair_dots(XBt, XBt), axis=(1, 2))
-    else:
-        sign, gain = _logdet_small(G)
-        gain = np.where(sign > 0, gain, -np.inf)
-    return np.asarray(gain, dtype=float), G
+    if r > 2:
+        G = np.eye(r) + _pair_dots(XBt, Xt)
+        if crit == "A":
+            return np.asarray(np.sum(_inv_small(G) * _pair_dots(XBt, XBt), axis=(1, 2)), dtype=float)
+        sign, logdet = _logdet_small(G)
+        return np.asarray(np.where(sign > 0, logdet, -np.inf), dtype=float)
+
+    def dot(u: FloatArray, v: FloatArray) -> FloatArray:
+        return np.asarray(np.einsum("np,np->n", u, v), dtype=float)
+
+    with np.errstate(all="ignore"):
+        if r == 1:
+            g = 1.0 + dot(XBt[0], Xt[0])
+            if crit == "A":
+                return np.asarray(dot(XBt[0], XBt[0]) / g, dtype=float)
+            return np.asarray(np.where(g > 0, np.log(g), -np.inf), dtype=float)
+        g00, g01, g11 = 1.0 + dot(XBt[0], Xt[0]), dot(XBt[0], Xt[1]), 1.0 + dot(XBt[1], Xt[1])
+        det = g00 * g11 - g01 * g01
+        if crit == "A":
+            h00, h01, h11 = dot(XBt[0], XBt[0]), dot(XBt[0], XBt[1]), dot(XBt[1], XBt[1])
+            return np.asarray((g11 * h00 + g00 * h11 - 2.0 * (g01 * h01)) / det, dtype=float)
+        return np.asarray(np.where(det > 0, np.log(det), -np.inf), dtype=float)
 
 
 def _greedy(prep: _Prepared, crit: str, reg: float) -> tuple[IntArray, int]:
@@ -628,8 +663,9 @@ def _greedy(prep: _Prepared, crit: str, reg: float) -> tuple[IntArray, int]:
     XBt = Xt / reg  # B = I / reg
     chosen: list[int] = []
     n_eval = 0
+    XB2 = XBt.reshape(r * n, p)  # the same memory: the r row blocks updated in one product
     for _ in range(prep.k):
-        gain, G = _add_gains(Xt, XBt, crit)
+        gain = _add_gains(Xt, XBt, crit)
         ok = avail & (left[np.maximum(group_of, 0)] > 0)
         n_eval += int(ok.sum())
         gain = np.where(ok & np.isfinite(gain), gain, -np.inf)
@@ -637,13 +673,11 @@ def _greedy(prep: _Prepared, crit: str, reg: float) -> tuple[IntArray, int]:
         chosen.append(c)
         avail[c] = False
         left[group_of[c]] -= 1
-        Gi = _inv_small(G[c])
+        Gi = _inv_small(np.eye(r) + XBt[:, c, :] @ X[c].T)  # G_c⁻¹
         if not np.all(np.isfinite(Gi)):
             continue
         V = Gi @ XBt[:, c, :]  # (r, p) = G_c⁻¹ X_c B
-        Xc = X[c]  # (r, p)
-        for i in range(r):  # loop over residual rows (≤ 2)
-            XBt[i] -= (XBt[i] @ Xc.T) @ V
+        XB2 -= (XB2 @ X[c].T) @ V
     return np.asarray(chosen, dtype=np.intp), n_eval
 
 
@@ -664,8 +698,16 @@ def _swap_gains(X: FloatArray, B: FloatArray, S: IntArray, C: IntArray, crit: st
       A: trace(M⁻¹) − trace(M'⁻¹) = tr(C4⁻¹ U B² Uᵀ) = tr(R⁻¹ H_cc) + tr(Σ⁻¹ (H_jj − Y H_cj − H_jc Yᵀ + Y H_cc Yᵀ)),
          H_ab = X_a B² X_bᵀ;
       D: log det M' − log det M = log det R + log|det Σ| (valid only where (−1)^r det Σ > 0).
-    Only r×r matrices per pair: all k·(N−k) swaps cost a few batched r×r products.
+    Only r×r matrices per pair: all k·(N−k) swaps cost a few batched r×r products. For r ≤ 2 (the rigs: cable and
+    plane rows) :func:`_swap_gains_small` evaluates the same gains with fewer operations per pair.
     """
+    if X.shape[1] <= 2:
+        try:
+            gain = _swap_gains_small(X, B, S, C, crit)
+        except np.linalg.LinAlgError:  # some R_c not numerically positive definite (B far from PD): the general way
+            pass
+        else:
+            return np.asarray(np.where(np.isfinite(gain), gain, -np.inf), dtype=float)
     n, r, p = X.shape
     XS, XC = X[S], X[C]
     ns, nc = S.size, C.size
@@ -698,6 +740,102 @@ def _swap_gains(X: FloatArray, B: FloatArray, S: IntArray, C: IntArray, crit: st
     return np.asarray(np.where(np.isfinite(gain), gain, -np.inf), dtype=float)
 
 
+def _whitening(R: FloatArray, H: FloatArray | None) -> tuple[FloatArray, FloatArray]:
+    """Per candidate c, A_c (r, r) with A_c R_c A_cᵀ = I and A_c H_c A_cᵀ = diag(d_c) (d (nc, r)), for R (nc, r, r)
+    symmetric positive definite and H (nc, r, r) symmetric (None: A_c = L_c⁻¹ of R_c = L_c L_cᵀ, d = 0)."""
+    Li = _inv_small(np.asarray(np.linalg.cholesky(R), dtype=float))
+    if H is None:
+        return Li, np.zeros(R.shape[:2])
+    d, O = np.linalg.eigh(_mm(_mm(Li, H), _t(Li)))
+    return _mm(_t(O), Li), np.asarray(d, dtype=float)
+
+
+_PAIR_BLOCK = 8192  # pairs per block of the element-wise swap algebra: its ~30 temporaries stay in the L2 cache
+
+
+def _swap_gains_small(X: FloatArray, B: FloatArray, S: IntArray, C: IntArray, crit: str) -> FloatArray:
+    """:func:`_swap_gains` for r ≤ 2, on the entries of the r×r matrices as (rows of S, len(C)) arrays.
+
+    Each candidate's rows are whitened first: with A_c R_c A_cᵀ = I and A_c H_cc A_cᵀ = D_c diagonal
+    (:func:`_whitening`), Z = Q A_cᵀ = X_j B (A_c X_c)ᵀ and K = X_j B² (A_c X_c)ᵀ are one matrix product, and
+    Y = Z A_c gives Σ = P − Z Zᵀ, Y H_cj = Z Kᵀ, Y H_cc Yᵀ = Z D_c Zᵀ and tr(R⁻¹ H_cc) = tr D_c: about 55
+    element-wise operations per pair for r = 2 instead of ~100 on (…, r, r) stacks (whose tiny trailing axes make
+    every numpy operation slower). Blocks of chosen configurations keep the temporaries in cache. The same gains
+    as the batched algebra up to rounding.
+    """
+    n, r, p = X.shape
+    ns, nc = S.size, C.size
+    XS, XC = X[S], X[C]
+    XBS = _gemm(XS.reshape(ns * r, p), B).reshape(ns, r, p)
+    XBC = _gemm(XC.reshape(nc * r, p), B).reshape(nc, r, p)
+    eye_r = np.eye(r)
+    P = np.einsum("jrq,jsq->jrs", XBS, XS) - eye_r  # (ns, r, r)
+    R = np.einsum("crq,csq->crs", XBC, XC) + eye_r  # (nc, r, r)
+    a_crit = crit == "A"
+    Hss = np.einsum("jrq,jsq->jrs", XBS, XBS) if a_crit else P
+    A, d = _whitening(R, np.einsum("crq,csq->crs", XBC, XBC) if a_crit else None)
+    parts = [np.einsum("cab,cbq->caq", A, XC)] + ([np.einsum("cab,cbq->caq", A, XBC)] if a_crit else [])
+    right = np.concatenate([w.transpose(1, 0, 2).reshape(r * nc, p) for w in parts]).T  # (p, parts·r·nc)
+    dd = [d[:, i][None, :] for i in range(r)]
+    if a_crit:
+        base = dd[0] if r == 1 else dd[0] + dd[1]  # tr(R⁻¹ H_cc)
+    else:
+        base = np.log(R[:, 0, 0] if r == 1 else R[:, 0, 0] * R[:, 1, 1] - R[:, 0, 1] * R[:, 1, 0])[None, :]
+    out = np.empty((ns, nc))
+    step = max(1, _PAIR_BLOCK // max(nc, 1))
+    for lo in range(0, ns, step):  # blocks of chosen configurations, not single ones
+        hi = min(ns, lo + step)
+        m = hi - lo
+        prod = _gemm(XBS[lo:hi].transpose(1, 0, 2).reshape(r * m, p), right).reshape(r, m, len(parts), r, nc)
+        z = [[prod[a, :, 0, b] for b in range(r)] for a in range(r)]
+        k = [[prod[a, :, 1, b] for b in range(r)] for a in range(r)] if a_crit else z
+        pe = [[P[lo:hi, a, b][:, None] for b in range(r)] for a in range(r)]
+        hs = [[Hss[lo:hi, a, b][:, None] for b in range(r)] for a in range(r)]
+        with np.errstate(all="ignore"):
+            out[lo:hi] = _pair_gains(z, k, pe, hs, dd, base, a_crit)
+    return out
+
+
+def _pair_gains(z: list[list[FloatArray]], k: list[list[FloatArray]], pe: list[list[FloatArray]],
+                hs: list[list[FloatArray]], d: list[FloatArray], base: FloatArray, a_crit: bool) -> FloatArray:
+    """The element-wise part of :func:`_swap_gains_small` (entries [a][b] of Z, K: (m, nc); of P, H_jj: (m, 1);
+    D_c: (1, nc) each; ``base`` (1, nc): tr D_c (A) or log det R_c (D))."""
+    if len(z) == 1:
+        z0 = z[0][0]
+        zz = z0 * z0
+        sig = pe[0][0] - zz  # Σ (1×1)
+        if not a_crit:
+            return np.where(sig < 0, base + np.log(-sig), -np.inf)
+        t = hs[0][0] - 2.0 * (z0 * k[0][0]) + d[0] * zz
+        return np.asarray(base + t / sig)
+    sq00, sq01 = z[0][0] * z[0][0], z[0][1] * z[0][1]
+    sq10, sq11 = z[1][0] * z[1][0], z[1][1] * z[1][1]
+    m0, m1 = z[0][0] * z[1][0], z[0][1] * z[1][1]
+    s00 = pe[0][0] - (sq00 + sq01)  # Σ = P − Z Zᵀ
+    s11 = pe[1][1] - (sq10 + sq11)
+    s01 = pe[0][1] - (m0 + m1)
+    det = s00 * s11 - s01 * s01
+    if not a_crit:
+        return np.where(det > 0, base + np.log(det), -np.inf)
+    w00 = z[0][0] * k[0][0] + z[0][1] * k[0][1]  # W = Z Kᵀ = Y H_cj; T = H_jj − W − Wᵀ + Z D Zᵀ
+    w11 = z[1][0] * k[1][0] + z[1][1] * k[1][1]
+    w01 = (z[0][0] * k[1][0] + z[0][1] * k[1][1]) + (z[1][0] * k[0][0] + z[1][1] * k[0][1])
+    t00 = hs[0][0] - 2.0 * w00 + (d[0] * sq00 + d[1] * sq01)
+    t11 = hs[1][1] - 2.0 * w11 + (d[0] * sq10 + d[1] * sq11)
+    t01 = hs[0][1] - w01 + (d[0] * m0 + d[1] * m1)
+    return np.asarray(base + (s11 * t00 + s00 * t11 - 2.0 * (s01 * t01)) / det)  # + tr(Σ⁻¹ T)
+
+
+def _top(v: FloatArray, m: int) -> IntArray:
+    """Positions of the m largest entries of v (n,), largest first; equal values in the order of their positions
+    (a full sort would cost more than the gains it ranks, and its order of ties is not defined)."""
+    if v.size > m:
+        cand = np.flatnonzero(v >= np.partition(v, v.size - m)[v.size - m])
+    else:
+        cand = np.arange(v.size)
+    return np.asarray(cand[np.lexsort((cand, -v[cand]))][:m], dtype=np.intp)
+
+
 SHORTLIST_MIN = 64  # candidates per group kept for the swap search (at least; 4·k_g when larger)
 SHORTLIST_PER_CHOSEN = 4
 
@@ -707,7 +845,7 @@ def _shortlist(X: FloatArray, B: FloatArray, in_set: NDArray[np.bool_], group_of
     """Per group, the unchosen candidates with the largest gain if added at M⁻¹ = B (the ones a swap can use)."""
     n = X.shape[0]
     XB = _gemm(X.reshape(-1, X.shape[2]), B).reshape(X.shape)
-    gain, _ = _add_gains(np.ascontiguousarray(X.transpose(1, 0, 2)), np.ascontiguousarray(XB.transpose(1, 0, 2)), crit)
+    gain = _add_gains(np.ascontiguousarray(X.transpose(1, 0, 2)), np.ascontiguousarray(XB.transpose(1, 0, 2)), crit)
     keep = np.zeros(n, dtype=bool) if base is None else base.copy()
     for gi, g in enumerate(plan):
         cand = np.flatnonzero((group_of == gi) & ~in_set)
@@ -752,15 +890,16 @@ def _exchange_fast(prep: _Prepared, crit: str, max_iter: int,
         improved = False
         best: tuple[float, int, int] | None = None
         ranked: list[tuple[float, int, int]] = []
+        Bs = 0.5 * (B + B.T)
         for gi in range(len(prep.plan)):  # loop over groups (planes), not configurations
             S = np.flatnonzero(in_set & (group_of == gi))
             C = np.flatnonzero(short & (group_of == gi))
             if S.size == 0 or C.size == 0:
                 continue
-            gain = _swap_gains(X, 0.5 * (B + B.T), S, C, crit)
+            gain = _swap_gains(X, Bs, S, C, crit)
             n_eval += int(gain.size)
-            for flat in np.argsort(gain, axis=None)[::-1][:8]:
-                j, c = np.unravel_index(flat, gain.shape)
+            for flat in _top(gain.reshape(-1), 8):
+                j, c = divmod(int(flat), C.size)
                 ranked.append((float(gain[j, c]), int(S[j]), int(C[c])))
         ranked.sort(key=lambda t: -t[0])
         tol = 1e-10 * max(abs(cur), 1.0)
@@ -946,24 +1085,28 @@ def greedy_curve(J: ArrayLike, ks_per_group: Sequence[int], index: str = "O6", *
         return ks, np.zeros(0)
     sizes = np.bincount(g, minlength=n_g)
     kmax = int(min(ks.max(), sizes.min()))
-    Xt = np.ascontiguousarray(a.transpose(1, 0, 2))
+    # B = (M + εI)⁻¹ is updated by the rank-r formula after each addition, and each step forms X·B for the rows of
+    # the group whose turn it is only (one (n_g·r × p)·(p × p) product): cheaper than updating X·B of every row
+    Xg = [np.ascontiguousarray(a[g == grp].transpose(1, 0, 2)) for grp in range(n_g)]  # (r, n_g, p) each
+    members = [np.flatnonzero(g == grp) for grp in range(n_g)]
     scale = float(np.einsum("nrp,nrp->", a, a)) / (n * p)
-    XBt = Xt / (1e-6 * scale if scale > 0 else 1.0)
-    avail = np.ones(n, dtype=bool)
+    B = np.eye(p) / (1e-6 * scale if scale > 0 else 1.0)
+    avail = [np.ones(m.size, dtype=bool) for m in members]
     chosen = chosen_out if chosen_out is not None else []
     values = np.zeros(ks.size)
     for kp in range(1, kmax + 1):
         for grp in range(n_g):  # one configuration per group and round
-            gain, G = _add_gains(Xt, XBt, "A")
-            gain = np.where(avail & (g == grp) & np.isfinite(gain), gain, -np.inf)
-            c = int(np.argmax(gain))
-            chosen.append(c)
-            avail[c] = False
-            Gi = _inv_small(G[c])
+            X_g = Xg[grp]
+            XB_g = _gemm(X_g.reshape(-1, p), B).reshape(X_g.shape)
+            gain = _add_gains(X_g, XB_g, "A")
+            gain = np.where(avail[grp] & np.isfinite(gain), gain, -np.inf)
+            j = int(np.argmax(gain)) if gain.max() > -np.inf else int(np.flatnonzero(avail[grp])[0])
+            chosen.append(int(members[grp][j]))
+            avail[grp][j] = False
+            XB_c = XB_g[:, j, :]  # (r, p) = X_c B
+            Gi = _inv_small(np.eye(r) + XB_c @ X_g[:, j, :].T)
             if np.all(np.isfinite(Gi)):
-                V = Gi @ XBt[:, c, :]
-                for i in range(r):
-                    XBt[i] -= (XBt[i] @ a[c].T) @ V
+                B = B - XB_c.T @ (Gi @ XB_c)
         hit = np.flatnonzero(ks == kp)
         if hit.size and kp * n_g * r >= p:
             values[hit] = subset_index(a, np.asarray(chosen), index)
