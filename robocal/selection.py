@@ -15,10 +15,11 @@ Two optimisers:
   candidate is a key vector x ∈ [0, 1]^N and the chosen configurations are the k largest keys (per group: the
   k_g largest keys among the group's members), so every individual decodes to k distinct indices.
 * :func:`select_exchange` — a greedy build followed by Fedorov exchange (best swap of a chosen and an unchosen
-  configuration, repeated until no swap improves), with rank-r (build) and rank-2r (swap) Woodbury updates of
-  M⁻¹: all k·(N−k) swaps are scored at once from r×r blocks (Schur complement of the 2r×2r capacitance
-  matrix), never by refactorising M; each accepted swap is verified by a Cholesky factorisation of the new M.
-  Exact criteria: O6 with V = 2
+  configuration, repeated until no swap improves), scored by rank-r (build) and rank-2r (swap) Woodbury updates
+  of M⁻¹: all k·(N−k) swaps are scored at once from r×r blocks (Schur complement of the 2r×2r capacitance
+  matrix; for r ≤ 2 on its entries), never by refactorising M; each accepted swap is verified by a Cholesky
+  factorisation of the new M. The build's (M + εI)⁻¹ follows the additions by the rank-r update while M is
+  singular and is inverted afresh once M is well determined (``_RegularisedInverse``). Exact criteria: O6 with V = 2
   (A-optimality, O6 = sqrt(p / trace M⁻¹)) and O1 (D-optimality, O1 = det(M)^(1/2p) / √k). Any other index
   (O2–O5, O6 with V ≠ 2) first runs the A-optimal exchange as a surrogate, then refines by exchange with exact
   evaluation of every swap (eigenvalues of M − A_out + A_in), which is slower (≈ k·(N−k) p×p eigenproblems
@@ -647,23 +648,74 @@ def _add_gains(Xt: FloatArray, XBt: FloatArray, crit: str) -> FloatArray:
         return np.asarray(np.where(det > 0, np.log(det), -np.inf), dtype=float)
 
 
+FRESH_AFTER = 1e3  # B is inverted afresh once the smallest eigenvalue of M exceeds this many ε
+
+
+class _RegularisedInverse:
+    """B = (M + εI)⁻¹ (p, p) along a greedy build; M = Σ X_cᵀX_c of the configurations added so far (:meth:`add`).
+
+    While M is singular, B has components of size 1/ε and the candidates' gains differ only in their ~10th digit:
+    B then follows the rank-r update B' = B − (X_c B)ᵀ G_c⁻¹ (X_c B), G_c = I + X_c B X_cᵀ, from B = I/ε, which keeps
+    that part exact (symmetrised: the plain update drifts). Once the smallest eigenvalue of M exceeds FRESH_AFTER·ε,
+    B is inverted afresh after each addition: the update would carry its error from the singular phase (~1e-6 of
+    the gains' spread, enough to swap two near-equal candidates) through the rest of the build.
+    """
+
+    def __init__(self, p: int, eps: float) -> None:
+        from scipy.linalg import lapack  # here, not at import: keeps scipy off robocal's start-up
+
+        self._potrf, self._potri = lapack.dpotrf, lapack.dpotri
+        self.eps = float(eps)
+        self.M = self.eps * np.eye(p)
+        self.B = np.eye(p) / self.eps
+        self.fresh = False
+
+    def _inverse(self) -> FloatArray | None:
+        """(M + εI)⁻¹ from its Cholesky factor (LAPACK potrf/potri: a fifth of numpy's inv for p ≈ 24), None if M
+        is not numerically positive definite."""
+        c, info = self._potrf(self.M, lower=1)
+        if info != 0:
+            return None
+        ci, info = self._potri(c, lower=1)
+        if info != 0:
+            return None
+        lower = np.tril(ci)
+        return np.asarray(lower + np.tril(lower, -1).T, dtype=float)
+
+    def add(self, Xc: FloatArray, XBc: FloatArray) -> None:
+        """Add configuration rows Xc (r, p), given XBc = Xc·B (r, p) at the current B."""
+        self.M = self.M + Xc.T @ Xc
+        if not self.fresh:  # M only grows: once well determined, it stays so
+            self.fresh = bool(np.linalg.eigvalsh(self.M)[0] > (1.0 + FRESH_AFTER) * self.eps)
+        if self.fresh:
+            B = self._inverse()
+            if B is not None:
+                self.B = B
+                return
+        Gi = _inv_small(np.eye(Xc.shape[0]) + XBc @ Xc.T)
+        if np.all(np.isfinite(Gi)):
+            B = self.B - XBc.T @ (Gi @ XBc)
+            self.B = 0.5 * (B + B.T)
+
+
 def _greedy(prep: _Prepared, crit: str, reg: float) -> tuple[IntArray, int]:
     """Forward greedy build of k configurations on M + reg·I, respecting the group plan.
 
     Adding configuration c (rows X_c, r×p) to M with B = M⁻¹ lowers trace(B) by tr((I + X_c B X_cᵀ)⁻¹ X_c B²X_cᵀ)
-    and raises log det M by log det(I + X_c B X_cᵀ) (rank-r Woodbury / determinant lemma). X·B is updated by the
-    same rank-r formula after each addition (X·B' = X·B − (X·B X_cᵀ) G_c⁻¹ (X_c B)): O(N r² p) a step.
+    and raises log det M by log det(I + X_c B X_cᵀ) (rank-r Woodbury / determinant lemma). B follows the additions
+    as :class:`_RegularisedInverse` describes; X·B is one (N·r × p)·(p × p) product a step.
     """
     X = prep.J
     n, r, p = X.shape
     Xt = np.ascontiguousarray(X.transpose(1, 0, 2))  # (r, N, p)
+    X2 = Xt.reshape(r * n, p)  # the same memory: the r row blocks in one product
     group_of = _group_of(prep)
     left = np.array([g.k for g in prep.plan], dtype=np.intp)
     avail = group_of >= 0
-    XBt = Xt / reg  # B = I / reg
+    inv = _RegularisedInverse(p, reg)
+    XBt = Xt / reg  # X·B at B = I / reg
     chosen: list[int] = []
     n_eval = 0
-    XB2 = XBt.reshape(r * n, p)  # the same memory: the r row blocks updated in one product
     for _ in range(prep.k):
         gain = _add_gains(Xt, XBt, crit)
         ok = avail & (left[np.maximum(group_of, 0)] > 0)
@@ -673,11 +725,8 @@ def _greedy(prep: _Prepared, crit: str, reg: float) -> tuple[IntArray, int]:
         chosen.append(c)
         avail[c] = False
         left[group_of[c]] -= 1
-        Gi = _inv_small(np.eye(r) + XBt[:, c, :] @ X[c].T)  # G_c⁻¹
-        if not np.all(np.isfinite(Gi)):
-            continue
-        V = Gi @ XBt[:, c, :]  # (r, p) = G_c⁻¹ X_c B
-        XB2 -= (XB2 @ X[c].T) @ V
+        inv.add(X[c], XBt[:, c, :])
+        XBt = _gemm(X2, inv.B).reshape(r, n, p)
     return np.asarray(chosen, dtype=np.intp), n_eval
 
 
@@ -769,12 +818,13 @@ def _swap_gains_small(X: FloatArray, B: FloatArray, S: IntArray, C: IntArray, cr
     XBS = _gemm(XS.reshape(ns * r, p), B).reshape(ns, r, p)
     XBC = _gemm(XC.reshape(nc * r, p), B).reshape(nc, r, p)
     eye_r = np.eye(r)
-    P = np.einsum("jrq,jsq->jrs", XBS, XS) - eye_r  # (ns, r, r)
-    R = np.einsum("crq,csq->crs", XBC, XC) + eye_r  # (nc, r, r)
+    XSt, XBCt = XS.transpose(0, 2, 1), XBC.transpose(0, 2, 1)  # batched matmul: faster than einsum for these
+    P = XBS @ XSt - eye_r  # (ns, r, r)
+    R = XBC @ XC.transpose(0, 2, 1) + eye_r  # (nc, r, r)
     a_crit = crit == "A"
-    Hss = np.einsum("jrq,jsq->jrs", XBS, XBS) if a_crit else P
-    A, d = _whitening(R, np.einsum("crq,csq->crs", XBC, XBC) if a_crit else None)
-    parts = [np.einsum("cab,cbq->caq", A, XC)] + ([np.einsum("cab,cbq->caq", A, XBC)] if a_crit else [])
+    Hss = XBS @ XBS.transpose(0, 2, 1) if a_crit else P
+    A, d = _whitening(R, XBC @ XBCt if a_crit else None)
+    parts = [A @ XC] + ([A @ XBC] if a_crit else [])
     right = np.concatenate([w.transpose(1, 0, 2).reshape(r * nc, p) for w in parts]).T  # (p, parts·r·nc)
     dd = [d[:, i][None, :] for i in range(r)]
     if a_crit:
@@ -808,22 +858,44 @@ def _pair_gains(z: list[list[FloatArray]], k: list[list[FloatArray]], pe: list[l
             return np.where(sig < 0, base + np.log(-sig), -np.inf)
         t = hs[0][0] - 2.0 * (z0 * k[0][0]) + d[0] * zz
         return np.asarray(base + t / sig)
-    sq00, sq01 = z[0][0] * z[0][0], z[0][1] * z[0][1]
-    sq10, sq11 = z[1][0] * z[1][0], z[1][1] * z[1][1]
-    m0, m1 = z[0][0] * z[1][0], z[0][1] * z[1][1]
-    s00 = pe[0][0] - (sq00 + sq01)  # Σ = P − Z Zᵀ
-    s11 = pe[1][1] - (sq10 + sq11)
-    s01 = pe[0][1] - (m0 + m1)
-    det = s00 * s11 - s01 * s01
+    # r = 2, in place (a fresh array per operation costs as much as the operation): Σ = P − Z Zᵀ
+    z00, z01, z10, z11 = z[0][0], z[0][1], z[1][0], z[1][1]
+    sq00, sq01, sq10, sq11 = z00 * z00, z01 * z01, z10 * z10, z11 * z11
+    m0, m1 = z00 * z10, z01 * z11
+    s00 = np.subtract(pe[0][0], np.add(sq00, sq01))
+    s11 = np.subtract(pe[1][1], np.add(sq10, sq11))
+    s01 = np.subtract(pe[0][1], np.add(m0, m1))
+    det = s00 * s11
+    tmp = s01 * s01
+    det -= tmp
     if not a_crit:
         return np.where(det > 0, base + np.log(det), -np.inf)
-    w00 = z[0][0] * k[0][0] + z[0][1] * k[0][1]  # W = Z Kᵀ = Y H_cj; T = H_jj − W − Wᵀ + Z D Zᵀ
-    w11 = z[1][0] * k[1][0] + z[1][1] * k[1][1]
-    w01 = (z[0][0] * k[1][0] + z[0][1] * k[1][1]) + (z[1][0] * k[0][0] + z[1][1] * k[0][1])
-    t00 = hs[0][0] - 2.0 * w00 + (d[0] * sq00 + d[1] * sq01)
-    t11 = hs[1][1] - 2.0 * w11 + (d[0] * sq10 + d[1] * sq11)
-    t01 = hs[0][1] - w01 + (d[0] * m0 + d[1] * m1)
-    return np.asarray(base + (s11 * t00 + s00 * t11 - 2.0 * (s01 * t01)) / det)  # + tr(Σ⁻¹ T)
+    k00, k01, k10, k11 = k[0][0], k[0][1], k[1][0], k[1][1]
+
+    def acc(out: FloatArray, *terms: tuple[FloatArray, FloatArray]) -> FloatArray:  # out += Σ a·b
+        for u, v in terms:
+            np.multiply(u, v, out=tmp)
+            out += tmp
+        return out
+
+    # T = H_jj − W − Wᵀ + Z D Zᵀ with W = Z Kᵀ (= Y H_cj)
+    t00 = acc(np.multiply(z00, k00), (z01, k01))
+    t00 *= -2.0
+    t00 = acc(np.add(t00, hs[0][0], out=t00), (d[0], sq00), (d[1], sq01))
+    t11 = acc(np.multiply(z10, k10), (z11, k11))
+    t11 *= -2.0
+    t11 = acc(np.add(t11, hs[1][1], out=t11), (d[0], sq10), (d[1], sq11))
+    t01 = acc(np.multiply(z00, k10), (z01, k11), (z10, k00), (z11, k01))
+    t01 = acc(np.subtract(hs[0][1], t01, out=t01), (d[0], m0), (d[1], m1))
+    # + tr(Σ⁻¹ T) = (s11 t00 + s00 t11 − 2 s01 t01) / det Σ
+    t00 *= s11
+    t00 = acc(t00, (s00, t11))
+    t01 *= s01
+    t01 *= 2.0
+    t00 -= t01
+    t00 /= det
+    t00 += base
+    return t00
 
 
 def _top(v: FloatArray, m: int) -> IntArray:
@@ -1085,28 +1157,25 @@ def greedy_curve(J: ArrayLike, ks_per_group: Sequence[int], index: str = "O6", *
         return ks, np.zeros(0)
     sizes = np.bincount(g, minlength=n_g)
     kmax = int(min(ks.max(), sizes.min()))
-    # B = (M + εI)⁻¹ is updated by the rank-r formula after each addition, and each step forms X·B for the rows of
-    # the group whose turn it is only (one (n_g·r × p)·(p × p) product): cheaper than updating X·B of every row
+    # B = (M + εI)⁻¹ (see _RegularisedInverse); each step forms X·B for the rows of the group whose turn it is only
+    # (one (n_g·r × p)·(p × p) product), not for every row
     Xg = [np.ascontiguousarray(a[g == grp].transpose(1, 0, 2)) for grp in range(n_g)]  # (r, n_g, p) each
     members = [np.flatnonzero(g == grp) for grp in range(n_g)]
     scale = float(np.einsum("nrp,nrp->", a, a)) / (n * p)
-    B = np.eye(p) / (1e-6 * scale if scale > 0 else 1.0)
+    inv = _RegularisedInverse(p, 1e-6 * scale if scale > 0 else 1.0)
     avail = [np.ones(m.size, dtype=bool) for m in members]
     chosen = chosen_out if chosen_out is not None else []
     values = np.zeros(ks.size)
     for kp in range(1, kmax + 1):
         for grp in range(n_g):  # one configuration per group and round
             X_g = Xg[grp]
-            XB_g = _gemm(X_g.reshape(-1, p), B).reshape(X_g.shape)
+            XB_g = _gemm(X_g.reshape(-1, p), inv.B).reshape(X_g.shape)
             gain = _add_gains(X_g, XB_g, "A")
             gain = np.where(avail[grp] & np.isfinite(gain), gain, -np.inf)
             j = int(np.argmax(gain)) if gain.max() > -np.inf else int(np.flatnonzero(avail[grp])[0])
             chosen.append(int(members[grp][j]))
             avail[grp][j] = False
-            XB_c = XB_g[:, j, :]  # (r, p) = X_c B
-            Gi = _inv_small(np.eye(r) + XB_c @ X_g[:, j, :].T)
-            if np.all(np.isfinite(Gi)):
-                B = B - XB_c.T @ (Gi @ XB_c)
+            inv.add(X_g[:, j, :], XB_g[:, j, :])
         hit = np.flatnonzero(ks == kp)
         if hit.size and kp * n_g * r >= p:
             values[hit] = subset_index(a, np.asarray(chosen), index)

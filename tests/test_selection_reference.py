@@ -217,6 +217,19 @@ def test_exchange_chooses_the_reference_design(r: int, index: str) -> None:
         assert from_curve.indices.tolist() == ref_exchange(J, groups, KPG, ref_greedy_curve(J, [6], groups)[0], crit)
 
 
+def test_greedy_build_is_the_reference_where_the_plain_update_drifted() -> None:
+    """A case where the greedy build before the speed-up (X·B carried by the rank-r update from B = I/ε through the
+    whole build) left the reference at step 27 of 90: its error from the singular phase (~1e-6 of the gains'
+    spread) swapped two near-equal candidates. B inverted afresh once M is well determined follows the reference."""
+    n, p = 240, 13
+    J = kinematic_like(70, n, 2, p)
+    groups = np.random.default_rng(70).permutation(np.repeat(np.array(["P1", "P2", "P3"]), n // 3))
+    kpg = {"P1": 30, "P2": 30, "P3": 30}
+    prep = sel._prepare(J, 90, "O1", groups, kpg, 2.0, True)
+    chosen, _ = sel._greedy(prep, "D", _eps(J))
+    assert chosen.tolist() == ref_greedy(J, groups, kpg, "D")
+
+
 def test_swap_gains_of_the_entry_algebra_equal_the_batched_algebra() -> None:
     """For r ≤ 2 the swap gains come from whitened entries (_swap_gains_small); the general batched r×r algebra
     (used for r > 2) gives the same gains."""
