@@ -669,6 +669,7 @@ class _RegularisedInverse:
         self.M = self.eps * np.eye(p)
         self.B = np.eye(p) / self.eps
         self.fresh = False
+        self._upper = np.triu_indices(p, 1)
 
     def _inverse(self) -> FloatArray | None:
         """(M + εI)⁻¹ from its Cholesky factor (LAPACK potrf/potri: a fifth of numpy's inv for p ≈ 24), None if M
@@ -679,8 +680,9 @@ class _RegularisedInverse:
         ci, info = self._potri(c, lower=1)
         if info != 0:
             return None
-        lower = np.tril(ci)
-        return np.asarray(lower + np.tril(lower, -1).T, dtype=float)
+        B = np.asarray(ci, dtype=float)
+        B[self._upper] = B.T[self._upper]  # potri fills the lower triangle only
+        return B
 
     def add(self, Xc: FloatArray, XBc: FloatArray) -> None:
         """Add configuration rows Xc (r, p), given XBc = Xc·B (r, p) at the current B."""
