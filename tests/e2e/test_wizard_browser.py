@@ -250,6 +250,10 @@ def test_hsrp_walk(page: Any, server: Server, hsrp_path: Path, tmp_path: Path) -
     t0 = select_poses(page, 100)
     steps["MCS 100/plane click→shown"] = time.perf_counter() - t0
     assert page.get_by_text("300 (100 per plane)").count() == 1
+    took = re.search(r"Computed in ([0-9.]+) s\.", page.locator('[data-testid="stMain"]').inner_text())
+    assert took, "the selection's computing time is not shown"
+    _record("hsrp_selection", {"browser_s": round(steps["MCS 100/plane click→shown"], 2),
+                               "server_s": float(took.group(1))})  # the click's computation, in the app
     no_errors(page)
     shot(page, "4-select-hsrp")
     steps["select→calibrate"] = click_next(page, "5 · Calibrate")
