@@ -190,6 +190,10 @@ def select(
     order: list[int] = []
     if curve_k:
         curve_run = greedy_curve(J, curve_k, index, groups=g, chosen_out=order)
+    elif selector == "exchange" and kpg is not None and all(v == int(k) for v in kpg.values()):
+        # the same start as with a curve (its first k rounds), so a selection with and without the curve is one
+        # and the same (the wizard's preview draws the curve, calibrate() does not)
+        greedy_curve(J, [int(k)], index, groups=g, chosen_out=order)
     # the curve's first k rounds are a greedy design with k per plane: the exchange starts from it (one greedy build)
     n_g = len(planes) if per_plane else 1
     first = np.asarray(order[: int(k) * n_g], dtype=np.intp) if (

@@ -81,3 +81,17 @@ def test_calibrate_reuses_a_selection_made_beforehand_and_refuses_a_foreign_one(
         calibrate(ds, rig.nominal, replace(opts, select_k=8), choice=choice, selection=sel)
     with pytest.raises(ValueError, match="no number of configurations per plane"):
         calibrate(ds, rig.nominal, replace(opts, select_k=None), choice=choice, selection=sel)
+
+
+def test_a_selection_is_the_same_with_and_without_the_index_curve() -> None:
+    """The wizard's preview draws the index curve, calibrate() does not: both start the exchange from the same
+    greedy build, so they choose the same rows (before, 23 of 24 such cases differed)."""
+    from robocal.mcs import select
+
+    for seed in range(3):
+        rig = make_rig(seed)
+        ds, _ = rig.dataset(60, seed=1)
+        plain = select(ds, rig.nominal, ProblemConfig(anchor="shared"), "identifiable", 8)
+        drawn = select(ds, rig.nominal, ProblemConfig(anchor="shared"), "identifiable", 8, curve_k=[4, 8, 16])
+        assert np.array_equal(plain.indices, drawn.indices), seed
+        assert plain.result.value == drawn.result.value
