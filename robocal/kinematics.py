@@ -112,17 +112,19 @@ class RobotModel:
         x = np.asarray(x, dtype=float)
         if x.shape != (4 * N_JOINTS,):
             raise ValueError(f"DH vector: expected 24 values, got {x.size}")
-        return RobotModel(
-            name=name or self.name,
-            alpha_deg=x[0:6],
-            a_mm=x[6:12],
-            d_mm=x[12:18],
-            theta_offset_deg=x[18:24],
-            home_deg=self.home_deg,
-            tool_xyz_mm=self.tool_xyz_mm,
-            tool_rpy_deg=self.tool_rpy_deg,
-            work_zone=self.work_zone,
-        )
+        # the fits build a model per evaluation: validate the one new vector, keep this model's checked arrays
+        x = x.copy()
+        x.setflags(write=False)
+        out = object.__new__(RobotModel)
+        for j, attr in enumerate(("alpha_deg", "a_mm", "d_mm", "theta_offset_deg")):
+            part = x[N_JOINTS * j: N_JOINTS * (j + 1)]
+            if not np.all(np.isfinite(part)):
+                raise ValueError(f"{attr}: values must be finite")
+            object.__setattr__(out, attr, part)
+        for attr, value in (("name", name or self.name), ("home_deg", self.home_deg), ("tool_xyz_mm", self.tool_xyz_mm),
+                            ("tool_rpy_deg", self.tool_rpy_deg), ("work_zone", self.work_zone)):
+            object.__setattr__(out, attr, value)
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         """Robot JSON: ``{"name", "dh": [{alpha_deg, a_mm, d_mm, theta_offset_deg} × 6], "home_deg", "tool"?,

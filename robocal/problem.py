@@ -785,11 +785,25 @@ class CalibrationProblem:
         prior. Copies; (n_rows,), (n_rows, P)."""
         return self._whiten_into(r.copy(), None if J is None else J.copy())
 
-    def _whiten_into(self, r: FloatArray, J: FloatArray | None) -> tuple[FloatArray, FloatArray | None]:
-        """:meth:`whiten` in place (``r`` and ``J`` are overwritten and returned)."""
-        n, m = self.n_samples, self.data_rows
+    def _row_scale(self) -> FloatArray:
+        """The weight of every row (n_rows,): √(robust weight)/σ on the data rows, 1/σ on the priors. Cached per
+        problem: the ``with_*`` copies replace the arrays it rests on (never change them in place), so the identity
+        of those arrays says whether the cached scale is still this problem's."""
+        key = (self.row_sigma, self.row_weight, self.row_out, self.prior_sigma, self.free, self.config)
+        cached = self.__dict__.get("_scale_cache")
+        if cached is not None and all(a is b for a, b in zip(cached[0], key, strict=True)):
+            return cached[1]  # type: ignore[no-any-return]
+        m = self.data_rows
         scale = np.concatenate([np.sqrt(self.effective_weight) / self.row_sigma, 1.0 / self.prior_sigma[self.free[:24]],
                                 np.full(self.n_rows - m - int(self.free[:24].sum()), 1.0 / self.config.sigma_drift_mm)])
+        scale.setflags(write=False)
+        self.__dict__["_scale_cache"] = (key, scale)
+        return scale
+
+    def _whiten_into(self, r: FloatArray, J: FloatArray | None) -> tuple[FloatArray, FloatArray | None]:
+        """:meth:`whiten` in place (``r`` and ``J`` are overwritten and returned)."""
+        n = self.n_samples
+        scale = self._row_scale()
         if self.config.use_plane:
             r[:n] -= self.cross * r[n:2 * n]
         r *= scale
