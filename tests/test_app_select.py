@@ -79,14 +79,21 @@ def two_datasets(root: Path, sim_csv: bytes) -> tuple[WizardState, Dataset, Data
     return st, loaded.ds, loaded.ds.subset(np.arange(len(loaded.ds) - 3)), services.build_options(st, "lm", select=True)
 
 
-def test_a_newer_prefetch_of_the_session_stops_the_older_one(root: Path, sim_csv: bytes, fresh_cache: None,
-                                                             monkeypatch: pytest.MonkeyPatch) -> None:
-    """Each exclusion on the Capture page is a new data set: the prefetch of the data no longer shown stops at its
-    next candidate instead of computing on; the newest one completes."""
+@pytest.fixture
+def gated(root: Path, sim_csv: bytes, fresh_cache: None,
+          monkeypatch: pytest.MonkeyPatch) -> tuple[Gate, Dataset, Dataset, Any, Any]:
+    """A gated stand-in for the model choice, two data sets of one upload (the second 3 samples shorter), their
+    options and robot: (gate, a, b, opts, robot)."""
     gate = Gate()
     monkeypatch.setattr(model_cache, "choose_model", gate)
     st, a, b, opts = two_datasets(root, sim_csv)
-    robot = st.robot_model()
+    return gate, a, b, opts, st.robot_model()
+
+
+def test_a_newer_prefetch_of_the_session_stops_the_older_one(gated: tuple) -> None:
+    """Each exclusion on the Capture page is a new data set: the prefetch of the data no longer shown stops at its
+    next candidate instead of computing on; the newest one completes."""
+    gate, a, b, opts, robot = gated
     assert model_cache.prefetch(a, robot, opts, "s1")
     assert gate.started.wait(30)
     fut_a = model_cache._FUTURES[model_cache.key(a, robot, opts)]
@@ -112,14 +119,10 @@ def test_the_real_model_choice_stops_when_superseded(root: Path, sim_csv: bytes,
     assert fut_b.result(120).kinematics in ("nominal", "strong", "identifiable")
 
 
-def test_a_prefetch_someone_waits_for_is_not_stopped(root: Path, sim_csv: bytes, fresh_cache: None,
-                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_prefetch_someone_waits_for_is_not_stopped(gated: tuple) -> None:
     """A click waiting for the prefetch in flight gets its result even when a newer prefetch is asked for; and
     another session's prefetch never stops this one's."""
-    gate = Gate()
-    monkeypatch.setattr(model_cache, "choose_model", gate)
-    st, a, b, opts = two_datasets(root, sim_csv)
-    robot = st.robot_model()
+    gate, a, b, opts, robot = gated
     assert model_cache.prefetch(a, robot, opts, "s1")
     assert gate.started.wait(30)
     got: list[Any] = []
@@ -139,12 +142,8 @@ def test_a_prefetch_someone_waits_for_is_not_stopped(root: Path, sim_csv: bytes,
     assert len(gate.calls) == 3  # a once (not again for the waiter), b, and s2's
 
 
-def test_other_sessions_prefetches_do_not_stop_each_other(root: Path, sim_csv: bytes, fresh_cache: None,
-                                                          monkeypatch: pytest.MonkeyPatch) -> None:
-    gate = Gate()
-    monkeypatch.setattr(model_cache, "choose_model", gate)
-    st, a, b, opts = two_datasets(root, sim_csv)
-    robot = st.robot_model()
+def test_other_sessions_prefetches_do_not_stop_each_other(gated: tuple) -> None:
+    gate, a, b, opts, robot = gated
     assert model_cache.prefetch(a, robot, opts, "tab-1")
     assert gate.started.wait(30)
     fut_a = model_cache._FUTURES[model_cache.key(a, robot, opts)]
