@@ -317,7 +317,7 @@ def main() -> int:
         print(f"plan loop seed {lp['seed']}: first {lp['first_kin']} {lp['first_real']:.4f} mm, planned "
               f"{lp['planned']:.4f}, realized {lp['real']:.4f} ({lp['captured']:.0%} captured)", flush=True)
     pr = [lp["real"] / lp["planned"] for lp in loops]
-    md += "\n".join([
+    md += "\n" + "\n".join([
         "",
         "### The next measurement planned (robocal.nextplan): plan → capture → calibrate",
         "",
@@ -338,11 +338,11 @@ def main() -> int:
     lr = loss_rate(range(args.loss_seeds))
     worse = [v for v in lr if v[2] > v[1]]
     p_loss = len(worse) / len(lr)
-    md += "\n".join([
+    md += "\n" + "\n".join([
         "### How often a plain fit wins one seed by chance",
         "",
         f"Clean condition, in-process, seeds 0–{len(lr) - 1}: the default is worse than the plain least_squares fit "
-        f"on {len(worse)} of {len(lr)} seeds ({', '.join(f'{s}: {d:.3f} vs {p:.3f}' for s, p, d in worse) or 'none'});"
+        f"on {len(worse)} of {len(lr)} seeds ({', '.join(f'{s}: {d:.3f} vs {p:.3f}' for s, p, d, _ in worse) or 'none'});"
         f" mean ratio default / plain {np.mean([v[2] for v in lr]) / np.mean([v[1] for v in lr]):.2f}, median of the "
         f"per-seed ratios {statistics.median([v[2] / v[1] for v in lr]):.2f}. At that rate, 10 seeds with no loss "
         f"happen with probability {(1 - p_loss) ** 10:.2f}.",
@@ -357,7 +357,7 @@ def main() -> int:
         "",
     ])
     vc = ml_vs_forstner(min(args.seeds, 10))
-    md += "\n".join([
+    md += "\n" + "\n".join([
         "### Variance components: Förstner (REML-like, the default) vs maximum likelihood",
         "",
         "Clean condition, in-process, default flags otherwise; distance-error ratio (lower is better).",
