@@ -318,9 +318,11 @@ def metrics_table(r: CalibrationResult) -> Table:
             ("after: held-out samples", m.test, str(n_scored) if m.test is not None else "0")]
     if m.test_all is not None and g is not None and g.test:
         rows.append(("after: held-out, gross errors included", m.test_all, str(r.n_test)))
+    refit = r.final_fit is not None and r.final_fit.fitted_on == "train+test"
     cols = (Column("cable-length error", help="before: nominal DH with the set-up (anchor, planes) fitted on the "
-                   "training samples; held-out samples were not used in the fit; gross reading errors are left out "
-                   "unless said"),
+                   "training samples; held-out samples were not used in the fit scored here"
+                   + ("; the exported model is then refit on every sample (see Run)" if refit else "")
+                   + "; gross reading errors are left out unless said"),
             Column("RMS", "mm", numeric=True), Column("mean |error|", "mm", numeric=True),
             Column("max |error|", "mm", numeric=True), Column("samples", numeric=True))
     return Table(cols, tuple((label, fmt(v.rmse_mm if v else None), fmt(v.mean_mm if v else None),
