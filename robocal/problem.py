@@ -240,7 +240,9 @@ class CalibrationProblem:
         self.drift_basis = drift_basis(s, K)  # (N, K)
 
         # initial set-up from the nominal robot, linear fits
-        p, z, _, _ = fk_jacobian(robot, data.q_deg)
+        # fk_jacobian's numbers (a cached entry with a Jacobian is one): the model choice builds many problems on
+        # the same samples and nominal robot
+        p, z, _, _ = _FK.get(robot, data.q_deg, self.tool_T, jac=True)
         x0 = np.zeros(self.n_params)
         x0[:24] = robot.params
         for gi, grp in enumerate(self.groups):
@@ -332,7 +334,8 @@ class CalibrationProblem:
         A joint reading error δq moves the TCP like a θ-offset error, so the θ columns of the DH Jacobian are the
         joint Jacobian.
         """
-        p, z, Jp, Jz = fk_jacobian(self.robot_of(x), self.data.q_deg)
+        p, z, Jp, Jz = _FK.get(self.robot_of(x), self.data.q_deg, self.tool_T, jac=True)
+        assert Jp is not None and Jz is not None
         ia = self.i_anchor + 4 * self.group_index
         diff = p - x[ia[:, None] + np.arange(3)]
         u = diff / np.linalg.norm(diff, axis=1, keepdims=True)
