@@ -11,9 +11,12 @@ import is the request's. Requests and answers are JSON lines on stdin / stdout.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
+import shutil
 import sys
+import tempfile
 
 PRELOAD = ("numpy", "scipy.linalg", "scipy.optimize", "pandas", "openpyxl")  # third-party only, no threads of note
 
@@ -39,7 +42,24 @@ def _child(req: dict) -> None:
 def main() -> None:
     for name in PRELOAD:
         __import__(name)
-    proto_in, proto_out = sys.stdin, sys.stdout
+    # Everything imported so far is kept out of the cyclic GC: a child's collections (and the one at interpreter
+    # exit) then never touch these objects, so their pages are not copied on write in each child: without this a
+    # child's normal exit took ~0.25 s (0.08 s with it), which every CLI run of the suite paid.
+    gc.collect()
+    gc.freeze()
+    # The project's modules are compiled once for all children, into a private cache outside the work tree: with
+    # PYTHONDONTWRITEBYTECODE set (as on the agents' machines) each child compiled every module it imported.
+    server, pyc = os.getpid(), tempfile.mkdtemp(prefix="robocal-cli-pyc-")
+    sys.dont_write_bytecode, sys.pycache_prefix = False, pyc
+    try:
+        serve(sys.stdin, sys.stdout)
+    finally:
+        if os.getpid() == server:  # a child's SystemExit passes through here too
+            shutil.rmtree(pyc, ignore_errors=True)
+
+
+def serve(proto_in, proto_out) -> None:  # type: ignore[no-untyped-def]
+    """Fork a child per request line until stdin closes."""
     for line in proto_in:
         req = json.loads(line)
         proto_out.flush()

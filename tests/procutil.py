@@ -102,9 +102,15 @@ class _ForkServer:
                                                                                         errors="replace")
 
     def stop(self) -> None:
+        """End of input: the server removes its bytecode cache and exits (SIGTERM if it does not)."""
         if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            self.proc.wait(timeout=10)
+            assert self.proc.stdin is not None
+            self.proc.stdin.close()
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.terminate()
+                self.proc.wait(timeout=10)
 
 
 _FORK_SERVER = _ForkServer()
