@@ -64,7 +64,9 @@ def title(page: Any, text: str) -> None:
 def no_errors(page: Any) -> None:
     """No exception box and no Python traceback anywhere on the page."""
     assert page.locator('[data-testid="stException"]').count() == 0, page.locator('[data-testid="stException"]').first.inner_text()
-    assert "Traceback (most recent call last)" not in page.content()
+    # the same test as `... not in page.content()`, in the browser: content() copied the whole page (megabytes with
+    # the plotly charts) to Python on every call (~5 s each, most of the walks' time)
+    assert not page.evaluate("() => document.documentElement.outerHTML.includes('Traceback (most recent call last)')")
 
 
 def select_poses(page: Any, k: int) -> float:
@@ -144,26 +146,40 @@ def confirm_planes(page: Any) -> None:
     idle(page)
 
 
-def choose(page: Any, label: str, option: str, tries: int = 4) -> None:
+def choose(page: Any, label: str, option: str, tries: int = 12) -> None:
     """Pick the option matching ``option`` in the selectbox ``label``; the dropdown is opened again when it shows
-    no such option within 15 s (under load a late rerun closed it: seen in parallel runs), and the options shown
-    are named if it never does."""
+    no such option within 5 s (under load a late rerun closed it: seen in parallel runs), and the options shown
+    are named if it never does. The box is scrolled into view before the click: clicked from far down the page
+    (Results after the exports) the dropdown closed again while the page scrolled, every time."""
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
     want = page.get_by_role("option", name=re.compile(option)).first
     shown: list[str] = []
     for _ in range(tries):
         idle(page)
-        page.get_by_label(label, exact=True).first.click()
+        box = page.get_by_label(label, exact=True).first
+        box.scroll_into_view_if_needed()
+        box.click()
         try:
-            want.wait_for(state="visible", timeout=15_000)
+            want.wait_for(state="visible", timeout=5_000)
         except PlaywrightTimeout:
             shown = page.get_by_role("option").all_inner_texts()
             page.keyboard.press("Escape")
             continue
         want.click()
         idle(page)
-        return
+        # a selectbox shows the choice before the walk goes on (under load RESULT.json of the old run was downloaded
+        # once); a multiselect keeps its dropdown open and is not checked
+        shows = page.locator('[data-testid="stSelectbox"]').filter(has=page.get_by_label(label, exact=True)).first
+        if shows.count() == 0:
+            return
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not re.search(option, shows.inner_text(), re.M):
+            time.sleep(0.1)
+        if re.search(option, shows.inner_text(), re.M):
+            idle(page)
+            return
+        shown = [shows.inner_text()]
     raise AssertionError(f"{label!r}: no option matching {option!r} after {tries} tries (last shown: {shown})")
 
 
