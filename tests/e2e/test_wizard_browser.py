@@ -170,16 +170,15 @@ def choose(page: Any, label: str, option: str, tries: int = 12) -> None:
         idle(page)
         # a selectbox shows the choice before the walk goes on (under load RESULT.json of the old run was downloaded
         # once); a multiselect keeps its dropdown open and is not checked
-        shows = page.locator('[data-testid="stSelectbox"]').filter(has=page.get_by_label(label, exact=True)).first
-        if shows.count() == 0:
+        if page.locator('[data-testid="stSelectbox"]').filter(has=box).count() == 0:
             return
         deadline = time.monotonic() + 10
-        while time.monotonic() < deadline and not re.search(option, shows.inner_text(), re.M):
+        while time.monotonic() < deadline and not re.search(option, box.input_value()):
             time.sleep(0.1)
-        if re.search(option, shows.inner_text(), re.M):
+        if re.search(option, box.input_value()):
             idle(page)
             return
-        shown = [shows.inner_text()]
+        shown = [f"the box shows {box.input_value()!r}"]
     raise AssertionError(f"{label!r}: no option matching {option!r} after {tries} tries (last shown: {shown})")
 
 
@@ -416,7 +415,8 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
     with urllib.request.urlopen(src.split("?")[0], timeout=10) as r:
         assert b"Rerun" in r.read()
     no_errors(page)
-    shot(page, "7-archive-rerun", settle_s=4.0)  # let the viewer draw
+    if SCREENSHOTS is not None:  # the last step: nothing goes on from it, so no settling without a screenshot
+        shot(page, "7-archive-rerun", settle_s=4.0)  # let the viewer draw
     _record("step_response_s", {k: round(v, 2) for k, v in steps.items()})
 
 
