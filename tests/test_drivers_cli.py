@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from procutil import run_module, wait_for
 
 from drivers.capture import CsvSink, load_captured_dataset
 from drivers.joints import read_poses
-from drivers.sim_server import SimulatedRigServer
+from drivers.sim_server import SIM_CAPTURE, SimulatedRigServer
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -108,7 +109,9 @@ def test_kill_9_mid_capture_then_resume(tmp_path: Path) -> None:
 
 
 def test_capture_with_faults_accounts_for_every_pose(tmp_path: Path) -> None:
-    with SimulatedRigServer(seed=9, faults=0.15, timeout_s=0.1, unplug_s=0.2) as srv:
+    # real time, scaled down like tests/test_drivers_faults.py's capture with all faults
+    with SimulatedRigServer(seed=9, faults=0.15, timeout_s=0.05, unplug_s=0.1,
+                            capture=replace(SIM_CAPTURE, backoff_s=0.02)) as srv:
         assert srv.config_path is not None
         poses = tmp_path / "POSES.csv"
         assert cli("rig", "poses", "--config", str(srv.config_path), "--n", "9", "--out", str(poses)).returncode == 0

@@ -14,7 +14,7 @@ from drivers.capture import CsvFailureLog, CsvSink, capture_poses, load_captured
 from drivers.config import build_rig
 from drivers.poses import plan_poses_for_config
 from drivers.rig import Rig
-from drivers.sim_server import SimulatedRigServer
+from drivers.sim_server import SIM_CAPTURE, SimulatedRigServer
 
 
 def _rig(srv: SimulatedRigServer) -> Rig:
@@ -131,7 +131,11 @@ def test_unstable_readings_are_waited_out(tmp_path: Path) -> None:
 
 
 def test_capture_with_all_faults_loses_and_duplicates_nothing(tmp_path: Path) -> None:
-    with SimulatedRigServer(seed=5, faults=0.1, timeout_s=0.1, unplug_s=0.2, repeatability_deg=0.0) as srv:
+    # real time, scaled down (timeout 0.1 → 0.05 s, unplug 0.2 → 0.1 s, backoff 0.05 → 0.02 s: 9.8 → 5.1 s): poses
+    # are still both recovered and given up (seed 5: 9 captured, 3 failed); the backoff arithmetic is checked on a
+    # fake clock in tests/test_drivers_capture.py
+    with SimulatedRigServer(seed=5, faults=0.1, timeout_s=0.05, unplug_s=0.1, repeatability_deg=0.0,
+                            capture=replace(SIM_CAPTURE, backoff_s=0.02)) as srv:
         assert srv.config is not None
         poses = plan_poses_for_config(srv.config, 12)
         rig = _rig(srv)
@@ -144,6 +148,7 @@ def test_capture_with_all_faults_loses_and_duplicates_nothing(tmp_path: Path) ->
             fails.close()
         injected = sum(srv.injected.values())
     assert injected > 0 and sum(report.fault_counts.values()) > 0
+    assert report.captured > 0  # not everything given up: recovery is exercised too
     captured = [s.pose_id for s in CsvSink(tmp_path / "samples.csv", read_only=True).samples()]
     failed = [f.pose_id for f in CsvFailureLog(tmp_path / "failures.csv", read_only=True).failures()]
     assert len(captured) == len(set(captured))
