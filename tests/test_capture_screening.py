@@ -11,7 +11,7 @@ from drivers.capture import CsvFailureLog, CsvSink, capture_poses, load_captured
 from drivers.config import build_rig
 from drivers.poses import plan_poses_for_config
 from drivers.screening import GlitchScreen
-from drivers.sim_server import SimulatedRigServer
+from drivers.sim_server import SIM_CAPTURE, SimulatedRigServer
 from robocal.sim import make_rig
 
 # a robot near its nominal model (0.2 mm / 0.02° DH errors, a cable residual of ~0.1-0.3 mm as on HSR-P): the
@@ -53,8 +53,9 @@ class GlitchOnce:
 
 
 def test_capture_remeasures_the_glitch(tmp_path: Path) -> None:
+    # no faults, so no wander to wait out: a 20 ms hold instead of the simulated rig's 80 ms
     with SimulatedRigServer(seed=4, faults=0.0, dir=tmp_path / "rig", move_time_s=0.01,
-                            rig=make_rig(seed=4, **NEAR_NOMINAL)) as server:
+                            rig=make_rig(seed=4, **NEAR_NOMINAL), capture=replace(SIM_CAPTURE, hold_s=0.02)) as server:
         cfg = server.config
         poses = plan_poses_for_config(cfg, 90, seed=0)
         target = poses[-1].pose_id  # the last pose of its plane: 29 earlier samples to compare with

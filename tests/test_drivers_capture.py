@@ -26,7 +26,7 @@ from drivers.config import JointsConfig, build_rig
 from drivers.joints import ManualJointSource, Pose
 from drivers.poses import plan_poses_for_config
 from drivers.rig import CaptureSettings, Rig, Sample
-from drivers.sim_server import SimulatedRigServer, capture_simulated_session
+from drivers.sim_server import SIM_CAPTURE, SimulatedRigServer, capture_simulated_session
 
 Q0 = (1.0, -50.0, 177.0, 0.0, 52.0, 20.0)
 
@@ -168,7 +168,10 @@ def test_csv_sink_is_durable_and_tolerates_a_torn_last_line(tmp_path: Path) -> N
 
 def test_captured_session_matches_hidden_truth(tmp_path: Path) -> None:
     """60 poses captured through the real drivers; the samples agree with rig.true_readings within the noise."""
-    sess = capture_simulated_session(tmp_path / "session", n_poses=60, seed=11, repeatability_deg=0.0)
+    # no faults, so no wander to wait out: a 20 ms hold instead of the simulated rig's 80 ms (8.5 → ~4 s); every
+    # sample is still the mean of a settled run of at least two readings
+    sess = capture_simulated_session(tmp_path / "session", n_poses=60, seed=11, repeatability_deg=0.0,
+                                     capture=replace(SIM_CAPTURE, hold_s=0.02))
     ds = sess.dataset
     assert len(ds) == 60 and sess.report.captured == 60 and not sess.report.failed
     assert ds.planes == ("P1", "P2", "P3") and all(int((ds.plane == p).sum()) == 20 for p in ds.planes)
