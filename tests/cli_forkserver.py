@@ -1,4 +1,4 @@
-"""Fork server for the tests' one-shot CLI runs (tests/procutil.py: run_module).
+"""Fork server for the tests' one-shot CLI runs (tests/procutil.py: run_module, start_module).
 
 ``python -m app.cli ...`` spends most of a short command importing numpy, scipy and pandas (about 0.8 s of CPU
 each time, ~100 runs in the suite). This process imports those third-party libraries once, then for each request
@@ -59,16 +59,23 @@ def main() -> None:
 
 
 def serve(proto_in, proto_out) -> None:  # type: ignore[no-untyped-def]
-    """Fork a child per request line until stdin closes."""
+    """Fork a child per request line until stdin closes. A request with ``"wait": false`` is answered with the pid
+    only (the child runs on while other requests are served: concurrent runs); ``{"wait_pid": pid}`` waits for
+    such a child and answers its exit status."""
     for line in proto_in:
         req = json.loads(line)
-        proto_out.flush()
-        sys.stderr.flush()
-        pid = os.fork()
-        if pid == 0:
-            _child(req)  # SystemExit (or an uncaught exception) ends the child like any interpreter
-        proto_out.write(json.dumps({"pid": pid}) + "\n")
-        proto_out.flush()
+        if "wait_pid" in req:
+            pid = int(req["wait_pid"])
+        else:
+            proto_out.flush()
+            sys.stderr.flush()
+            pid = os.fork()
+            if pid == 0:
+                _child(req)  # SystemExit (or an uncaught exception) ends the child like any interpreter
+            proto_out.write(json.dumps({"pid": pid}) + "\n")
+            proto_out.flush()
+            if not req.get("wait", True):
+                continue
         _, status = os.waitpid(pid, 0)
         code = os.waitstatus_to_exitcode(status)  # -N when killed by signal N, as subprocess reports it
         proto_out.write(json.dumps({"returncode": code}) + "\n")

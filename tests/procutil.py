@@ -7,6 +7,7 @@ import atexit
 import json
 import os
 import select
+import shutil
 import signal
 import subprocess
 import sys
@@ -84,22 +85,34 @@ class _ForkServer:
         line, _, self.buf = self.buf.partition(b"\n")
         return json.loads(line)  # type: ignore[no-any-return]
 
-    def run(self, module: str, args: list[str], cwd: Path, env: dict[str, str], timeout: float, tmp: Path,
-            ) -> tuple[int, str, str]:
+    def _request(self, req: dict[str, object]) -> subprocess.Popen[bytes]:
         proc = self._start()
         assert proc.stdin is not None
-        out, err = tmp / "stdout", tmp / "stderr"
-        proc.stdin.write(json.dumps({"module": module, "argv": args, "cwd": str(cwd), "env": env,
-                                     "stdout": str(out), "stderr": str(err)}).encode() + b"\n")
-        pid = self._answer(proc, 30.0)["pid"]
+        proc.stdin.write(json.dumps(req).encode() + b"\n")
+        return proc
+
+    def start(self, module: str, args: list[str], cwd: Path, env: dict[str, str], tmp: Path, wait: bool) -> int:
+        """Fork ``python -m module args`` (stdout, stderr to files in ``tmp``); its pid."""
+        proc = self._request({"module": module, "argv": args, "cwd": str(cwd), "env": env,
+                              "stdout": str(tmp / "stdout"), "stderr": str(tmp / "stderr"), "wait": wait})
+        return self._answer(proc, 30.0)["pid"]
+
+    def wait(self, pid: int, cmd: list[str], timeout: float, started: bool) -> int:
+        """The exit status of child ``pid`` (a started one is asked for first); SIGKILL and TimeoutExpired after
+        ``timeout`` s."""
+        proc = self._request({"wait_pid": pid}) if started else self._start()
         try:
-            code = self._answer(proc, timeout)["returncode"]
+            return self._answer(proc, timeout)["returncode"]
         except TimeoutError:
             os.kill(pid, signal.SIGKILL)
             self._answer(proc, 30.0)
-            raise subprocess.TimeoutExpired([module, *args], timeout) from None
-        return code, out.read_text(encoding="utf-8", errors="replace"), err.read_text(encoding="utf-8",
-                                                                                        errors="replace")
+            raise subprocess.TimeoutExpired(cmd, timeout) from None
+
+    def run(self, module: str, args: list[str], cwd: Path, env: dict[str, str], timeout: float, tmp: Path,
+            ) -> tuple[int, str, str]:
+        pid = self.start(module, args, cwd, env, tmp, wait=True)
+        code = self.wait(pid, [module, *args], timeout, started=False)
+        return code, _read(tmp / "stdout"), _read(tmp / "stderr")
 
     def stop(self) -> None:
         """End of input: the server removes its bytecode cache and exits (SIGTERM if it does not)."""
@@ -111,6 +124,10 @@ class _ForkServer:
             except subprocess.TimeoutExpired:
                 self.proc.terminate()
                 self.proc.wait(timeout=10)
+
+
+def _read(path: Path) -> str:
+    return path.read_text(encoding="utf-8", errors="replace")
 
 
 _FORK_SERVER = _ForkServer()
@@ -125,3 +142,27 @@ def run_module(module: str, *args: str, cwd: Path, timeout: float = 300.0, env: 
         code, out, err = _FORK_SERVER.run(module, list(args), Path(cwd), dict(os.environ if env is None else env),
                                           timeout, Path(tmp))
     return subprocess.CompletedProcess([sys.executable, "-m", module, *args], code, out, err)
+
+
+class StartedModule:
+    """A CLI run started with :func:`start_module`, running beside the test; ``wait`` collects it."""
+
+    def __init__(self, module: str, args: tuple[str, ...], pid: int, tmp: Path) -> None:
+        self.args, self.pid, self._tmp = [sys.executable, "-m", module, *args], pid, tmp
+
+    def wait(self, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
+        """Wait for the run (SIGKILL and TimeoutExpired after ``timeout`` s); its status, stdout and stderr."""
+        try:
+            code = _FORK_SERVER.wait(self.pid, self.args, timeout, started=True)
+            return subprocess.CompletedProcess(self.args, code, _read(self._tmp / "stdout"), _read(self._tmp / "stderr"))
+        finally:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def start_module(module: str, *args: str, cwd: Path, env: dict[str, str] | None = None) -> StartedModule:
+    """``subprocess.Popen([sys.executable, "-m", module, *args])`` through the fork server (see run_module): the
+    run goes on while the test does other things (other runs included: several started runs race for real);
+    collect it with ``.wait()``."""
+    tmp = Path(tempfile.mkdtemp(prefix="robocal-cli-"))
+    pid = _FORK_SERVER.start(module, list(args), Path(cwd), dict(os.environ if env is None else env), tmp, wait=False)
+    return StartedModule(module, args, pid, tmp)

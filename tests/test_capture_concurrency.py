@@ -4,12 +4,11 @@ calibrations on a new session folder, the torn-line message, planned poses insid
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from procutil import run_module, wait_for
+from procutil import run_module, start_module, wait_for
 
 from drivers.sim_server import SimulatedRigServer
 from robocal.io import write_csv
@@ -23,9 +22,9 @@ def run(module: str, *args: str, timeout: float = 120) -> subprocess.CompletedPr
     return run_module(module, *args, timeout=timeout, cwd=REPO)
 
 
-def popen(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "app.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=REPO)  # fmt: skip
+def start(*args: str):  # type: ignore[no-untyped-def]
+    """``robocal ARGS`` running beside the test (a separate process, forked from tests/cli_forkserver.py)."""
+    return start_module("app.cli", *args, cwd=REPO)
 
 
 def count(sdir: Path) -> int:
@@ -87,18 +86,19 @@ def test_a_second_capture_into_the_same_session_is_refused(server, poses: Path, 
     sdir = tmp_path / "S"
     args = ("capture", "--rig", str(server.config_path), "--poses", str(poses), "--session-dir", str(sdir),
             "--no-progress")  # fmt: skip
-    first = popen(*args)
+    first = start(*args)
     try:
         wait_for(lambda: count(sdir) >= 2, 60, "the first capture to start")
         n_at_start = count(sdir)
         second = run("app.cli", *args)
         assert n_at_start < 24, "the first capture finished before the second one started: the test proves nothing"
     finally:
-        out, err = first.communicate(timeout=120)
+        done = first.wait(timeout=120)
+    err = done.stderr
     assert second.returncode == 2, second.stderr
     lines = [ln for ln in second.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "session 'S': another capture is writing into it (pid " in lines[0], second.stderr
-    assert first.returncode == 0, err
+    assert done.returncode == 0, err
     assert "24 captured, 0 already done, 0 failed, 0 remaining of 24 poses" in err  # the counts are the rows
     ds = store.samples_dataset(store.session_at(sdir))
     assert len(ds) == 24 and len(set(ds.extra["pose_id"].tolist())) == 24
@@ -135,12 +135,11 @@ def test_four_calibrations_race_on_a_new_session_dir(tmp_path: Path) -> None:
     data = tmp_path / "good.csv"
     write_csv(ds, data)
     sdir = tmp_path / "NEW"
-    procs = [popen("calibrate", str(data), "--session-dir", str(sdir), "--run-name", f"r{k}", "--drift", "none",
+    procs = [start("calibrate", str(data), "--session-dir", str(sdir), "--run-name", f"r{k}", "--drift", "none",
                    "--kinematics", "strong", "--anchor", "shared", "--quiet") for k in range(4)]  # fmt: skip
-    results = [p.communicate(timeout=300) for p in procs]
-    for p, (_, err) in zip(procs, results, strict=True):
-        assert p.returncode == 0, err
-        assert "already exists" not in err
+    for p in [p.wait(timeout=300) for p in procs]:
+        assert p.returncode == 0, p.stderr
+        assert "already exists" not in p.stderr
     session = store.session_at(sdir)
     assert sorted(store.list_runs(session)) == ["r0", "r1", "r2", "r3"]  # each run's result is saved
     assert store.sample_count(session) == 60  # the samples once
