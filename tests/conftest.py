@@ -67,24 +67,32 @@ def sim_csv(tmp_path_factory: pytest.TempPathFactory) -> bytes:
 # order, so the longest go first (longest-first keeps the two workers busy to the end). Measured per-file times
 # (`pytest --durations=0`); a file not listed runs after these, in its usual order. Scheduling only: no test
 # depends on this order.
-LONGEST_FIRST = (
+LONGEST_FIRST = (  # 2026-12-15, 2 workers, load 1-4 (the e2e file alone is ~170 s: a third of the suite's work)
     "e2e/test_wizard_browser.py",
-    "test_app_docker.py",
-    "test_capture_session.py",
-    "test_drivers_cli.py",
-    "test_capture_concurrency.py",
-    "test_cli_reliability.py",
-    "test_session_integrity.py",
     "test_benchmark.py",
-    "test_app_pages.py",
+    "test_session_integrity.py",
+    "test_capture_concurrency.py",
     "test_engine.py",
-    "test_drivers_faults.py",
+    "test_capture_session.py",
+    "test_cli_reliability.py",
     "test_app_rig.py",
-    "test_compensate.py",
-    "test_app_flow.py",
+    "test_drivers_cli.py",
+    "test_app_pages.py",
+    "test_app_docker.py",
     "test_solvers.py",
-    "test_cli.py",
+    "test_drivers_faults.py",
     "test_drivers_capture.py",
+    "test_ampc.py",
+    "test_app_flow.py",
+    "test_app_services.py",
+    "test_app_results.py",
+    "test_cli.py",
+    "test_export.py",
+    "test_compensate.py",
+    "test_sessions.py",
+    "test_result.py",
+    "test_capture_screening.py",
+    "test_architecture.py",
 )
 
 
