@@ -25,6 +25,8 @@ def _child(req: dict) -> None:
     """In the forked child: become ``python -m module argv...`` and exit with its status (never returns)."""
     import runpy
 
+    if req.get("setsid"):
+        os.setsid()  # as Popen(start_new_session=True)
     os.chdir(req["cwd"])
     os.environ.clear()
     os.environ.update(req["env"])

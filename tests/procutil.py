@@ -91,9 +91,10 @@ class _ForkServer:
         proc.stdin.write(json.dumps(req).encode() + b"\n")
         return proc
 
-    def start(self, module: str, args: list[str], cwd: Path, env: dict[str, str], tmp: Path, wait: bool) -> int:
+    def start(self, module: str, args: list[str], cwd: Path, env: dict[str, str], tmp: Path, wait: bool,
+              setsid: bool = False) -> int:
         """Fork ``python -m module args`` (stdout, stderr to files in ``tmp``); its pid."""
-        proc = self._request({"module": module, "argv": args, "cwd": str(cwd), "env": env,
+        proc = self._request({"module": module, "argv": args, "cwd": str(cwd), "env": env, "setsid": setsid,
                               "stdout": str(tmp / "stdout"), "stderr": str(tmp / "stderr"), "wait": wait})
         return self._answer(proc, 30.0)["pid"]
 
@@ -145,24 +146,48 @@ def run_module(module: str, *args: str, cwd: Path, timeout: float = 300.0, env: 
 
 
 class StartedModule:
-    """A CLI run started with :func:`start_module`, running beside the test; ``wait`` collects it."""
+    """A CLI run started with :func:`start_module`, running beside the test, used like a ``subprocess.Popen``:
+    ``pid``, ``returncode`` (None while it runs), ``send_signal``, ``kill``, ``wait`` and ``communicate``."""
 
     def __init__(self, module: str, args: tuple[str, ...], pid: int, tmp: Path) -> None:
         self.args, self.pid, self._tmp = [sys.executable, "-m", module, *args], pid, tmp
+        self.returncode: int | None = None
+        self._out = ("", "")
 
-    def wait(self, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
-        """Wait for the run (SIGKILL and TimeoutExpired after ``timeout`` s); its status, stdout and stderr."""
-        try:
-            code = _FORK_SERVER.wait(self.pid, self.args, timeout, started=True)
-            return subprocess.CompletedProcess(self.args, code, _read(self._tmp / "stdout"), _read(self._tmp / "stderr"))
-        finally:
-            shutil.rmtree(self._tmp, ignore_errors=True)
+    def send_signal(self, sig: int) -> None:
+        if self.returncode is None:
+            os.kill(self.pid, sig)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+    def wait(self, timeout: float | None = None) -> int:
+        """Wait for the run (SIGKILL and TimeoutExpired after ``timeout`` s, default 300); its exit status."""
+        if self.returncode is None:
+            try:
+                self.returncode = _FORK_SERVER.wait(self.pid, self.args, 300.0 if timeout is None else timeout,
+                                                    started=True)
+            except subprocess.TimeoutExpired:
+                self.returncode = -signal.SIGKILL
+                raise
+            finally:
+                if self.returncode is not None:
+                    self._out = (_read(self._tmp / "stdout"), _read(self._tmp / "stderr"))
+                    shutil.rmtree(self._tmp, ignore_errors=True)
+        return self.returncode
+
+    def communicate(self, timeout: float | None = None) -> tuple[str, str]:
+        """Wait as ``wait`` does; (stdout, stderr)."""
+        self.wait(timeout)
+        return self._out
 
 
-def start_module(module: str, *args: str, cwd: Path, env: dict[str, str] | None = None) -> StartedModule:
+def start_module(module: str, *args: str, cwd: Path, env: dict[str, str] | None = None,
+                 start_new_session: bool = False) -> StartedModule:
     """``subprocess.Popen([sys.executable, "-m", module, *args])`` through the fork server (see run_module): the
-    run goes on while the test does other things (other runs included: several started runs race for real);
-    collect it with ``.wait()``."""
+    run goes on while the test does other things (other runs included: several started runs race for real).
+    ``start_new_session``: the child calls setsid() (its pid is then its process group, for killpg)."""
     tmp = Path(tempfile.mkdtemp(prefix="robocal-cli-"))
-    pid = _FORK_SERVER.start(module, list(args), Path(cwd), dict(os.environ if env is None else env), tmp, wait=False)
+    pid = _FORK_SERVER.start(module, list(args), Path(cwd), dict(os.environ if env is None else env), tmp, wait=False,
+                             setsid=start_new_session)
     return StartedModule(module, args, pid, tmp)

@@ -93,12 +93,11 @@ def test_a_second_capture_into_the_same_session_is_refused(server, poses: Path, 
         second = run("app.cli", *args)
         assert n_at_start < 24, "the first capture finished before the second one started: the test proves nothing"
     finally:
-        done = first.wait(timeout=120)
-    err = done.stderr
+        out, err = first.communicate(timeout=120)
     assert second.returncode == 2, second.stderr
     lines = [ln for ln in second.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "session 'S': another capture is writing into it (pid " in lines[0], second.stderr
-    assert done.returncode == 0, err
+    assert first.returncode == 0, err
     assert "24 captured, 0 already done, 0 failed, 0 remaining of 24 poses" in err  # the counts are the rows
     ds = store.samples_dataset(store.session_at(sdir))
     assert len(ds) == 24 and len(set(ds.extra["pose_id"].tolist())) == 24
@@ -137,9 +136,10 @@ def test_four_calibrations_race_on_a_new_session_dir(tmp_path: Path) -> None:
     sdir = tmp_path / "NEW"
     procs = [start("calibrate", str(data), "--session-dir", str(sdir), "--run-name", f"r{k}", "--drift", "none",
                    "--kinematics", "strong", "--anchor", "shared", "--quiet") for k in range(4)]  # fmt: skip
-    for p in [p.wait(timeout=300) for p in procs]:
-        assert p.returncode == 0, p.stderr
-        assert "already exists" not in p.stderr
+    results = [p.communicate(timeout=300) for p in procs]
+    for p, (_, err) in zip(procs, results, strict=True):
+        assert p.returncode == 0, err
+        assert "already exists" not in err
     session = store.session_at(sdir)
     assert sorted(store.list_runs(session)) == ["r0", "r1", "r2", "r3"]  # each run's result is saved
     assert store.sample_count(session) == 60  # the samples once

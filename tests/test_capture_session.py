@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from procutil import StartedModule, start_module
 
 from drivers.sim_server import SimulatedRigServer
 from robocal.calibrate import CalibrationOptions, calibrate
@@ -25,9 +24,9 @@ RIG_SEED = int(os.environ.get("ROBOCAL_TEST_RIG_SEED", "7"))
 POSE_SEED = int(os.environ.get("ROBOCAL_TEST_POSE_SEED", "0"))
 
 
-def robocal(*args: str, **kw) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "app.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=REPO, **kw)
+def robocal(*args: str, start_new_session: bool = False) -> StartedModule:
+    """``robocal ARGS`` running beside the test (forked from tests/cli_forkserver.py), used like a Popen."""
+    return start_module("app.cli", *args, cwd=REPO, start_new_session=start_new_session)
 
 
 @pytest.fixture()

@@ -6,13 +6,12 @@ import csv
 import os
 import signal
 import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
-from procutil import run_module, wait_for
+from procutil import StartedModule, run_module, start_module, wait_for
 
 from drivers.capture import CsvSink, load_captured_dataset
 from drivers.joints import read_poses
@@ -25,10 +24,10 @@ def cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
     return run_module("drivers.cli", *args, cwd=REPO, timeout=timeout)
 
 
-def popen(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "drivers.cli", *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
+def popen(*args: str) -> StartedModule:
+    """``python -m drivers.cli ARGS`` running beside the test (forked from tests/cli_forkserver.py), used like a
+    ``subprocess.Popen``."""
+    return start_module("drivers.cli", *args, cwd=REPO)
 
 
 def data_lines(path: Path) -> int:
