@@ -64,7 +64,9 @@ def title(page: Any, text: str) -> None:
 def no_errors(page: Any) -> None:
     """No exception box and no Python traceback anywhere on the page."""
     assert page.locator('[data-testid="stException"]').count() == 0, page.locator('[data-testid="stException"]').first.inner_text()
-    assert "Traceback (most recent call last)" not in page.content()
+    # the same test as `... not in page.content()`, in the browser: content() copied the whole page (megabytes with
+    # the plotly charts) to Python on every call (~5 s each, most of the walks' time)
+    assert not page.evaluate("() => document.documentElement.outerHTML.includes('Traceback (most recent call last)')")
 
 
 def select_poses(page: Any, k: int) -> float:
@@ -144,26 +146,39 @@ def confirm_planes(page: Any) -> None:
     idle(page)
 
 
-def choose(page: Any, label: str, option: str, tries: int = 4) -> None:
+def choose(page: Any, label: str, option: str, tries: int = 12) -> None:
     """Pick the option matching ``option`` in the selectbox ``label``; the dropdown is opened again when it shows
-    no such option within 15 s (under load a late rerun closed it: seen in parallel runs), and the options shown
-    are named if it never does."""
+    no such option within 5 s (under load a late rerun closed it: seen in parallel runs), and the options shown
+    are named if it never does. The box is scrolled into view before the click: clicked from far down the page
+    (Results after the exports) the dropdown closed again while the page scrolled, every time."""
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
     want = page.get_by_role("option", name=re.compile(option)).first
     shown: list[str] = []
     for _ in range(tries):
         idle(page)
-        page.get_by_label(label, exact=True).first.click()
+        box = page.get_by_label(label, exact=True).first
+        box.scroll_into_view_if_needed()
+        box.click()
         try:
-            want.wait_for(state="visible", timeout=15_000)
+            want.wait_for(state="visible", timeout=5_000)
         except PlaywrightTimeout:
             shown = page.get_by_role("option").all_inner_texts()
             page.keyboard.press("Escape")
             continue
         want.click()
         idle(page)
-        return
+        # a selectbox shows the choice before the walk goes on (under load RESULT.json of the old run was downloaded
+        # once); a multiselect keeps its dropdown open and is not checked
+        if page.locator('[data-testid="stSelectbox"]').filter(has=box).count() == 0:
+            return
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not re.search(option, box.input_value()):
+            time.sleep(0.1)
+        if re.search(option, box.input_value()):
+            idle(page)
+            return
+        shown = [f"the box shows {box.input_value()!r}"]
     raise AssertionError(f"{label!r}: no option matching {option!r} after {tries} tries (last shown: {shown})")
 
 
@@ -404,7 +419,8 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
     with urllib.request.urlopen(src.split("?")[0], timeout=10) as r:
         assert b"Rerun" in r.read()
     no_errors(page)
-    shot(page, "7-archive-rerun", settle_s=4.0)  # let the viewer draw
+    if SCREENSHOTS is not None:  # the last step: nothing goes on from it, so no settling without a screenshot
+        shot(page, "7-archive-rerun", settle_s=4.0)  # let the viewer draw
     _record("step_response_s", {k: round(v, 2) for k, v in steps.items()})
 
 
