@@ -135,10 +135,14 @@ def test_a_prefetch_someone_waits_for_is_not_stopped(gated: tuple) -> None:
         threading.Event().wait(0.01)
     assert k in model_cache._WAITED
     assert model_cache.prefetch(b, robot, opts, "s1")  # newer, same session: a is wanted, it goes on
+    fut_b = model_cache._FUTURES[model_cache.key(b, robot, opts)]
     assert model_cache.prefetch(b, robot, replace(opts, seed=3), "s2")  # another session
+    fut_s2 = model_cache._FUTURES[model_cache.key(b, robot, replace(opts, seed=3))]
     gate.go.set()
     waiter.join(30)
     assert got == [(("choice", len(model_cache.training_split(a, opts))), True)]
+    for fut in (fut_b, fut_s2):  # their threads have called the model choice (before: a flake under load, 2 == 3)
+        fut.result(30)
     assert len(gate.calls) == 3  # a once (not again for the waiter), b, and s2's
 
 
