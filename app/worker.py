@@ -28,7 +28,6 @@ from robocal.data import Dataset
 from robocal.io import DataFormatError
 from robocal.kinematics import RobotModel
 from robocal.solvers.base import IterationRecord
-from sessions.calibration_io import save_calibration
 
 from . import model_cache
 from .state import WizardState, acceptance_record
@@ -223,8 +222,7 @@ class CalibrationWorker:
                     res["reference_for"] = main_name
                 if spec.options.select_k and self.selection is not None:
                     res["selection_check"] = selection_check(self.selection, res)
-                # one path with the CLI: the result file, and the fitted set-up as the session's planes and anchors
-                save_calibration(self.session, None, name, res)
+                store.save_result(self.session, name, res)
                 if spec.role == "all samples" and main_name:
                     _link_reference(self.session, main_name, name)
                 with self._lock:

@@ -250,8 +250,9 @@ def test_live_series_is_one_monotone_run_and_counts_like_the_result(root: Path, 
         saved = snap.finished[-1]
         res = store.load_result(s, saved)
         assert worker.final_iterations(recs) == res["iterations"] == snap.iterations[saved]
-        manifest = store.read_manifest(s)  # saved as the CLI saves: the fitted set-up is the session's
-        assert manifest["planes"] == res["planes"] and manifest["anchors"] == res["anchors"]
+        # the operator's plane settings stay the session's planes (the fitted ones are in the result)
+        assert [p["label"] for p in store.read_manifest(s)["planes"]] == [p.label for p in st2.planes]
+        assert all("tilt_deg" in p for p in store.read_manifest(s)["planes"])
         assert snap.choice is not None and snap.choice[0] == snap.choice[1]  # the model choice's progress ended
 
 
