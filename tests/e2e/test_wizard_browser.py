@@ -84,9 +84,10 @@ def select_poses(page: Any, k: int) -> float:
     return t0
 
 
-def shot(page: Any, name: str, settle_s: float = 1.0) -> None:
+def shot(page: Any, name: str, settle_s: float = 1.0, draw_s: float = 0.0) -> None:
     """Screenshot of the whole page after ``settle_s`` (``make screenshots`` only): the app scrolls inside its main
-    area, so the viewport is made tall enough. Without screenshots it still settles for ``settle_s`` and waits
+    area, so the viewport is made tall enough; ``draw_s`` more for a page with a WebGL figure, which this browser
+    redraws in software after the resize (seconds). Without screenshots it still settles for ``settle_s`` and waits
     until the app is idle: the walks go on from a settled page either way (without the pause a rerun that had not
     yet shown its status closed the next dropdown under load)."""
     if SCREENSHOTS is None:
@@ -98,7 +99,7 @@ def shot(page: Any, name: str, settle_s: float = 1.0) -> None:
     h = page.evaluate("() => { const m = document.querySelector('[data-testid=\"stMain\"]');"
                       " return m ? m.scrollHeight : document.body.scrollHeight; }")
     page.set_viewport_size({"width": size["width"], "height": int(min(max(h, size["height"]), 7000))})
-    time.sleep(settle_s)
+    time.sleep(settle_s + draw_s)
     page.screenshot(path=str(SCREENSHOTS / f"{name}.png"))
     page.set_viewport_size(size)
 
@@ -341,7 +342,7 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
     steps["upload 120 samples"] = time.perf_counter() - t0
     assert page.get_by_text("No samples yet").count() == 0
     no_errors(page)
-    shot(page, "3-capture-upload")
+    shot(page, "3-capture-upload", draw_s=5.0)
     steps["capture→select"] = click_next(page, "4 · Select poses")
     select_poses(page, 20)
     poses = download(page, re.compile("Download the poses to measure")).read_text(encoding="utf-8").splitlines()
@@ -420,7 +421,7 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
         assert b"Rerun" in r.read()
     no_errors(page)
     if SCREENSHOTS is not None:  # the last step: nothing goes on from it, so no settling without a screenshot
-        shot(page, "7-archive-rerun", settle_s=4.0)  # let the viewer draw
+        shot(page, "7-archive-rerun", settle_s=4.0, draw_s=6.0)  # let the viewer load the recording and draw
     _record("step_response_s", {k: round(v, 2) for k, v in steps.items()})
 
 
