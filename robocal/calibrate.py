@@ -318,7 +318,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         model = prob.robot_of(x)
         solve_time += time.perf_counter() - t2
         final_info = {"fitted_on": "train+test", "n_samples": int(len(all_data) - out.sum()),
-                      "iterations": int(validation.result.nit), "status": int(validation.result.status), "message": validation.result.message,
+                      "iterations": int(f.result.nit), "status": int(f.result.status), "message": f.result.message,
                       "time_s": float(time.perf_counter() - t2),
                       "validation_dh": validation.problem.robot_of(validation.result.x).to_dict()["dh"]}
     final_info["meaning"] = (

@@ -137,12 +137,11 @@ def chain(first: SolverResult, second: SolverResult) -> SolverResult:
 def weighted_solve(prob: CalibrationProblem, x0: FloatArray, stated: NoiseLevels, callback: Callback | None,
                    tracker: Tracker, *, loss: str, f_scale: float, ftol: float,
                    solver_options: dict[str, Any] | None, history: bool, vce: str, prior: str,
-                   prior_ref: tuple[float, float] | None, max_rounds: int, tukey: bool,
-                   biweight_rounds: int = 10) -> tuple[CalibrationProblem, SolverResult, NoiseEstimate | None, str]:
+                   prior_ref: tuple[float, float] | None, max_rounds: int,
+                   tukey: bool) -> tuple[CalibrationProblem, SolverResult, NoiseEstimate | None, str]:
     """LM on ``prob`` from ``x0`` with the noise model settled (``config.auto_weights``) and, with ``tukey``, the
-    robust row weights redescended (``biweight_rounds`` IRLS rounds, then the hard cut); returns the re-weighted
-    problem, the chained result, the noise estimate and the loss the result was solved with ("linear" after the
-    biweight: the robustness is then in the row weights)."""
+    robust row weights redescended; returns the re-weighted problem, the chained result, the noise estimate and the
+    loss the result was solved with ("linear" after the biweight: the robustness is then in the row weights)."""
     lm_opts: dict[str, Any] = {"ftol": ftol, "mu0": PIPELINE_MU0, **(solver_options or {})}
     if not history:  # e.g. a model-choice candidate: nobody reads its iteration history
         lm_opts["block_rms"] = False
@@ -166,7 +165,7 @@ def weighted_solve(prob: CalibrationProblem, x0: FloatArray, stated: NoiseLevels
         def lm_w(p: CalibrationProblem, x: FloatArray) -> SolverResult:
             return solve_lm(p, x, loss="linear", callback=callback, **inner_opts)
 
-        prob, res = redescend(prob, res, lm_w, max_rounds=biweight_rounds)
+        prob, res = redescend(prob, res, lm_w)
     if polish and not tracker.stopped:
         res = chain(res, solve_lm(prob, res.x, loss=loss, f_scale=f_scale, callback=callback, **lm_opts))
     return prob, res, est, loss

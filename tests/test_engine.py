@@ -84,7 +84,8 @@ def test_exported_model_is_refit_on_every_sample_and_the_metrics_stay_held_out(g
     assert res["iterations"] == alone["iterations"] and res["data_issues"] == alone["data_issues"]
     # every sample but the glitches left out (training ones excluded, held-out ones flagged)
     out = sum(1 for i in res["data_issues"] if i["kind"] == "glitch" and i["excluded"])
-    assert ff["n_samples"] == len(ds) - out and ff["status"] > 0 and ff["iterations"] >= 1
+    assert ff["n_samples"] == len(ds) - out and ff["status"] > 0
+    assert 1 <= ff["iterations"] < res["iterations"]  # the refit's own, warm-started: fewer than the training fit's
     assert CalibrationResult.from_json(json.loads(json.dumps(res, default=float))).final_fit.fitted_on == "train+test"
     # the refit is a converged fit of the same model on all samples: the training fit is no better there
     from robocal.estimate import fit, refit
