@@ -421,7 +421,7 @@ def test_upload_walk_export(page: Any, server: Server, tmp_path: Path) -> None:
         assert b"Rerun" in r.read()
     no_errors(page)
     if SCREENSHOTS is not None:  # the last step: nothing goes on from it, so no settling without a screenshot
-        shot(page, "7-archive-rerun", settle_s=4.0, draw_s=6.0)  # let the viewer load the recording and draw
+        shot(page, "7-archive-rerun", settle_s=4.0, draw_s=20.0)  # the viewer's cold start: 10–30 s here
     _record("step_response_s", {k: round(v, 2) for k, v in steps.items()})
 
 
