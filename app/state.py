@@ -53,10 +53,18 @@ class PlaneSpec:
 
     @staticmethod
     def from_dict(d: Any) -> PlaneSpec:
+        """A plane setting, or a fitted plane (a session calibrated by ``robocal calibrate --session-dir`` keeps the
+        fitted planes, ``{label, normal, offset_mm}``): its tilt to the ground then comes from the normal."""
         if not isinstance(d, dict):
             raise ValueError("plane: expected an object with 'label'")
-        tilt = d.get("tilt_deg", 0.0)
-        return PlaneSpec(str(d.get("label", "")), float(tilt) if isinstance(tilt, (int, float)) else 0.0)
+        tilt = d.get("tilt_deg")
+        if not isinstance(tilt, (int, float)) or isinstance(tilt, bool):
+            n = d.get("normal")
+            ok = (isinstance(n, list) and len(n) == 3
+                  and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in n))
+            size = math.sqrt(sum(float(v) ** 2 for v in n)) if ok else 0.0
+            tilt = math.degrees(math.acos(min(1.0, abs(float(n[2])) / size))) if size > 0 else 0.0
+        return PlaneSpec(str(d.get("label", "")), float(tilt))
 
 
 def default_planes(n: int = 3) -> list[PlaneSpec]:

@@ -99,3 +99,21 @@ def test_broken_robot_locks_everything_after_step_one() -> None:
     st = WizardState(session_id="x", robot={"name": "bad", "dh": []}, planes_confirmed=True)
     s = step_status(st, Progress(n_valid=100, n_runs=1))
     assert not s["session"].done and not s["planes"].unlocked
+
+
+def test_a_session_calibrated_by_the_cli_keeps_its_plane_tilts_in_the_wizard(tmp_path) -> None:
+    """``robocal calibrate --session-dir`` stores the fitted planes (label, normal, offset) as the session's planes;
+    the wizard opening that session reads each tilt from the normal instead of setting every plane to 0°."""
+    import sessions as store
+    from robocal.calibrate import CalibrationOptions, calibrate
+    from robocal.sim import make_rig
+    from sessions.calibration_io import save_calibration
+
+    rig = make_rig(3, clean=True)
+    ds, _ = rig.dataset(30, seed=1)
+    res = calibrate(ds, rig.nominal, CalibrationOptions(drift="none", kinematics="nominal"))
+    s = store.session_at(tmp_path / "cli-session", create=True, robot=rig.nominal)
+    save_calibration(s, None, "lm", res)
+    planes = WizardState.from_manifest(store.read_manifest(s)).planes
+    assert [p.label for p in planes] == ["P1", "P2", "P3"]
+    assert [p.tilt_deg for p in planes] == pytest.approx([0.0, 45.0, 90.0], abs=2.0)
