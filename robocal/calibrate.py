@@ -309,7 +309,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         # refit on every sample (the flagged ones left out as in the training fit), warm-started from that fit
         t2 = time.perf_counter()
         both = np.concatenate([train_idx, test_idx])
-        order = np.argsort(both, kind="stable")
+        order = np.argsort(both)
         all_data = ds.subset(both[order])
         out = np.concatenate([excluded, test_glitch & opts.exclude_outliers])[order]
         f = refit(f, all_data, loss=opts.loss, f_scale=opts.f_scale, cable_out=out if out.any() else None,

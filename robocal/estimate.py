@@ -172,8 +172,7 @@ def weighted_solve(prob: CalibrationProblem, x0: FloatArray, stated: NoiseLevels
 
 
 def refit(f: Fit, data: Dataset, *, loss: str = "linear", f_scale: float = 3.0,
-          cable_out: NDArray[np.bool_] | None = None, solver_options: dict[str, Any] | None = None,
-          callback: Callback | None = None) -> Fit:
+          cable_out: NDArray[np.bool_] | None = None, solver_options: dict[str, Any] | None = None) -> Fit:
     """``f``'s model on other samples of the same set-up (e.g. training and held-out samples together): the same
     free parameters, prior and noise model (the levels ``f`` settled), LM warm-started from ``f``'s solution. With
     the biweight (``loss='tukey'``) the rows start at the hard cut at ``f``'s solution (within :data:`HARD_CUTOFF`
@@ -185,8 +184,6 @@ def refit(f: Fit, data: Dataset, *, loss: str = "linear", f_scale: float = 3.0,
     old = f.problem
     if tuple(data.planes) != tuple(old.plane_labels):
         raise ValueError(f"refit: the samples cover planes {list(data.planes)}, the fit {list(old.plane_labels)}")
-    tracker = Tracker(callback)
-    cb = tracker.for_phase("solve")
     # the same plane tangent bases, drift scaling and tracker frame: the parameters keep their meaning
     prob = CalibrationProblem(data, old.robot, old.config,
                               plane_refs={pl: old.n0[j] for j, pl in enumerate(old.plane_labels)},
@@ -203,10 +200,9 @@ def refit(f: Fit, data: Dataset, *, loss: str = "linear", f_scale: float = 3.0,
         r = prob.residual(x0)[: prob.data_rows]
         prob = prob.with_row_weights((np.abs(r) <= HARD_CUTOFF).astype(float))
         loss = "linear"
-    res = solve_lm(prob, x0, loss=loss, f_scale=f_scale, callback=cb, **opts)
+    res = solve_lm(prob, x0, loss=loss, f_scale=f_scale, **opts)
     if tukey:
-        prob, res = redescend(prob, res, lambda p, x: solve_lm(p, x, loss="linear", callback=cb, **opts),
-                              max_rounds=0)
+        prob, res = redescend(prob, res, lambda p, x: solve_lm(p, x, loss="linear", **opts), max_rounds=0)
     return Fit(prob, res, f.setup_result, f.setup_problem, f.report, f.kinematics, f.noise)
 
 
