@@ -34,9 +34,11 @@ lint: install-test
 	$(VENV)/bin/ruff check robocal robocal_plots drivers sessions app tests benchmarks
 	$(VENV)/bin/mypy robocal robocal_plots
 
-# the suite on TEST_WORKERS processes (pytest-xdist; `make test TEST_WORKERS=auto` for one per core), one file per
-# worker at a time, longest files first (tests/conftest.py)
-TEST_WORKERS ?= 2
+# the suite on TEST_WORKERS processes (pytest-xdist), one file per worker at a time, longest files first
+# (tests/conftest.py). Three on this 2-core machine: the browser walks and the CLI/pty tests wait on other processes
+# much of the time, so a third worker fills the idle CPU (measured 2026-12-15: pytest 237 s on 2 workers, 191 s on
+# 3, 205 s on 4, which also timed out a pty fault test once)
+TEST_WORKERS ?= 3
 test: install-test browser lint
 	$(PY) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 

@@ -62,37 +62,40 @@ def sim_csv(tmp_path_factory: pytest.TempPathFactory) -> bytes:
 
 
 # ------------------------------------------------------------------------------------------ parallel runs (xdist)
-# `make test` runs the suite on 2 workers with ``--dist loadfile --no-loadscope-reorder``: each file runs on one
-# worker (its module fixtures are built once, its tests keep their order) and files are handed out in collection
-# order, so the longest go first (longest-first keeps the two workers busy to the end). Measured per-file times
+# `make test` runs the suite on 3 workers (Makefile: TEST_WORKERS) with ``--dist loadfile --no-loadscope-reorder``:
+# each file runs on one worker (its module fixtures are built once, its tests keep their order) and files are
+# handed out in collection order, so the longest go first (longest-first keeps the workers busy to the end).
+# Measured per-file times
 # (`pytest --durations=0`); a file not listed runs after these, in its usual order. Scheduling only: no test
 # depends on this order.
-LONGEST_FIRST = (  # 2026-12-15, 2 workers, load 1-4 (the e2e file alone is ~170 s: a third of the suite's work)
+LONGEST_FIRST = (  # 2026-12-15, 3 workers, load 4-5 (the e2e file alone is ~150 s: a third of the suite's work)
     "e2e/test_wizard_browser.py",
-    "test_benchmark.py",
     "test_session_integrity.py",
+    "test_benchmark.py",
     "test_capture_concurrency.py",
-    "test_engine.py",
-    "test_capture_session.py",
-    "test_cli_reliability.py",
-    "test_app_rig.py",
     "test_drivers_cli.py",
-    "test_app_pages.py",
     "test_app_docker.py",
-    "test_solvers.py",
+    "test_app_rig.py",
     "test_drivers_faults.py",
-    "test_drivers_capture.py",
-    "test_ampc.py",
-    "test_app_flow.py",
+    "test_capture_session.py",
     "test_app_services.py",
+    "test_solvers.py",
+    "test_engine.py",
     "test_app_results.py",
+    "test_app_pages.py",
+    "test_app_flow.py",
+    "test_drivers_capture.py",
     "test_cli.py",
+    "test_cli_reliability.py",
     "test_export.py",
     "test_compensate.py",
+    "test_ampc.py",
     "test_sessions.py",
     "test_result.py",
+    "test_io_reliability.py",
     "test_capture_screening.py",
     "test_architecture.py",
+    "test_mcs_pipeline.py",
 )
 
 

@@ -43,7 +43,10 @@ def _read_until_ok(read, deadline_s: float = 5.0):  # type: ignore[no-untyped-de
     ],
 )
 def test_modbus_transport_faults(kind: str, exc_type: type, pattern: str) -> None:
-    with SimulatedRigServer(seed=2, faults=1.0, fault_kinds=[kind], timeout_s=0.1) as srv:
+    # the client waits out its timeout in every case (a bad frame is skipped, a good one awaited); the bad answer
+    # must arrive within it, which it did not within 0.1 s once on a loaded machine (a parallel suite at load 8:
+    # the CRC case failed as a timeout)
+    with SimulatedRigServer(seed=2, faults=1.0, fault_kinds=[kind], timeout_s=0.1 if kind == "timeout" else 0.5) as srv:
         rig = _rig(srv)
         try:
             for dev in (rig.cable, rig.dial):

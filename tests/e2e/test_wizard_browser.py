@@ -457,8 +457,9 @@ def test_simulated_rig_capture(page: Any, server: Server) -> None:
     assert 16 in counts.values(), counts
 
 
-def test_demo_session_resume_and_reload(page: Any, server: Server) -> None:
-    """Resume the demo session from step 1, compare methods; a reload keeps the session and its runs."""
+def test_demo_session_resume(page: Any, server: Server) -> None:
+    """Resume the demo session from step 1; its calibrate page opens on it from a link (the comparison of methods
+    and a reload during runs: test_live_plot_rate)."""
     page.goto(server.url + "/", wait_until="domcontentloaded")
     title(page, "1 · Session")
     idle(page)
@@ -467,30 +468,18 @@ def test_demo_session_resume_and_reload(page: Any, server: Server) -> None:
     page.get_by_role("button", name="Open session").click()
     page.get_by_text("Session demo-simulated-rig is open").first.wait_for()
     idle(page)
+    no_errors(page)
     page.goto(server.url + "/calibrate?session=demo-simulated-rig", wait_until="domcontentloaded")
     title(page, "5 · Calibrate")
     idle(page)
-    choose(page, "Method", r"^SA")
-    for m in ("PSO", "PF"):
-        choose(page, "Compare with", rf"^{m}")
-    page.keyboard.press("Escape")
-    idle(page)
-    live = run_calibration(page)
-    _record("demo_sa_pso_pf", live)
-    assert live["points"] > 0
-    no_errors(page)
-    shot(page, "5-calibrate-compare")
-    page.reload(wait_until="domcontentloaded")
-    title(page, "5 · Calibrate")
-    idle(page)
-    assert page.get_by_text("demo-simulated-rig").count() > 0  # the session survives a reload (query parameter)
-    page.get_by_text(re.compile(r"^sa$")).first.wait_for()  # the runs table lists the finished runs
+    assert page.get_by_text("demo-simulated-rig").count() > 0
+    page.get_by_role("button", name="Run calibration").wait_for()
     no_errors(page)
 
 
 def test_live_plot_rate(page: Any, server: Server, tmp_path: Path) -> None:
-    """A longer job (900 simulated samples; SA, then PSO and PF): the live plot redraws at least LIVE_MIN_HZ while
-    the solvers run (issue 12.7: the live-plot test asserts a rate)."""
+    """A longer job (900 simulated samples; SA, then PSO and PF compared): the live plot redraws at least LIVE_MIN_HZ
+    while the solvers run (issue 12.7: the live-plot test asserts a rate); a reload keeps the session and its runs."""
     new_session(page, server, "live plot")
     click_next(page, "2 · Planes")
     confirm_planes(page)
@@ -510,4 +499,13 @@ def test_live_plot_rate(page: Any, server: Server, tmp_path: Path) -> None:
     _record("sim900_sa_pso_pf", live)
     assert live["rate_hz"] is not None, f"the job was too short to measure the refresh rate: {live}"
     assert live["rate_hz"] >= LIVE_MIN_HZ, live
+    no_errors(page)
+    shot(page, "5-calibrate-compare")
+    sid = re.search(r"[?&]session=([\w-]+)", page.url)
+    assert sid, page.url
+    page.reload(wait_until="domcontentloaded")
+    title(page, "5 · Calibrate")
+    idle(page)
+    assert page.get_by_text(sid.group(1)).count() > 0  # the session survives a reload (query parameter)
+    page.get_by_text(re.compile(r"^sa$")).first.wait_for()  # the runs table lists the finished runs
     no_errors(page)
