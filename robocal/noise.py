@@ -194,27 +194,72 @@ def component_step(problem: CalibrationProblem, raw_r: FloatArray, raw_J: FloatA
     return ComponentStep(levels, spread, redundancy, int(n - keep.sum()))
 
 
+# the fixed-point iteration of the components at one solution converges slowly where a component heads for its floor
+# (the dial's σ shrank 1.5 % per step for 45 steps on the accuracy benchmark's rig): squared extrapolation
+# (SQUAREM, Varadhan & Roland 2008) in log σ, at most this far along the last two steps' direction
+SQUAREM_MAX_STEP = 8.0
+
+
 def settle_at(problem: CalibrationProblem, x: FloatArray, stated: NoiseLevels, method: str = "forstner",
               clip: float = 5.0, prior_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None,
               tol: float = 0.005, max_iter: int = 50) -> tuple[CalibrationProblem, ComponentStep, int]:
     """Iterate :func:`component_step` at the fixed solution ``x`` to its fixed point (rows and joint gains are
-    computed once, at ``x``). With ``prior_bounds`` = ((len_lo, len_hi) mm, (ang_lo, ang_hi) deg) the DH prior
-    spread is estimated too, within those bounds. Returns the re-weighted problem, the last step, the iterations."""
+    computed once, at ``x``), accelerated: after every two steps the levels are extrapolated (SQUAREM in log σ,
+    floored at ``stated`` and within the prior bounds) and the iteration goes on from there; it stops at the first
+    step that changes no σ by ``tol`` or more (relative). With ``prior_bounds`` = ((len_lo, len_hi) mm, (ang_lo,
+    ang_hi) deg) the DH prior spread is estimated too, within those bounds. Returns the re-weighted problem, the
+    last step and the steps taken."""
     raw_r, raw_J = problem.raw_residual_and_jacobian(x)
     prob = problem.with_noise(*levels_of(problem).astuple(), x=x)
-    step = ComponentStep(levels_of(prob), None, {}, 0)
-    it = 0
-    for it in range(1, max_iter + 1):  # noqa: B007 - the count is returned
-        step = component_step(prob, raw_r, raw_J, stated, method, clip, prior=prior_bounds is not None)
-        change = step.levels.change(levels_of(prob))
-        prob = prob.with_noise(*step.levels.astuple())
+    with_prior = prior_bounds is not None
+    with np.errstate(divide="ignore"):  # a component stated as 0 (e.g. no repeatability) has log -inf
+        floor = np.log(np.array([stated.sigma_L_mm, stated.sigma_D_mm, *stated.sigma_q_deg]))
+
+    def vec(p: CalibrationProblem) -> FloatArray:
+        lv = levels_of(p)
+        v = [lv.sigma_L_mm, lv.sigma_D_mm, *lv.sigma_q_deg]
+        if with_prior:
+            v += [p.config.prior_len_mm, p.config.prior_ang_deg]
+        with np.errstate(divide="ignore"):
+            return np.asarray(np.log(np.asarray(v, dtype=float)), dtype=float)
+
+    def at(p: CalibrationProblem, v: FloatArray) -> CalibrationProblem:
+        sig = np.exp(np.maximum(v[:8], floor))
+        p = p.with_noise(float(sig[0]), float(sig[1]), sig[2:8])
+        if with_prior and prior_bounds is not None:
+            p = p.with_prior(float(np.clip(np.exp(v[8]), *prior_bounds[0])),
+                             float(np.clip(np.exp(v[9]), *prior_bounds[1])))
+        return p
+
+    def update(p: CalibrationProblem) -> tuple[CalibrationProblem, ComponentStep, float]:
+        step = component_step(p, raw_r, raw_J, stated, method, clip, prior=with_prior)
+        change = step.levels.change(levels_of(p))
+        q = p.with_noise(*step.levels.astuple())
         if step.prior is not None and prior_bounds is not None:
             pl = float(np.clip(step.prior[0], *prior_bounds[0]))
             pa = float(np.clip(step.prior[1], *prior_bounds[1]))
-            change = max(change, abs(pl / prob.config.prior_len_mm - 1), abs(pa / prob.config.prior_ang_deg - 1))
-            prob = prob.with_prior(pl, pa)
+            change = max(change, abs(pl / p.config.prior_len_mm - 1), abs(pa / p.config.prior_ang_deg - 1))
+            q = q.with_prior(pl, pa)
+        return q, step, change
+
+    step = ComponentStep(levels_of(prob), None, {}, 0)
+    it = 0
+    trail: list[CalibrationProblem] = [prob]  # the points since the last extrapolation
+    while it < max_iter:
+        prob, step, change = update(prob)
+        it += 1
         if change < tol:
             break
+        trail.append(prob)
+        if len(trail) == 3:
+            v0, v1, v2 = (vec(p) for p in trail)
+            live = np.isfinite(v0) & np.isfinite(v1) & np.isfinite(v2)  # a component at 0 stays there
+            r, w = np.where(live, v1 - v0, 0.0), np.where(live, v2 - 2 * v1 + v0, 0.0)
+            nw = float(np.linalg.norm(w))
+            alpha = -min(float(np.linalg.norm(r)) / nw, SQUAREM_MAX_STEP) if nw > 0 else -1.0
+            if alpha < -1.0:  # -1 is the plain two steps (v2)
+                prob = at(prob, np.where(live, v0 - 2 * alpha * r + alpha**2 * w, v2))
+            trail = [prob]
     return prob, step, it
 
 

@@ -113,3 +113,25 @@ def test_final_fit_reports_its_noise_estimate() -> None:
     assert set(d["redundancy"]) >= {"cable", "plane", "joint", "prior_length", "prior_angle"}
     # the empirical-Bayes prior spread moved from the stated 2 mm / 0.5° towards the rig's 1 mm / 0.1°
     assert 0.2 < f.problem.config.prior_len_mm < 2.0 and 0.02 < f.problem.config.prior_ang_deg < 0.5
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_accelerated_settle_reaches_the_fixed_point_in_fewer_steps(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The extrapolated iteration (SQUAREM) against the plain one on a realistic rig (repeatability, drift, glitches,
+    kinematic errors fitted with the nominal kinematics: the components trade against each other and converge
+    slowly): fewer steps, and closer to the fixed point (the plain iteration run to a 1e-8 step)."""
+    import robocal.noise as noise_mod
+
+    rig = make_rig(seed)
+    ds, _ = rig.dataset(120, seed=seed + 1)
+    prob = CalibrationProblem(ds, rig.nominal, ProblemConfig(anchor="shared", auto_weights=False))
+    sp = setup_only(prob)
+    x = solve_lm(sp, loss="soft_l1").x
+    stated = levels_of(prob)
+    fast, _, n_fast = settle_at(sp, x, stated)
+    monkeypatch.setattr(noise_mod, "SQUAREM_MAX_STEP", 1.0)  # never beyond the plain two steps
+    plain, _, n_plain = settle_at(sp, x, stated)
+    ref, _, _ = settle_at(sp, x, stated, tol=1e-8, max_iter=5000)
+    off_fast, off_plain = levels_of(fast).change(levels_of(ref)), levels_of(plain).change(levels_of(ref))
+    assert n_fast * 1.5 < n_plain
+    assert off_fast < 0.05 and off_fast < off_plain
