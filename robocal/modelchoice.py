@@ -42,7 +42,7 @@ from .kinematics import RobotModel
 from .metrics import within_robust
 from .noise import NoiseLevels, levels_of
 from .problem import CalibrationProblem, ProblemConfig
-from .solvers.common import ScaledView
+from .solvers.common import robust_rows
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -89,14 +89,16 @@ def trimmed_rms(r: FloatArray, k: float = 5.0) -> float:
 def linear_cv(prob: CalibrationProblem, x: FloatArray, folds: list[tuple[IntArray, IntArray]],
               loss: str = "linear", f_scale: float = 3.0) -> FloatArray:
     """Held-out cable RMSE (mm, trimmed) per fold, by one Gauss–Newton step from the full solution ``x``."""
-    r, J = prob.residual_and_jacobian(x)
-    view = ScaledView(prob, x, loss=loss, f_scale=f_scale)
-    _, w = view.robust(r)
+    raw_r, raw_J = prob._eval(x, jac=True, scaled=False)
+    assert raw_J is not None
+    r, J = prob.whiten(raw_r, raw_J)
+    assert J is not None
+    w = np.ones_like(r)
+    m = prob.data_rows
+    w[:m] = robust_rows(r[:m], loss, f_scale)[1]  # the robust IRLS weights (the prior rows are quadratic)
     free = prob.free
     Jw = w[:, None] * J[:, free]
     rw = w * r
-    raw_r, raw_J = prob._eval(x, jac=True, scaled=False)
-    assert raw_J is not None
     n = prob.n_samples
     rc, Jc = raw_r[:n], raw_J[:n][:, free]
     N = Jw.T @ Jw

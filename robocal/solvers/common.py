@@ -44,7 +44,8 @@ class ScaledView:
         self.problem = problem
         self.x_ref = np.asarray(x_ref, dtype=float).copy()
         self.idx = np.flatnonzero(problem.free)
-        _, J = problem.residual_and_jacobian(self.x_ref)
+        r, J = problem.residual_and_jacobian(self.x_ref)
+        self._at_ref: tuple[FloatArray, FloatArray] | None = (r, J)  # a solver's first linearisation is at x_ref
         norms = np.linalg.norm(J[:, self.idx], axis=0)
         self.scale: FloatArray = np.where(norms > 1e-12, 1.0 / np.maximum(norms, 1e-12), 1.0)
         self.lower: FloatArray = (problem.lower[self.idx] - self.x_ref[self.idx]) / self.scale
@@ -96,7 +97,11 @@ class ScaledView:
     def linearize(self, u: FloatArray) -> tuple[float, FloatArray, FloatArray]:
         """(cost, weighted residual (m,), weighted scaled Jacobian (m, n)) at u."""
         self.nfev += 1
-        r, J = self.problem.residual_and_jacobian(self.full(u))
+        if self._at_ref is not None and not np.any(u):
+            r, J = self._at_ref  # evaluated for the column scaling: the same point
+        else:
+            r, J = self.problem.residual_and_jacobian(self.full(u))
+        self._at_ref = None  # used once (the solver moves on; the arrays stay its own)
         c, w = self.robust(r)
         Js = J[:, self.idx] * self.scale
         return float(np.sum(c)), w * r, w[:, None] * Js

@@ -56,9 +56,10 @@ def _lm(view: ScaledView, opts: LMOptions, loop: IterationLoop) -> None:
         snorm = float(np.linalg.norm(step))
         if rho > 0 and cost_new < cost:
             conv = converged(cost, cost_new, snorm, u_new, opts.ftol, opts.xtol)
-            cost_new, r_new, J_new = view.linearize(u_new)
-            view.nfev -= 1  # the same evaluation point as the cost above
-            u, cost, r, J = u_new, cost_new, r_new, J_new
+            if conv is None:  # the Jacobian only where the iteration goes on from (none at the solution)
+                cost_new, r, J = view.linearize(u_new)
+                view.nfev -= 1  # the same evaluation point as the cost above
+            u, cost = u_new, cost_new
             mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
             nu = 2.0
             loop.push(view.full(u), cost, snorm, mu=mu)
