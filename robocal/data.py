@@ -87,10 +87,8 @@ class Dataset:
     @property
     def planes(self) -> tuple[str, ...]:
         """Plane labels in first-appearance order."""
-        seen: dict[str, None] = {}
-        for p in self.plane.tolist():
-            seen.setdefault(str(p), None)
-        return tuple(seen)
+        u, first = np.unique(np.asarray(self.plane).astype(str), return_index=True)
+        return tuple(str(v) for v in u[np.argsort(first)])
 
     def subset(self, idx: Any) -> Dataset:
         """Rows ``idx`` (index array or boolean mask); issues are kept."""

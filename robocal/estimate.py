@@ -352,7 +352,7 @@ def fit(
     else:
         # a start point, not the answer: 1e-6 (robust losses crawl on the kinematic misfit of nominal kinematics)
         sres = solve_lm(sp, x_set, loss=loss, f_scale=f_scale, max_iter=50, ftol=1e-6,
-                        callback=tracker.for_phase("setup"))
+                        callback=tracker.for_phase("setup"), block_rms=history)
         x_ref = sres.x
     rep = analyse(base, x_ref) if (report or kinematics != "nominal") else None
     free = setup_only(base).free if rep is None else free_mask(base, rep, kinematics)

@@ -105,12 +105,23 @@ def _hat(Jw: FloatArray, free: NDArray[np.bool_], n: int, paired: bool) -> tuple
     """Whitened hat matrix pieces: per-sample (r × r) blocks of the data rows (N, r, r) and the diagonal of all rows
     (n_rows,), with JᵀJ over the free columns and all rows (priors included)."""
     Jf = Jw[:, free]
-    Ninv = np.linalg.pinv(Jf.T @ Jf, hermitian=True)
-    M = Jf @ Ninv
-    diag = np.sum(M * Jf, axis=1)
-    Js = np.stack([Jf[:n], Jf[n:2 * n]], axis=1) if paired else Jf[:n, None, :]
-    Ms = np.stack([M[:n], M[n:2 * n]], axis=1) if paired else M[:n, None, :]
-    return np.asarray(Ms @ Js.transpose(0, 2, 1), dtype=float), np.asarray(diag, dtype=float)
+    N = Jf.T @ Jf
+    try:  # H = J N⁻¹ Jᵀ = AᵀA with A = L⁻¹Jᵀ (N = LLᵀ); the pseudo-inverse only for a singular N
+        L = np.linalg.cholesky(N)
+        from scipy.linalg import solve_triangular
+
+        A = solve_triangular(L, Jf.T, lower=True, check_finite=False)
+        M, Jr = A.T, A.T  # row i of the hat matrix pieces: M[i]·Jr[j]
+    except np.linalg.LinAlgError:
+        M, Jr = Jf @ np.linalg.pinv(N, hermitian=True), Jf
+    diag = np.einsum("ij,ij->i", M, Jr)
+    H = np.empty((n, 2, 2) if paired else (n, 1, 1))
+    H[:, 0, 0] = diag[:n]
+    if paired:
+        H[:, 1, 1] = diag[n:2 * n]
+        H[:, 0, 1] = np.einsum("ij,ij->i", M[:n], Jr[n:2 * n])
+        H[:, 1, 0] = np.einsum("ij,ij->i", M[n:2 * n], Jr[:n])
+    return H, np.asarray(diag, dtype=float)
 
 
 @dataclass(frozen=True)

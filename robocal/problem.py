@@ -180,7 +180,8 @@ class CalibrationProblem:
             raise ValueError("no samples to calibrate")
         self.plane_labels: tuple[str, ...] = data.planes
         self.n_samples = len(data)
-        self.plane_index = np.array([self.plane_labels.index(str(p)) for p in data.plane])
+        u, inv = np.unique(np.asarray(data.plane).astype(str), return_inverse=True)
+        self.plane_index = np.array([self.plane_labels.index(str(v)) for v in u])[inv.reshape(-1)]
         if cfg.anchor == "shared":
             self.groups: tuple[tuple[str, ...], ...] = (self.plane_labels,)
             self.group_names: tuple[str, ...] = (SHARED,)
