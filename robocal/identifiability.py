@@ -103,6 +103,10 @@ def analyse(problem: CalibrationProblem, x: FloatArray, exact_tol: float = EXACT
     """Identifiability of the currently free parameters of ``problem`` at ``x``."""
     _, J = problem.residual_and_jacobian(x)
     Jd = J[: problem.data_rows]
+    if Jd.shape[0] > Jd.shape[1]:
+        # everything below is inner products of Jacobian columns (norms, projections, cosines, singular values):
+        # the same on R of Jd = QR (p × p, Householder: stable), and p instead of the rows long
+        Jd = np.linalg.qr(Jd, mode="r")
     cand = [i for i in _priority(problem) if problem.free[i]]
     norms = np.linalg.norm(Jd, axis=0)
     kept: list[int] = []
