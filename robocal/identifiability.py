@@ -106,7 +106,7 @@ def analyse(problem: CalibrationProblem, x: FloatArray, exact_tol: float = EXACT
     if Jd.shape[0] > Jd.shape[1]:
         # everything below is inner products of Jacobian columns (norms, projections, cosines, singular values):
         # the same on R of Jd = QR (p × p, Householder: stable), and p instead of the rows long
-        Jd = np.linalg.qr(Jd, mode="r")
+        Jd = np.asarray(np.linalg.qr(Jd, mode="r"), dtype=float)
     cand = [i for i in _priority(problem) if problem.free[i]]
     norms = np.linalg.norm(Jd, axis=0)
     kept: list[int] = []
