@@ -329,38 +329,57 @@ def fk_jacobian(model: RobotModel, q_deg: Any) -> tuple[FloatArray, FloatArray, 
 
     Returns ``(p, z, Jp, Jz)`` with Jp (N, 3, 24) in mm per unit parameter (mm/deg for angles, mm/mm for
     lengths) and Jz (N, 3, 24) in 1/deg or 1/mm, columns in DH_NAMES order.
+
+    The frames are composed as in :func:`frames`, on contiguous (3, N) component arrays (a calibration evaluates
+    this Jacobian dozens of times: the strided (N, 7, 4, 4) layout cost twice the time).
     """
-    T = frames(model, q_deg)
-    end = T[:, -1] @ model.tool_transform() if model.has_tool else T[:, -1]  # the tool rides on the flange
-    p = end[:, :3, 3]
-    z = end[:, :3, 2]
-    n = p.shape[0]
-    Jp = np.zeros((n, 3, 4 * N_JOINTS))
-    Jz = np.zeros((n, 3, 4 * N_JOINTS))
-    z_prev = T[:, :-1, :3, 2]  # (N,6,3) z_{i-1}: axis of θ_i and d_i
-    o_prev = T[:, :-1, :3, 3]
-    x_cur = T[:, 1:, :3, 0]  # (N,6,3) x_i: axis of a_i and α_i
-    o_cur = T[:, 1:, :3, 3]
-    pe = p[:, None, :]
-    ze = z[:, None, :]
+    q = _check_q(q_deg)
+    n = q.shape[0]
+    th = ((q + model.theta_offset_deg) * DEG).T  # (6, N)
+    ct, st = np.cos(th), np.sin(th)
+    al = model.alpha_deg * DEG
+    ca, sa = np.cos(al), np.sin(al)
+    c0, c1, c2 = (np.repeat(np.eye(3)[:, k:k + 1], n, axis=1) for k in range(3))  # axes of T_0, (3, N)
+    o = np.zeros((3, n))
+    z_prev = np.empty((N_JOINTS, 3, n))  # z_{i-1}: axis of θ_i and d_i
+    o_prev = np.empty((N_JOINTS, 3, n))
+    x_cur = np.empty((N_JOINTS, 3, n))  # x_i: axis of a_i and α_i
+    o_cur = np.empty((N_JOINTS, 3, n))
+    for i in range(N_JOINTS):  # loop over joints, not samples
+        z_prev[i], o_prev[i] = c2, o
+        x = ct[i] * c0 + st[i] * c1
+        w = st[i] * c0 - ct[i] * c1  # −(y direction before the twist)
+        o = o + model.a_mm[i] * x + model.d_mm[i] * c2
+        c0, c1, c2 = x, sa[i] * c2 - ca[i] * w, sa[i] * w + ca[i] * c2
+        x_cur[i], o_cur[i] = x, o
+    if model.has_tool:  # the tool rides on the flange
+        tool = model.tool_transform()
+        p = o + c0 * tool[0, 3] + c1 * tool[1, 3] + c2 * tool[2, 3]
+        z = c0 * tool[0, 2] + c1 * tool[1, 2] + c2 * tool[2, 2]
+    else:
+        p, z = o, c2
+    Jp = np.empty((4 * N_JOINTS, 3, n))  # (parameter, xyz, sample): transposed once at the end
+    Jz = np.zeros((4 * N_JOINTS, 3, n))
     # α_i: rotation about x_i through o_i; a_i: translation along x_i
-    _cross_into(Jp[:, :, 0:6], x_cur, pe - o_cur, DEG)
-    _cross_into(Jz[:, :, 0:6], x_cur, ze, DEG)
-    Jp[:, :, 6:12] = x_cur.transpose(0, 2, 1)
+    _cross_rows(Jp[0:6], x_cur, p - o_cur)
+    _cross_rows(Jz[0:6], x_cur, np.broadcast_to(z, x_cur.shape))
+    Jp[0:6] *= DEG
+    Jz[0:6] *= DEG
+    Jp[6:12] = x_cur
     # d_i: translation along z_{i-1}; θ_i: rotation about z_{i-1} through o_{i-1}
-    Jp[:, :, 12:18] = z_prev.transpose(0, 2, 1)
-    _cross_into(Jp[:, :, 18:24], z_prev, pe - o_prev, DEG)
-    _cross_into(Jz[:, :, 18:24], z_prev, ze, DEG)
-    return p, z, Jp, Jz
+    Jp[12:18] = z_prev
+    _cross_rows(Jp[18:24], z_prev, p - o_prev)
+    _cross_rows(Jz[18:24], z_prev, np.broadcast_to(z, z_prev.shape))
+    Jp[18:24] *= DEG
+    Jz[18:24] *= DEG
+    return p.T, z.T, Jp.transpose(2, 1, 0), Jz.transpose(2, 1, 0)  # views (N, 3), (N, 3, 24)
 
 
-def _cross_into(out: FloatArray, a: FloatArray, b: FloatArray, scale: float) -> None:
-    """out[:, k, :] = scale·(a × b)[..., k] for a (N, J, 3), b broadcastable to it; out (N, 3, J) (a view)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out[:, 0, :] = (a1 * b2 - a2 * b1) * scale
-    out[:, 1, :] = (a2 * b0 - a0 * b2) * scale
-    out[:, 2, :] = (a0 * b1 - a1 * b0) * scale
+def _cross_rows(out: FloatArray, a: FloatArray, b: FloatArray) -> None:
+    """out = a × b over axis 1 for (J, 3, N) arrays (``b`` broadcastable to ``a``)."""
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
 
 
 def perturbed(model: RobotModel, delta: Any, name: str | None = None) -> RobotModel:
