@@ -372,7 +372,9 @@ def fk_jacobian(model: RobotModel, q_deg: Any) -> tuple[FloatArray, FloatArray, 
     _cross_rows(Jz[18:24], z_prev, np.broadcast_to(z, z_prev.shape))
     Jp[18:24] *= DEG
     Jz[18:24] *= DEG
-    return p.T, z.T, Jp.transpose(2, 1, 0), Jz.transpose(2, 1, 0)  # views (N, 3), (N, 3, 24)
+    # p, z contiguous (the residuals' row sums then do not depend on how many samples there are); the Jacobians
+    # (N, 3, 24) views of their (24, 3, N) blocks (CalibrationProblem contracts them in that order)
+    return np.ascontiguousarray(p.T), np.ascontiguousarray(z.T), Jp.transpose(2, 1, 0), Jz.transpose(2, 1, 0)
 
 
 def _cross_rows(out: FloatArray, a: FloatArray, b: FloatArray) -> None:

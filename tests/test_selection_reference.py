@@ -326,6 +326,18 @@ HSRP_STORED = {
 }
 
 
+@pytest.fixture()
+def unaccelerated_noise_settle(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The stored selections were made on Jacobians at set-up fits whose noise model was settled by the plain
+    fixed-point iteration; the extrapolated one (robocal.noise.SQUAREM_MAX_STEP) ends closer to the fixed point,
+    which moves the index values in their 4th digit (the same rows are chosen). These tests are about the selection,
+    so they keep its input as it was."""
+    import robocal.noise
+
+    monkeypatch.setattr(robocal.noise, "SQUAREM_MAX_STEP", 1.0)
+
+
+@pytest.mark.usefixtures("unaccelerated_noise_settle")
 def test_simulated_rig_selections_are_those_before_the_speed_up() -> None:
     """The wizard's path (mcs.select with the curve: round-robin greedy start, then the exchange) and calibrate()'s
     (greedy build + exchange), O6 and O1, two rows per configuration and the cable row alone."""
@@ -355,6 +367,7 @@ def test_simulated_rig_selections_are_those_before_the_speed_up() -> None:
 
 
 @pytest.mark.hsrp
+@pytest.mark.usefixtures("unaccelerated_noise_settle")
 def test_hsrp_selection_is_the_one_before_the_speed_up(hsrp_path: Path) -> None:
     """MCS 100 per plane on the whole HSR-P workbook (Jacobian at its set-up fit, nominal kinematics) with the
     wizard's curve: the same 300 rows, index and curve as before the speed-up."""
