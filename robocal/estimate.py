@@ -49,6 +49,9 @@ LOOSE_FTOL = 1e-7  # LM tolerance of the re-solves between re-weightings (the la
 # Gauss–Newton step is right; LMOptions' 1e-4 damps the weakly determined directions for several iterations (a
 # re-solve took 7 iterations where one Gauss–Newton step reaches the same cost). A rejected step raises it fast.
 PIPELINE_MU0 = 1e-8
+# the set-up fit of a model-choice fit (``quick``) is only the kinematic fit's start, and that fit moves the set-up
+# too: it stops at a looser relative cost change
+SETUP_FTOL_QUICK = 1e-4
 
 
 @dataclass(frozen=True)
@@ -351,7 +354,7 @@ def fit(
         x_ref = x_kin
     else:
         # a start point, not the answer: 1e-6 (robust losses crawl on the kinematic misfit of nominal kinematics)
-        sres = solve_lm(sp, x_set, loss=loss, f_scale=f_scale, max_iter=50, ftol=1e-6,
+        sres = solve_lm(sp, x_set, loss=loss, f_scale=f_scale, max_iter=50, ftol=SETUP_FTOL_QUICK if quick else 1e-6,
                         callback=tracker.for_phase("setup"), block_rms=history)
         x_ref = sres.x
     rep = analyse(base, x_ref) if (report or kinematics != "nominal") else None
