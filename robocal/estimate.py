@@ -140,8 +140,8 @@ def chain(first: SolverResult, second: SolverResult) -> SolverResult:
 def weighted_solve(prob: CalibrationProblem, x0: FloatArray, stated: NoiseLevels, callback: Callback | None,
                    tracker: Tracker, *, loss: str, f_scale: float, ftol: float,
                    solver_options: dict[str, Any] | None, history: bool, vce: str, prior: str,
-                   prior_ref: tuple[float, float] | None, max_rounds: int,
-                   tukey: bool) -> tuple[CalibrationProblem, SolverResult, NoiseEstimate | None, str]:
+                   prior_ref: tuple[float, float] | None, max_rounds: int, tukey: bool,
+                   settle_tol: float = 0.005) -> tuple[CalibrationProblem, SolverResult, NoiseEstimate | None, str]:
     """LM on ``prob`` from ``x0`` with the noise model settled (``config.auto_weights``) and, with ``tukey``, the
     robust row weights redescended; returns the re-weighted problem, the chained result, the noise estimate and the
     loss the result was solved with ("linear" after the biweight: the robustness is then in the row weights)."""
@@ -158,7 +158,7 @@ def weighted_solve(prob: CalibrationProblem, x0: FloatArray, stated: NoiseLevels
 
     est: NoiseEstimate | None = None
     if prob.config.auto_weights:
-        prob, res, est = settle_noise(prob, x0, stated, lm, vce=vce, prior=prior, max_rounds=max_rounds,
+        prob, res, est = settle_noise(prob, x0, stated, lm, vce=vce, prior=prior, max_rounds=max_rounds, tol=settle_tol,
                                       prior_ref=prior_ref)
     else:
         res = lm(prob, x0)
@@ -211,8 +211,9 @@ def refit(f: Fit, data: Dataset, *, loss: str = "linear", f_scale: float = 3.0,
 
 def settle_noise(prob: CalibrationProblem, x: FloatArray, stated: NoiseLevels, solve: Callable[..., SolverResult],
                  *, vce: str = "forstner", prior: str = "fixed", prior_ref: tuple[float, float] | None = None,
-                 max_rounds: int = 6) -> tuple[CalibrationProblem, SolverResult, NoiseEstimate]:
-    """Iterate solve ↔ variance components (and the empirical-Bayes prior) to their fixed point from ``x``.
+                 max_rounds: int = 6, tol: float = 0.005) -> tuple[CalibrationProblem, SolverResult, NoiseEstimate]:
+    """Iterate solve ↔ variance components (and the empirical-Bayes prior) to their fixed point from ``x``
+    (``tol``: the relative change of a σ at which the components at one solution count as settled).
 
     ``solve(problem, x0)`` is the solver (warm-started); returns the re-weighted problem, the chained result of
     every solve, and the estimate. Each round settles the components at the current solution (they depend on
@@ -230,7 +231,7 @@ def settle_noise(prob: CalibrationProblem, x: FloatArray, stated: NoiseLevels, s
     for rounds in range(1, max_rounds + 1):
         start = levels_of(prob)
         start_prior = (prob.config.prior_len_mm, prob.config.prior_ang_deg)
-        prob, step, _ = settle_at(prob, res.x, stated, vce, prior_bounds=bounds if eb else None)
+        prob, step, _ = settle_at(prob, res.x, stated, vce, prior_bounds=bounds if eb else None, tol=tol)
         history.append(levels_of(prob))
         moved = max(levels_of(prob).change(start), abs(prob.config.prior_len_mm / start_prior[0] - 1),
                     abs(prob.config.prior_ang_deg / start_prior[1] - 1))
@@ -374,7 +375,9 @@ def fit(
     prob, res, est, loss = weighted_solve(prob, x_kin, stated, weights_cb, tracker, loss=loss, f_scale=f_scale,
                                           ftol=ftol, solver_options=solver_options if is_lm else None,
                                           history=history, vce=vce, prior=prior, prior_ref=prior_ref,
-                                          max_rounds=max_rounds, tukey=tukey)
+                                          max_rounds=max_rounds, tukey=tukey,
+                                          # the model choice's noise model needs the levels roughly (to SETTLE)
+                                          settle_tol=SETTLE if quick else 0.005)
     # the set-up-only fit again under the final noise model: the "before" reference and the methods' start
     sp = setup_only(prob)
     if kinematics == "nominal":
