@@ -442,7 +442,8 @@ def report(rows: dict[str, list[dict]], args: argparse.Namespace) -> str:
         f"{med([r['t_calibrate'] for r in allr]):.2f} | {med([r['t_choice'] for r in allr]):.2f} | "
         f"{med([r['t_x'] for r in allr]):.2f} |",
         "",
-        f"Per run, calibrate() / plain fit (both in this process, the same data): median "
+        f"Per run, calibrate() / plain fit on the same data (calibrate() as timed inside the command, its first call "
+        f"in a fresh process, lazy imports included; the plain fit in this process, warm): median "
         f"{med([r['t_calibrate'] / r['t_plain'] for r in allr]):.2f}× (target ≤ 0.5×); the command / plain fit: median "
         f"{med([r['t_cli'] / r['t_plain'] for r in allr]):.2f}× (the command adds Python's start-up, imports and I/O: "
         f"median {med([r['t_cli'] - r['t_calibrate'] for r in allr]):.2f} s).",

@@ -268,8 +268,8 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     excluded = np.zeros(len(fit_data), dtype=bool)
     exclusion: dict[str, Any] | None = None
     if opts.exclude_outliers:
-        excluded, exclusion, f = exclude_glitches(f, fit_data, opts,
-                                                   lambda out, start: final_fit(fit_data, None, start, out))
+        excluded, exclusion, f = exclude_glitches(f, fit_data, opts.max_excluded, opts.glitch_sigma,
+                                                  lambda out, start: final_fit(fit_data, None, start, out))
     solve_time = time.perf_counter() - t1
     x = f.result.x
     prob = f.problem
@@ -458,9 +458,6 @@ def summary_text(choice: ModelChoice) -> str:
 
 
 def _version() -> str:
-    try:
-        from importlib.metadata import version
+    from . import __version__
 
-        return version("robocal")
-    except Exception:  # noqa: BLE001 - metadata missing in a source checkout
-        return "0+unknown"
+    return __version__

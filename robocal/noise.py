@@ -108,9 +108,7 @@ def _hat(Jw: FloatArray, free: NDArray[np.bool_], n: int, paired: bool) -> tuple
     N = Jf.T @ Jf
     try:  # H = J N⁻¹ Jᵀ = AᵀA with A = L⁻¹Jᵀ (N = LLᵀ); the pseudo-inverse only for a singular N
         L = np.linalg.cholesky(N)
-        from scipy.linalg import solve_triangular
-
-        A = solve_triangular(L, Jf.T, lower=True, check_finite=False)
+        A = np.linalg.inv(L) @ Jf.T  # p × p inverse, not a triangular solve: scipy.linalg costs 0.13 s to import
         M, Jr = A.T, A.T  # row i of the hat matrix pieces: M[i]·Jr[j]
     except np.linalg.LinAlgError:
         M, Jr = Jf @ np.linalg.pinv(N, hermitian=True), Jf
