@@ -21,9 +21,10 @@ from pathlib import Path
 
 from robocal.threads import limit_blas_threads
 
+from .demo import DEMO_ID, demo_ready
+
 REPO = Path(__file__).resolve().parents[1]
 MAIN = Path(__file__).resolve().parent / "main.py"
-DEMO_ID = "demo-simulated-rig"
 # One BLAS thread per solve: the server also runs the UI threads (and, locally, the browser). Measured on the
 # 2-core box with HSR-P + AMPC: 0.9 s single-threaded vs 1.8 s with OpenBLAS's default 2 threads, and 1.8 s vs
 # 3.1 s with one busy core; multi-threaded OpenBLAS spinning against the UI made solves in the app 7-10x slower.
@@ -120,17 +121,6 @@ def browse_url(extra: list[str], port: int) -> str:
     address = _flag(extra, "server.address") or HARDENED["server.address"]
     host = "127.0.0.1" if address in ("0.0.0.0", "", "::") else address
     return f"http://{'[' + host + ']' if ':' in host else host}:{port}"
-
-
-def demo_ready(root: Path, demo_id: str) -> bool:
-    """True when the demo session exists and is complete (cheap check: no numerics imported)."""
-    import json
-
-    try:
-        m = json.loads((root / "sessions" / demo_id / "manifest.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False
-    return isinstance(m, dict) and m.get("status") not in (None, "new", "capturing")
 
 
 def main(argv: list[str] | None = None) -> int:

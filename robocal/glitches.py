@@ -7,7 +7,8 @@ redone, until no new one is flagged or the cap is reached.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,9 +17,6 @@ from .data import Dataset
 from .estimate import Fit
 from .metrics import robust_deviation
 from .problem import CalibrationProblem
-
-if TYPE_CHECKING:
-    from .calibrate import CalibrationOptions
 
 FloatArray = NDArray[np.float64]
 
@@ -33,18 +31,19 @@ def cable_residual(prob: CalibrationProblem, x: FloatArray, data: Dataset) -> Fl
     return prob.predict(x, data)[0] if len(data) else np.zeros(0)
 
 
-def exclude_glitches(f: Fit, data: Dataset, opts: CalibrationOptions,
-                      refit: Any) -> tuple[NDArray[np.bool_], dict[str, Any], Fit]:
-    """Leave out the training samples flagged as glitches and refit, until no new one is flagged or the cap
-    (``opts.max_excluded`` of the samples) is reached; the worst go first when the cap binds."""
-    cap = int(np.floor(opts.max_excluded * len(data)))
+def exclude_glitches(f: Fit, data: Dataset, max_excluded: float, glitch_sigma: float,
+                     refit: Callable[[NDArray[np.bool_], Fit], Fit]) -> tuple[NDArray[np.bool_], dict[str, Any], Fit]:
+    """Leave out the training samples flagged as glitches (beyond ``glitch_sigma`` robust σ) and refit with
+    ``refit(excluded, fit)``, until no new one is flagged or the cap (``max_excluded`` of the samples) is reached;
+    the worst go first when the cap binds."""
+    cap = int(np.floor(max_excluded * len(data)))
     excluded = np.zeros(len(data), dtype=bool)
     rounds = 0
     capped = False
     for rounds in range(1, 11):  # noqa: B007 - the count is reported
         z = cable_z(f.problem, f.result.x, data)
         dev = robust_deviation(z, z[~excluded])
-        new = (dev > opts.glitch_sigma) & ~excluded
+        new = (dev > glitch_sigma) & ~excluded
         if not new.any():
             break
         room = cap - int(excluded.sum())
@@ -60,14 +59,14 @@ def exclude_glitches(f: Fit, data: Dataset, opts: CalibrationOptions,
         if capped:
             break
     info: dict[str, Any] = {
-        "rounds": rounds, "excluded": int(excluded.sum()), "cap": cap, "cap_fraction": opts.max_excluded,
+        "rounds": rounds, "excluded": int(excluded.sum()), "cap": cap, "cap_fraction": max_excluded,
         "cap_reached": capped,
-        "rule": f"the cable readings of the training samples beyond {opts.glitch_sigma:g} robust σ of the standardised "
+        "rule": f"the cable readings of the training samples beyond {glitch_sigma:g} robust σ of the standardised "
                 "cable residual are left out (their dial readings stay) and the fit redone until no new one is flagged",
     }
     if capped:
         info["message"] = (f"more samples look like gross glitches than the cap allows ({cap} = "
-                           f"{opts.max_excluded:.0%} of {len(data)}): only the {cap} worst were excluded. So many bad "
+                           f"{max_excluded:.0%} of {len(data)}): only the {cap} worst were excluded. So many bad "
                            "readings usually mean a set-up problem (anchor moved, wrong plane labels, wrong units), "
                            "not glitches: check the set-up before trusting this calibration")
     return excluded, info, f

@@ -102,3 +102,97 @@ def test_long_modules_state_why(path: Path) -> None:
         return
     doc = ast.get_docstring(ast.parse(text)) or ""
     assert re.search(r"(over|longer than) ~?500 lines", doc, re.I), f"{path}: {text.count(chr(10))} lines, no reason"
+
+
+GRAPH_PACKAGES = ("robocal", "robocal_plots", "drivers", "sessions", "app")
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(REPO).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module → the project modules it imports (top level and inside functions; ``from pkg import name`` counts as
+    the submodule ``pkg.name`` where one exists, else as ``pkg``)."""
+    paths = _py(*GRAPH_PACKAGES)
+    mods = {_module_name(p): p for p in paths}
+    graph: dict[str, set[str]] = {m: set() for m in mods}
+    for mod, path in mods.items():
+        pkg = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+        for node in ast.walk(_tree(path)):
+            targets: list[str] = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    anchor = pkg.split(".")[: len(pkg.split(".")) - (node.level - 1)]
+                    base = ".".join(anchor + ([base] if base else []))
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in mods else base for a in node.names]
+            for t in targets:
+                while t and t not in mods:  # import a.b.c of a module a.b (attribute c)
+                    t = t.rpartition(".")[0]
+                if t and t != mod:
+                    graph[mod].add(t)
+    return graph
+
+
+def strongly_connected(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Tarjan's algorithm (iterative): the strongly connected components of ``graph``."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on.add(root)
+        while work:
+            v, it = work[-1]
+            for w in it:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on.add(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                    break
+                if w in on:
+                    low[v] = min(low[v], index[w])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    comp = []
+                    while True:
+                        w = stack.pop()
+                        on.discard(w)
+                        comp.append(w)
+                        if w == v:
+                            break
+                    out.append(sorted(comp))
+    return out
+
+
+def test_strongly_connected_components_find_a_cycle() -> None:
+    g = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
+    assert sorted(strongly_connected(g)) == [["a", "b", "c"], ["d"], ["e"]]
+
+
+def test_import_graph_sees_relative_and_lazy_imports() -> None:
+    g = import_graph()
+    assert {"robocal.glitches", "robocal.solvers.base"} <= g["robocal.calibrate"]  # from .x import / from .pkg.x
+    assert "app.services.archive" in g["app.services"]  # a package re-exporting its submodule
+    assert "app.services" in g["app.launch"]  # imported inside main() only
+
+
+def test_no_import_cycles() -> None:
+    """Issue 12.6: the project's modules import each other without cycles (lazy imports inside functions
+    included: a cycle broken only by import order is still a cycle)."""
+    cycles = [c for c in strongly_connected(import_graph()) if len(c) > 1]
+    assert not cycles, f"import cycles: {cycles}"

@@ -8,7 +8,7 @@ from typing import Any
 import sessions as store
 from robocal import report as rpt
 
-from ..launch import DEMO_ID
+from ..demo import DEMO_ID
 from ..state import (
     PlaneSpec,
     WizardState,
