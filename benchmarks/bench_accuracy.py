@@ -39,7 +39,7 @@ from scipy.optimize import least_squares  # noqa: E402
 
 from robocal.calibrate import CalibrationOptions, calibrate  # noqa: E402
 from robocal.data import Dataset  # noqa: E402
-from robocal.kinematics import RobotModel, fk  # noqa: E402
+from robocal.kinematics import N_DH, RobotModel, fk  # noqa: E402
 from robocal.problem import ProblemConfig  # noqa: E402
 from robocal.sim import SimRig, make_rig, tcp_distance_error  # noqa: E402
 
@@ -93,17 +93,17 @@ def plain_least_squares(ds: Dataset, robot: RobotModel) -> tuple[RobotModel, flo
         x0 += [*n, float(n @ c.mean(axis=0))]
 
     def residual(x: np.ndarray) -> np.ndarray:
-        T = fk(robot.with_params(x[:24]), ds.q_deg)
+        T = fk(robot.with_params(x[:N_DH]), ds.q_deg)
         p, z = T[:, :3, 3], T[:, :3, 2]
-        r_cable = np.linalg.norm(p - x[24:27], axis=1) - x[27] - ds.L_mm
-        pl = x[28:].reshape(-1, 4)
+        r_cable = np.linalg.norm(p - x[N_DH:N_DH + 3], axis=1) - x[N_DH + 3] - ds.L_mm
+        pl = x[N_DH + 4:].reshape(-1, 4)
         n = pl[j, :3] / np.linalg.norm(pl[j, :3], axis=1, keepdims=True)
         r_plane = np.einsum("ij,ij->i", n, p - ds.D_mm[:, None] * z) - pl[j, 3]
         return np.concatenate([r_cable, r_plane])
 
     t = time.perf_counter()
     res = least_squares(residual, np.asarray(x0, dtype=float))
-    return robot.with_params(res.x[:24]), time.perf_counter() - t
+    return robot.with_params(res.x[:N_DH]), time.perf_counter() - t
 
 
 # ------------------------------------------------------------------ scoring

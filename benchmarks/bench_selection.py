@@ -31,7 +31,7 @@ import numpy as np
 import scipy
 
 from robocal import selection as sel
-from robocal.kinematics import PRESETS, fk_jacobian
+from robocal.kinematics import N_DH, PRESETS, fk_jacobian
 from robocal.observability import scale_columns
 
 REPO = Path(__file__).resolve().parents[1]
@@ -59,14 +59,15 @@ def kinematic_problem(seed: int = 0, n: int = N) -> tuple[np.ndarray, np.ndarray
     anchor = np.array([1500.0, -400.0, 300.0])
     pos, _, Jp, _ = fk_jacobian(model, q)
     u = (pos - anchor) / np.linalg.norm(pos - anchor, axis=1, keepdims=True)
-    J = np.zeros((n, 2, 31))
-    J[:, 0, :24] = np.einsum("nk,nkj->nj", u, Jp)
-    J[:, 0, 24:27] = -u  # anchor position
-    J[:, 0, 27] = -1.0  # cable offset
-    J[:, 1, :24] = np.einsum("nk,nkj->nj", normal, Jp)
-    J[np.arange(n), 1, 28 + plane] = -1.0  # plane offsets
+    n_cols = N_DH + 4 + 3  # DH, anchor, cable offset, three plane offsets
+    J = np.zeros((n, 2, n_cols))
+    J[:, 0, :N_DH] = np.einsum("nk,nkj->nj", u, Jp)
+    J[:, 0, N_DH:N_DH + 3] = -u  # anchor position
+    J[:, 0, N_DH + 3] = -1.0  # cable offset
+    J[:, 1, :N_DH] = np.einsum("nk,nkj->nj", normal, Jp)
+    J[np.arange(n), 1, N_DH + 4 + plane] = -1.0  # plane offsets
     Js, _ = scale_columns(J)
-    _, s, vt = np.linalg.svd(Js.reshape(-1, 31), full_matrices=False)
+    _, s, vt = np.linalg.svd(Js.reshape(-1, n_cols), full_matrices=False)
     rank = int(np.sum(s > 1e-8 * s[0]))
     return np.asarray(Js @ vt[:rank].T), plane
 

@@ -31,7 +31,7 @@ from .data import DataIssue, Dataset
 from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, free_mask, refit, setup_only  # noqa: F401
 from .geometry import drift_basis
 from .glitches import cable_residual, cable_z, exclude_glitches, glitch_issues
-from .kinematics import DH_NAMES, RobotModel
+from .kinematics import DH_NAMES, N_DH, RobotModel
 from .metrics import cable_metrics, robust_sigma, within_robust
 from .modelchoice import ModelChoice, band95, better, kfold, significant  # noqa: F401 - re-exported
 from .modelchoice import choose_model as _choose_model
@@ -354,7 +354,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         "robot": robot.name,
         "method": opts.method,
         "dh": model.to_dict()["dh"],
-        "dh_table": dh_table(model, robot, std[:24]),
+        "dh_table": dh_table(model, robot, std[:N_DH]),
         "anchors": list(setup.anchors),
         "planes": list(setup.planes),
         "drift": {"order": cfg.drift_order, "coefficients_mm": setup.drift,

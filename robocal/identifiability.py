@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .kinematics import N_DH
 from .problem import CalibrationProblem
 
 FloatArray = NDArray[np.float64]
@@ -73,9 +74,9 @@ class IdentifiabilityReport:
 
 def _priority(problem: CalibrationProblem) -> list[int]:
     n = problem.n_params
-    setup = [i for i in range(24, n)]
-    lengths = [i for i in range(24) if problem.units[i] == "mm"]
-    angles = [i for i in range(24) if problem.units[i] == "deg"]
+    setup = [i for i in range(N_DH, n)]
+    lengths = [i for i in range(N_DH) if problem.units[i] == "mm"]
+    angles = [i for i in range(N_DH) if problem.units[i] == "deg"]
     return setup + lengths + angles
 
 

@@ -22,7 +22,10 @@ from .fileio import atomic_write_text, parse_json, read_input
 FloatArray = NDArray[np.float64]
 
 N_JOINTS = 6
+N_DH = 4 * N_JOINTS  # length of the packed DH vector (α, a, d, θ per joint)
 DH_KINDS = ("alpha", "a", "d", "theta")
+# the packed vector's blocks, one per DH kind, in DH_KINDS order
+DH_ALPHA, DH_A, DH_D, DH_THETA = (slice(k * N_JOINTS, (k + 1) * N_JOINTS) for k in range(len(DH_KINDS)))
 DH_NAMES: tuple[str, ...] = tuple(f"{k}{i + 1}" for k in DH_KINDS for i in range(N_JOINTS))
 DH_UNITS: tuple[str, ...] = tuple(
     ("deg" if k in ("alpha", "theta") else "mm") for k in DH_KINDS for _ in range(N_JOINTS)
@@ -110,8 +113,8 @@ class RobotModel:
     def with_params(self, x: FloatArray, name: str | None = None) -> RobotModel:
         """Return a copy with the packed (24,) DH vector ``x`` (tool and work zone kept)."""
         x = np.asarray(x, dtype=float)
-        if x.shape != (4 * N_JOINTS,):
-            raise ValueError(f"DH vector: expected 24 values, got {x.size}")
+        if x.shape != (N_DH,):
+            raise ValueError(f"DH vector: expected {N_DH} values, got {x.size}")
         # the fits build a model per evaluation: validate the one new vector, keep this model's checked arrays
         x = x.copy()
         x.setflags(write=False)
@@ -358,20 +361,20 @@ def fk_jacobian(model: RobotModel, q_deg: Any) -> tuple[FloatArray, FloatArray, 
         z = c0 * tool[0, 2] + c1 * tool[1, 2] + c2 * tool[2, 2]
     else:
         p, z = o, c2
-    Jp = np.empty((4 * N_JOINTS, 3, n))  # (parameter, xyz, sample): transposed once at the end
-    Jz = np.zeros((4 * N_JOINTS, 3, n))
+    Jp = np.empty((N_DH, 3, n))  # (parameter, xyz, sample): transposed once at the end
+    Jz = np.zeros((N_DH, 3, n))
     # α_i: rotation about x_i through o_i; a_i: translation along x_i
-    _cross_rows(Jp[0:6], x_cur, p - o_cur)
-    _cross_rows(Jz[0:6], x_cur, np.broadcast_to(z, x_cur.shape))
-    Jp[0:6] *= DEG
-    Jz[0:6] *= DEG
-    Jp[6:12] = x_cur
+    _cross_rows(Jp[DH_ALPHA], x_cur, p - o_cur)
+    _cross_rows(Jz[DH_ALPHA], x_cur, np.broadcast_to(z, x_cur.shape))
+    Jp[DH_ALPHA] *= DEG
+    Jz[DH_ALPHA] *= DEG
+    Jp[DH_A] = x_cur
     # d_i: translation along z_{i-1}; θ_i: rotation about z_{i-1} through o_{i-1}
-    Jp[12:18] = z_prev
-    _cross_rows(Jp[18:24], z_prev, p - o_prev)
-    _cross_rows(Jz[18:24], z_prev, np.broadcast_to(z, z_prev.shape))
-    Jp[18:24] *= DEG
-    Jz[18:24] *= DEG
+    Jp[DH_D] = z_prev
+    _cross_rows(Jp[DH_THETA], z_prev, p - o_prev)
+    _cross_rows(Jz[DH_THETA], z_prev, np.broadcast_to(z, z_prev.shape))
+    Jp[DH_THETA] *= DEG
+    Jz[DH_THETA] *= DEG
     # p, z contiguous (the residuals' row sums then do not depend on how many samples there are); the Jacobians
     # (N, 3, 24) views of their (24, 3, N) blocks (CalibrationProblem contracts them in that order)
     return np.ascontiguousarray(p.T), np.ascontiguousarray(z.T), Jp.transpose(2, 1, 0), Jz.transpose(2, 1, 0)
@@ -397,11 +400,11 @@ def fk_batch(params: Any, q_deg: Any, tool: FloatArray | None = None) -> tuple[F
     flange back to the base through A_6 … A_1, each applied as RotX(α), Trans(a, d), RotZ(θ) on (M, N) arrays.
     """
     X = np.asarray(params, dtype=float)
-    if X.ndim != 2 or X.shape[1] != 4 * N_JOINTS:
-        raise ValueError(f"DH vectors: expected shape (M, 24), got {X.shape}")
+    if X.ndim != 2 or X.shape[1] != N_DH:
+        raise ValueError(f"DH vectors: expected shape (M, {N_DH}), got {X.shape}")
     q = _check_q(q_deg) * DEG
     cq, sq = np.cos(q), np.sin(q)  # (N, 6)
-    al, a, d, off = X[:, 0:6] * DEG, X[:, 6:12], X[:, 12:18], X[:, 18:24] * DEG
+    al, a, d, off = X[:, DH_ALPHA] * DEG, X[:, DH_A], X[:, DH_D], X[:, DH_THETA] * DEG
     ca, sa, co, so = np.cos(al), np.sin(al), np.cos(off), np.sin(off)  # (M, 6)
     m, n = X.shape[0], q.shape[0]
     # TCP point (px, py, pz, w=1) and tool axis (zx, zy, zz, w=0) in the flange frame

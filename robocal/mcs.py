@@ -132,7 +132,7 @@ def model_jacobian(
             f = fit(data, robot, replace(config, auto_weights=noise is None, dh_free=None), "nominal", noise=noise,
                     report=False)
             x = f.setup_result.x
-            base = f.setup_problem.with_free(f.setup_problem.free | (np.arange(f.setup_problem.n_params) < 24))
+            base = f.setup_problem.with_free(f.setup_problem.free | f.setup_problem.is_dh)
         free = free_mask(base, analyse(base, x), kinematics)
         prob = base.with_free(free)
     keep = _screen(prob, x) if (screen and not at_initial_point) else np.ones(len(data), dtype=bool)

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .kinematics import N_DH
 from .metrics import within_robust
 from .problem import CalibrationProblem
 
@@ -186,7 +187,7 @@ def component_step(problem: CalibrationProblem, raw_r: FloatArray, raw_J: FloatA
         tuple(float(v) for v in np.maximum(np.asarray(stated.sigma_q_deg), np.sqrt(new.get("joint", 1.0)) * sq)),
     )
     spread: tuple[float, float] | None = None
-    dh = np.flatnonzero(problem.free[:24])
+    dh = np.flatnonzero(problem.free[:N_DH])
     if prior and dh.size:
         sl_p = problem.blocks["prior"]
         rp, hp = r[sl_p], hdiag[sl_p]

@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 
 from .data import Dataset
 from .geometry import drift_basis, scaled_order, tangent_basis
-from .kinematics import DEG, DH_NAMES, DH_UNITS, RobotModel, fk_batch, fk_jacobian
+from .kinematics import DEG, DH_NAMES, DH_THETA, DH_UNITS, N_DH, RobotModel, fk_batch, fk_jacobian
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -221,12 +221,12 @@ class CalibrationProblem:
         self.names: tuple[str, ...] = tuple(names)
         self.units: tuple[str, ...] = tuple(units)
         self.n_params = len(names)
-        self.i_anchor = 24
-        self.i_plane = 24 + 4 * ng
+        self.i_anchor = N_DH
+        self.i_plane = N_DH + 4 * ng
         self.i_drift = self.i_plane + 3 * npl
         self.i_base = self.i_drift + K * npl
         self.is_dh = np.zeros(self.n_params, dtype=bool)
-        self.is_dh[:24] = True
+        self.is_dh[:N_DH] = True
 
         # sample order scaled to [-1, 1] per recording (plane), for the drift basis
         self.order_span: dict[str, tuple[float, float]] = {}
@@ -245,7 +245,7 @@ class CalibrationProblem:
         # the same samples and nominal robot
         p, z, _, _ = _FK.get(robot, data.q_deg, self.tool_T, jac=True)
         x0 = np.zeros(self.n_params)
-        x0[:24] = robot.params
+        x0[:N_DH] = robot.params
         for gi, grp in enumerate(self.groups):
             sel = np.isin(data.plane, grp)
             a, o = fit_anchor_linear(p[sel], data.L_mm[sel])
@@ -287,23 +287,23 @@ class CalibrationProblem:
 
         free = np.ones(self.n_params, dtype=bool)
         if cfg.dh_free is not None:
-            free[:24] = np.asarray(cfg.dh_free, dtype=bool)
+            free[:N_DH] = np.asarray(cfg.dh_free, dtype=bool)
         if not cfg.use_plane:
             free[self.i_plane: self.i_drift] = False
         self.free: BoolArray = free
         lower = np.full(self.n_params, -np.inf)
         upper = np.full(self.n_params, np.inf)
         bound = np.where(np.array([u == "deg" for u in DH_UNITS]), cfg.bound_ang_deg, cfg.bound_len_mm)
-        lower[:24] = robot.params - bound
-        upper[:24] = robot.params + bound
+        lower[:N_DH] = robot.params - bound
+        upper[:N_DH] = robot.params + bound
         self.lower: FloatArray = lower
         self.upper: FloatArray = upper
-        self.prior_mult: FloatArray = np.ones(24)  # prior variance multiples (a parameter absorbing a fixed twin)
+        self.prior_mult: FloatArray = np.ones(N_DH)  # prior variance multiples (a parameter absorbing a fixed twin)
         self.prior_sigma = np.where(np.array([u == "deg" for u in DH_UNITS]), cfg.prior_ang_deg, cfg.prior_len_mm)
 
         # row layout
         n = self.n_samples
-        n_prior = int(free[:24].sum())
+        n_prior = int(free[:N_DH].sum())
         n_dp = npl * K
         self.blocks: dict[str, slice] = {"cable": slice(0, n)}
         off = n
@@ -341,7 +341,7 @@ class CalibrationProblem:
         diff = p - x[ia[:, None] + np.arange(3)]
         u = diff / np.linalg.norm(diff, axis=1, keepdims=True)
         # contracted in the (parameter, xyz, sample) order of fk_jacobian's blocks, as in _eval
-        Jq, Jzq = Jp.transpose(2, 1, 0)[18:24], Jz.transpose(2, 1, 0)[18:24]
+        Jq, Jzq = Jp.transpose(2, 1, 0)[DH_THETA], Jz.transpose(2, 1, 0)[DH_THETA]
         gc = np.einsum("kin,in->nk", Jq, np.ascontiguousarray(u.T))
         nrm = self._normals(x)[0][self.plane_index]
         gp = np.einsum("kin,in->nk", Jq - self.data.D_mm[None, None, :] * Jzq, np.ascontiguousarray(nrm.T))
@@ -470,12 +470,12 @@ class CalibrationProblem:
     # ----------------------------------------------------------------- helpers
     def with_free(self, free: BoolArray) -> CalibrationProblem:
         """Same problem with another free mask (the prior block follows the free DH parameters)."""
-        cfg = replace(self.config, dh_free=tuple(bool(b) for b in free[:24]))
+        cfg = replace(self.config, dh_free=tuple(bool(b) for b in free[:N_DH]))
         other = CalibrationProblem.__new__(CalibrationProblem)
         other.__dict__.update(self.__dict__)
         other.config = cfg
         other.free = np.asarray(free, dtype=bool).copy()
-        n_prior = int(other.free[:24].sum())
+        n_prior = int(other.free[:N_DH].sum())
         start = self.blocks["prior"].start
         npl, K = len(self.plane_labels), cfg.drift_order
         other.blocks = dict(self.blocks)
@@ -498,7 +498,7 @@ class CalibrationProblem:
         other.n_samples = int(idx.size)
         for name in ("plane_index", "group_index", "s", "drift_basis", "gain_c", "gain_p", "cross"):
             setattr(other, name, getattr(self, name)[idx])
-        n, n_prior, n_dp = other.n_samples, int(self.free[:24].sum()), len(self.plane_labels) * self.config.drift_order
+        n, n_prior, n_dp = other.n_samples, int(self.free[:N_DH].sum()), len(self.plane_labels) * self.config.drift_order
         other.blocks = {"cable": slice(0, n)}
         off = n
         if self.config.use_plane:
@@ -529,7 +529,7 @@ class CalibrationProblem:
         return other
 
     def robot_of(self, x: FloatArray) -> RobotModel:
-        return self.robot.with_params(x[:24], name=self.robot.name)
+        return self.robot.with_params(x[:N_DH], name=self.robot.name)
 
     def _normals(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Plane normals (P,3), offsets (P,), and dn/dt1, dn/dt2 (P,3) per degree."""
@@ -626,7 +626,7 @@ class CalibrationProblem:
     def transfer(self, x: FloatArray, other: CalibrationProblem) -> FloatArray:
         """Map a solution onto ``other`` (same config, possibly a subset of planes/groups)."""
         y = other.x0.copy()
-        y[:24] = x[:24]
+        y[:N_DH] = x[:N_DH]
         K = self.config.drift_order
         for gi, g in enumerate(other.group_names):
             src = self.group_names.index(g) if g in self.group_names else None
@@ -654,7 +654,7 @@ class CalibrationProblem:
             return np.stack([self.residual(xi) for xi in X])
         cfg, d = self.config, self.data
         m, npl, K = X.shape[0], len(self.plane_labels), cfg.drift_order
-        p, z = fk_batch(X[:, :24], d.q_deg, self.tool_T)  # (M, N, 3)
+        p, z = fk_batch(X[:, :N_DH], d.q_deg, self.tool_T)  # (M, N, 3)
         ia = self.i_anchor + 4 * self.group_index
         a = X[:, ia[:, None] + np.arange(3)]  # (M, N, 3)
         dist = np.linalg.norm(p - a, axis=2)
@@ -671,8 +671,8 @@ class CalibrationProblem:
             parts.append(np.einsum("mnj,mnj->mn", nrm[:, j], contact) - t[:, j, 2])
             parts[0] = parts[0] - self.cross * parts[1]
         parts = [np.concatenate(parts, axis=1) * (np.sqrt(self.effective_weight) / sig)]
-        free_dh = self.free[:24]
-        parts.append((X[:, :24] - self.x_nominal_dh)[:, free_dh] / self.prior_sigma[free_dh])
+        free_dh = self.free[:N_DH]
+        parts.append((X[:, :N_DH] - self.x_nominal_dh)[:, free_dh] / self.prior_sigma[free_dh])
         parts.append(X[:, self.i_drift:self.i_drift + K * npl] / cfg.sigma_drift_mm)
         return np.concatenate(parts, axis=1)
 
@@ -737,8 +737,8 @@ class CalibrationProblem:
         nj = nrm[j]
         contact = p - d.D_mm[:, None] * z
         r_plane = np.einsum("ij,ij->i", nj, contact) - c[j]
-        free_dh = self.free[:24]
-        r_prior = (x[:24] - self.x_nominal_dh)[free_dh]
+        free_dh = self.free[:N_DH]
+        r_prior = (x[:N_DH] - self.x_nominal_dh)[free_dh]
         r_dp = x[self.i_drift:self.i_drift + K * len(self.plane_labels)]
         parts = [r_cable] + ([r_plane] if cfg.use_plane else [])
         if self.n_points:
@@ -756,7 +756,7 @@ class CalibrationProblem:
         # cable block
         # fk_jacobian's arrays are (N, 3, 24) views of (24, 3, N) blocks: contract in that order (3x faster)
         Jpb, Jzb = Jp.transpose(2, 1, 0), Jz.transpose(2, 1, 0)
-        J[rows, :24] = np.einsum("kin,in->nk", Jpb, np.ascontiguousarray(u.T))
+        J[rows, :N_DH] = np.einsum("kin,in->nk", Jpb, np.ascontiguousarray(u.T))
         J[rows[:, None], ia[:, None] + np.arange(3)] = -u
         J[rows, ia + 3] = -1.0
         if K:
@@ -765,7 +765,7 @@ class CalibrationProblem:
         if cfg.use_plane:
             pr = n + rows
             njT = np.ascontiguousarray(nj.T)
-            J[pr, :24] = np.einsum("kin,in->nk", Jpb, njT) - d.D_mm[:, None] * np.einsum("kin,in->nk", Jzb, njT)
+            J[pr, :N_DH] = np.einsum("kin,in->nk", Jpb, njT) - d.D_mm[:, None] * np.einsum("kin,in->nk", Jzb, njT)
             ip = self.i_plane + 3 * j
             J[pr, ip] = np.einsum("ij,ij->i", dn1[j], contact)
             J[pr, ip + 1] = np.einsum("ij,ij->i", dn2[j], contact)
@@ -774,7 +774,7 @@ class CalibrationProblem:
             sp = self.blocks["point"]
             pp = p[self.point_idx]
             Jpt = np.zeros((self.n_points, 3, P))
-            Jpt[:, :, :24] = np.einsum("ij,njk->nik", R, Jp[self.point_idx])
+            Jpt[:, :, :N_DH] = np.einsum("ij,njk->nik", R, Jp[self.point_idx])
             for k in range(3):
                 Jpt[:, :, self.i_base + k] = pp @ dR[k].T
             Jpt[:, :, self.i_base + 3: self.i_base + 6] = np.eye(3)
@@ -802,8 +802,8 @@ class CalibrationProblem:
         if cached is not None and all(a is b for a, b in zip(cached[0], key, strict=True)):
             return cached[1]  # type: ignore[no-any-return]
         m = self.data_rows
-        scale = np.concatenate([np.sqrt(self.effective_weight) / self.row_sigma, 1.0 / self.prior_sigma[self.free[:24]],
-                                np.full(self.n_rows - m - int(self.free[:24].sum()), 1.0 / self.config.sigma_drift_mm)])
+        scale = np.concatenate([np.sqrt(self.effective_weight) / self.row_sigma, 1.0 / self.prior_sigma[self.free[:N_DH]],
+                                np.full(self.n_rows - m - int(self.free[:N_DH].sum()), 1.0 / self.config.sigma_drift_mm)])
         scale.setflags(write=False)
         self.__dict__["_scale_cache"] = (key, scale)
         return scale

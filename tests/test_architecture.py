@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import ast
+import io
 import re
+import tokenize
 from pathlib import Path
 
 import pytest
@@ -196,3 +198,22 @@ def test_no_import_cycles() -> None:
     included: a cycle broken only by import order is still a cycle)."""
     cycles = [c for c in strongly_connected(import_graph()) if len(c) > 1]
     assert not cycles, f"import cycles: {cycles}"
+
+
+def numbers_24(source: str) -> list[int]:
+    """Lines of ``source`` with a number token 24 in code (strings, docstrings and comments not included)."""
+    return [t.start[0] for t in tokenize.generate_tokens(io.StringIO(source).readline)
+            if t.type == tokenize.NUMBER and t.string == "24"]
+
+
+def test_numbers_24_sees_code_not_prose() -> None:
+    assert numbers_24('"""The 24 DH parameters."""\nx = y[:24]  # all 24\nz = "24"\n') == [2]
+
+
+@pytest.mark.parametrize("path", sorted([*(REPO / "robocal").rglob("*.py"), *(REPO / "benchmarks").rglob("*.py")]),
+                         ids=lambda p: str(p.relative_to(REPO)))
+def test_dh_count_is_named(path: Path) -> None:
+    """Issue 12.1: the DH parameter count is robocal.kinematics.N_DH (or a problem's ``is_dh`` mask), never a
+    literal 24 in code."""
+    lines = numbers_24(path.read_text(encoding="utf-8"))
+    assert not lines, f"{path.relative_to(REPO)}: a literal 24 on line(s) {lines}: use N_DH"

@@ -18,7 +18,7 @@ def parameter_sigma(problem: CalibrationProblem, idx: NDArray[np.int64], setup_l
     plane tilts and offsets), which have no prior."""
     units = np.array(problem.units)[idx]
     sig = np.where(units == "deg", setup_ang_deg, setup_len_mm).astype(float)
-    dh = idx < 24
+    dh = problem.is_dh[idx]
     sig[dh] = problem.prior_sigma[idx[dh]]
     sig[idx >= problem.i_drift] = problem.config.sigma_drift_mm
     return sig
