@@ -22,9 +22,9 @@ import numpy as np  # noqa: E402
 
 from robocal.fileio import parse_json, read_input  # noqa: E402
 from robocal.jsonutil import json_default as _json_default  # noqa: E402
+from robocal.robots import DEFAULT_ROBOT  # noqa: E402
 
 EXIT_BAD_INPUT = 2
-DEFAULT_ROBOT = "HSR-JR680"  # robocal.kinematics.DEFAULT_ROBOT, without importing numpy to build the parser
 
 
 class CliError(Exception):

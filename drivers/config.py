@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from robocal.fileio import InputFileError, read_input
+from robocal.robots import DEFAULT_ROBOT
 
 from .ascii import DEFAULT_VALUE_REGEX, AsciiLineSensor, LineJointController
 from .joints import CsvJointSource, ManualJointSource
@@ -146,7 +147,7 @@ class RigConfig:
     capture: CaptureSettings = field(default_factory=CaptureSettings)
     planes: tuple[PlaneConfig, ...] = ()
     name: str = "rig"
-    robot: str = "HSR-JR680"
+    robot: str = DEFAULT_ROBOT
     simulation: SimulationConfig | None = None
     path: str = ""
 
@@ -432,7 +433,7 @@ def parse_rig_config(data: dict[str, Any], where: str = "RIG.toml", path: str = 
         capture=_capture(where, data.get("capture", {})),
         planes=planes,
         name=rig.text("name", "rig"),
-        robot=rig.text("robot", "HSR-JR680"),
+        robot=rig.text("robot", DEFAULT_ROBOT),
         simulation=_simulation(where, data["simulation"]) if "simulation" in data else None,
         path=path,
     )

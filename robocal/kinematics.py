@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .fileio import atomic_write_text, parse_json, read_input
+from .robots import DEFAULT_ROBOT as DEFAULT_ROBOT  # re-exported: defined where importing it loads no numpy
 
 FloatArray = NDArray[np.float64]
 
@@ -252,7 +253,6 @@ def save_robot(model: RobotModel, path: str | Path) -> None:
 
 
 ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
-DEFAULT_ROBOT = "HSR-JR680"
 
 
 def _load_presets() -> dict[str, RobotModel]:

@@ -217,3 +217,14 @@ def test_dh_count_is_named(path: Path) -> None:
     literal 24 in code."""
     lines = numbers_24(path.read_text(encoding="utf-8"))
     assert not lines, f"{path.relative_to(REPO)}: a literal 24 on line(s) {lines}: use N_DH"
+
+
+def test_default_robot_is_named_once() -> None:
+    """Issue 12.2: the default preset's name is a string in code only where DEFAULT_ROBOT is defined (benchmarks
+    name the paper's robot on purpose); robocal.robots, which defines it, imports nothing."""
+    from robocal.robots import DEFAULT_ROBOT
+
+    found = sorted(str(p.relative_to(REPO)) for src in SOURCES if src != "benchmarks" for p in (REPO / src).rglob("*.py")
+                   if any(isinstance(n, ast.Constant) and n.value == DEFAULT_ROBOT for n in ast.walk(_tree(p))))
+    assert found == ["robocal/robots/__init__.py"]
+    assert imports_of(REPO / "robocal" / "robots" / "__init__.py") == set()
