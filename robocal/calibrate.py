@@ -284,11 +284,11 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     # metrics on the held-out samples that are not gross glitches (those are data issues, listed and counted)
     scored = test.subset(~test_glitch) if len(test) else test
     evaluate = scored if len(scored) else fit_data.subset(~excluded & ~fit_glitch)
-    rc_before, _ = f.setup_problem.predict(f.setup_result.x, evaluate)
-    rc_train, rp_train = prob.predict(x)
+    rc_before, _ = f.setup_problem.sample_residuals(f.setup_result.x, evaluate)
+    rc_train, rp_train = prob.sample_residuals(x)
     rc_train = rc_train[~fit_glitch]
-    rc_test, _ = prob.predict(x, scored) if len(scored) else (np.zeros(0), None)
-    rc_test_all, _ = prob.predict(x, test) if len(test) else (np.zeros(0), None)
+    rc_test, _ = prob.sample_residuals(x, scored) if len(scored) else (np.zeros(0), None)
+    rc_test_all, _ = prob.sample_residuals(x, test) if len(test) else (np.zeros(0), None)
     glitches = glitch_issues(fit_data, z_fit / scale, cable_residual(prob, x, fit_data), fit_glitch, excluded, "train")
     glitches += glitch_issues(test, z_test / scale, cable_residual(prob, x, test), test_glitch,
                                test_glitch & opts.exclude_outliers, "test")

@@ -28,7 +28,7 @@ def cable_z(prob: CalibrationProblem, x: FloatArray, data: Dataset) -> FloatArra
 
 
 def cable_residual(prob: CalibrationProblem, x: FloatArray, data: Dataset) -> FloatArray:
-    return prob.predict(x, data)[0] if len(data) else np.zeros(0)
+    return prob.sample_residuals(x, data)[0] if len(data) else np.zeros(0)
 
 
 def exclude_glitches(f: Fit, data: Dataset, max_excluded: float, glitch_sigma: float,

@@ -126,7 +126,7 @@ def exact_cv(data: Dataset, robot: RobotModel, config: ProblemConfig, kinematics
     out = []
     for tr, va in folds:
         f = quick_fit(data.subset(tr), robot, config, kinematics, noise, loss, f_scale)
-        rc, _ = f.problem.predict(f.result.x, data.subset(va))
+        rc, _ = f.problem.sample_residuals(f.result.x, data.subset(va))
         out.append(trimmed_rms(rc))
     return np.asarray(out)
 

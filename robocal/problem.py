@@ -574,8 +574,9 @@ class CalibrationProblem:
         return SetupState(tuple(anchors), tuple(planes), drift, base)
 
     # ----------------------------------------------------------------- model
-    def predict(self, x: FloatArray, data: Dataset | None = None) -> tuple[FloatArray, FloatArray]:
-        """Model cable residual and plane residual (mm) per sample: (L_hat − L, Φ); ``data`` defaults to own."""
+    def sample_residuals(self, x: FloatArray, data: Dataset | None = None) -> tuple[FloatArray, FloatArray]:
+        """Unweighted cable and plane residuals (mm) per sample, (L_hat − L, Φ) (the predicted readings themselves are
+        :func:`robocal.predict.predict_arrays`'s); ``data`` defaults to own."""
         if data is None:
             r = self._eval(x, jac=False, scaled=False)[0]
             n = self.n_samples
@@ -583,7 +584,7 @@ class CalibrationProblem:
             rp = r[n: 2 * n] if self.config.use_plane else np.zeros(n)
             return rc, rp
         other, y = self.for_data(data, x)
-        return other.predict(y)
+        return other.sample_residuals(y)
 
     def for_data(self, data: Dataset, x: FloatArray) -> tuple[CalibrationProblem, FloatArray]:
         """The same model on other samples (held-out rows): a problem with this one's configuration, plane
@@ -599,7 +600,7 @@ class CalibrationProblem:
 
     def cable_z(self, x: FloatArray) -> FloatArray:
         """Standardised cable residual (N,): (L_hat − L) / √(σ_L² + joint variance), the marginal σ of each sample."""
-        rc, _ = self.predict(x)
+        rc, _ = self.sample_residuals(x)
         vc, _, _ = self.joint_variance(self.noise[2])
         return np.asarray(rc / np.sqrt(self.noise[0] ** 2 + vc), dtype=float)
 
@@ -702,7 +703,7 @@ class CalibrationProblem:
 
     def block_rms(self, x: FloatArray) -> dict[str, float]:
         """Unweighted RMS (mm) of the data blocks."""
-        rc, rp = self.predict(x)
+        rc, rp = self.sample_residuals(x)
         out = {"cable": float(np.sqrt(np.mean(rc**2)))}
         if self.config.use_plane:
             out["plane"] = float(np.sqrt(np.mean(rp**2)))

@@ -363,8 +363,8 @@ def _hsrp_fits(ds: Dataset, seed: int, loss: str, lm_options: dict[str, Any]) ->
 def test_hsrp_robust_not_worse_than_lm(hsrp: Dataset, seed: int) -> None:
     fl, fa, test = _hsrp_fits(hsrp, seed, "soft_l1", {})
     assert fl.result.success and fa.result.success
-    e_lm = rms(fl.problem.predict(fl.result.x, test)[0])
-    e_ampc = rms(fa.problem.predict(fa.result.x, test)[0])
+    e_lm = rms(fl.problem.sample_residuals(fl.result.x, test)[0])
+    e_ampc = rms(fa.problem.sample_residuals(fa.result.x, test)[0])
     assert e_ampc <= 1.02 * e_lm
     assert fa.result.nit <= fl.result.nit
 
@@ -375,8 +375,8 @@ def test_hsrp_least_squares_same_optimum_as_converged_lm(hsrp: Dataset, seed: in
     on these glitchy splits happens to predict better); run to convergence it reaches AMPC's optimum."""
     fl, fa, test = _hsrp_fits(hsrp, seed, "linear", {"max_iter": 3000})
     assert fl.result.success and fa.result.success
-    e_lm = rms(fl.problem.predict(fl.result.x, test)[0])
-    e_ampc = rms(fa.problem.predict(fa.result.x, test)[0])
+    e_lm = rms(fl.problem.sample_residuals(fl.result.x, test)[0])
+    e_ampc = rms(fa.problem.sample_residuals(fa.result.x, test)[0])
     assert e_ampc <= 1.02 * e_lm
     assert fa.result.cost <= fl.result.cost * (1 + 1e-6)
     assert fa.result.nit <= fl.result.nit

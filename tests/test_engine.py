@@ -96,7 +96,7 @@ def test_exported_model_is_refit_on_every_sample_and_the_metrics_stay_held_out(g
     g = refit(f, ds.subset(both), loss="tukey")
     start = f.problem.transfer_by_name(f.result.x, g.problem)
     # the parameters keep their meaning (plane tangent bases, drift scaling): at the start, f's own residuals
-    for a, b in zip(g.problem.predict(start, ds.subset(train_idx)), f.problem.predict(f.result.x), strict=True):
+    for a, b in zip(g.problem.sample_residuals(start, ds.subset(train_idx)), f.problem.sample_residuals(f.result.x), strict=True):
         np.testing.assert_allclose(a, b, atol=1e-9)
     r0, r1 = g.problem.residual(start), g.problem.residual(g.result.x)
     assert r1 @ r1 < r0 @ r0 and g.problem.names == f.problem.names

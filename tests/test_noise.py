@@ -41,8 +41,8 @@ def test_joint_gains_match_finite_differences() -> None:
         refs = {pl: prob.n0[k] for k, pl in enumerate(prob.plane_labels)}  # the same plane chart
         up = CalibrationProblem(replace(ds, q_deg=ds.q_deg + dq), rig.nominal, prob.config, plane_refs=refs)
         dn = CalibrationProblem(replace(ds, q_deg=ds.q_deg - dq), rig.nominal, prob.config, plane_refs=refs)
-        rc_u, rp_u = up.predict(x)
-        rc_d, rp_d = dn.predict(x)
+        rc_u, rp_u = up.sample_residuals(x)
+        rc_d, rp_d = dn.sample_residuals(x)
         np.testing.assert_allclose((rc_u - rc_d) / (2 * h), gc[:, j], atol=1e-5 * (1 + np.abs(gc[:, j]).max()))
         np.testing.assert_allclose((rp_u - rp_d) / (2 * h), gp[:, j], atol=1e-5 * (1 + np.abs(gp[:, j]).max()))
 

@@ -69,7 +69,7 @@ def test_true_parameters_give_noise_level_residuals() -> None:
         x[pb.i_plane + 3 * j] = np.degrees(v @ pb.e1[j])
         x[pb.i_plane + 3 * j + 1] = np.degrees(v @ pb.e2[j])
         x[pb.i_plane + 3 * j + 2] = pl.offset_mm
-    rc, rp = pb.predict(x)
+    rc, rp = pb.sample_residuals(x)
     assert np.max(np.abs(rc)) < 1e-8 and np.max(np.abs(rp)) < 1e-8
 
 

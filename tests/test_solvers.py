@@ -118,8 +118,8 @@ def test_improves_on_nominal_kinematics(method: str, fits: dict[str, Fit], rig: 
     bound = 0.8 if method == "sa" else 0.7
     assert calibrated < bound * nominal, f"{method}: TCP distance RMS {calibrated:.3f} mm vs nominal {nominal:.3f} mm"
     # held-out cable error below the start (nominal kinematics, set-up fitted on the same data)
-    rc_start, _ = f.setup_problem.predict(f.setup_result.x, held_out)
-    rc_fit, _ = f.problem.predict(res.x, held_out)
+    rc_start, _ = f.setup_problem.sample_residuals(f.setup_result.x, held_out)
+    rc_fit, _ = f.problem.sample_residuals(res.x, held_out)
     assert _rms(rc_fit) < 0.8 * _rms(rc_start)
     assert res.cost < res.history[0].cost
 
