@@ -20,7 +20,7 @@ NO_VALUE = "—"
 
 __all__ = [
     "HTML_CSS", "NO_VALUE", "TONES", "Bullets", "Column", "Document", "Paragraph", "Section", "Table", "fmt", "html_block",
-    "md_escape", "to_html", "to_markdown", "to_text",
+    "md_escape", "md_table", "to_html", "to_markdown", "to_text",
 ]  # fmt: skip
 
 
@@ -163,6 +163,12 @@ def _md_table(t: Table) -> list[str]:
     out.append("|" + "|".join("---:" if c.numeric else "---" for c in t.columns) + "|")
     out += ["| " + " | ".join(md_escape(c) for c in r) + " |" for r in t.rows]
     return out
+
+
+def md_table(t: Table) -> str:
+    """One table as markdown (its caption in italics above it; cells escaped and on one line, so long sentences
+    wrap where a dataframe would cut them off)."""
+    return "\n".join(_md_table(t))
 
 
 def to_markdown(doc: Document, level: int = 1) -> str:

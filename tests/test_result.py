@@ -19,7 +19,7 @@ from robocal.data import Dataset
 from robocal.jsonutil import jsonable
 from robocal.kinematics import fk_jacobian
 from robocal.problem import ProblemConfig
-from robocal.render import Column, Document, Paragraph, Section, Table, fmt, to_html, to_markdown, to_text
+from robocal.render import Column, Document, Paragraph, Section, Table, fmt, md_table, to_html, to_markdown, to_text
 from robocal.report import (
     CORRECTED,
     NOMINAL,
@@ -321,6 +321,9 @@ def test_backends() -> None:
     doc = Document("T <1>", (Section("s", "S", (Paragraph("ok", "good"), t), notes=("ref",)),))
     assert to_text(doc) == "T <1>\n=====\n\nS\n  ✓ ok\n  a (mm)  b|c\n  ------  ---\n   1.000  x|y\n"
     assert "| a (mm) | b\\|c |\n|---:|---|\n| 1.000 | x\\|y |" in to_markdown(doc) and "_ref_" in to_markdown(doc)
+    # one table alone (the app's tables of sentences): a cell stays on its line, the caption above in italics
+    assert md_table(Table(t.columns, (("1", "two\nlines"),), caption="C")) == (
+        "_C_\n\n| a (mm) | b\\|c |\n|---:|---|\n| 1 | two lines |")
     html = to_html(doc, {"s": ["<figure/>"]})
     assert "<h1>T &lt;1&gt;</h1>" in html and "title='tip &lt;x&gt;'" in html and html.index("<figure/>") < html.index(
         "</section>")

@@ -59,7 +59,6 @@ from .results import (  # noqa: F401
     list_results,
     load_result,
     load_typed_results,
-    markdown_table,
     metrics_table,
     min_samples_message,
     predictions_csv_bytes,

@@ -15,7 +15,7 @@ import sessions as store
 from robocal import report as rpt
 from robocal.data import Dataset
 from robocal.kinematics import RobotModel
-from robocal.render import Table, md_escape
+from robocal.render import Table
 from robocal.result import CalibrationResult, DataIssueRecord
 from sessions.store import jsonable
 
@@ -236,13 +236,3 @@ def run_label(session: store.Session, run: str) -> str:
     except (OSError, ValueError):
         return f"{run} · damaged"
     return f"{run} · {rpt.method_label(r.method)} · {rpt.outcome(r).label}"
-
-
-def markdown_table(table: Table) -> str:
-    """A renderer table as a markdown table (long sentences wrap; a dataframe would cut them off)."""
-    def cell(v: str) -> str:
-        return md_escape(v).replace("\n", " ")
-
-    head = "| " + " | ".join(cell(h) for h in table.headers) + " |"
-    rule = "|" + "|".join(" ---: " if c.numeric else " --- " for c in table.columns) + "|"
-    return "\n".join([head, rule, *("| " + " | ".join(cell(v) for v in row) + " |" for row in table.rows)])

@@ -17,7 +17,7 @@ from app.state import graded_threshold, run_verdict
 from robocal import report as rpt
 from robocal.accuracy import predict_tcp
 from robocal.io import DataFormatError
-from robocal.render import Block, Bullets, Table, fmt, md_escape
+from robocal.render import Block, Bullets, Table, fmt, md_escape, md_table
 
 c = ui.ctx()
 if not ui.page_header("results"):
@@ -60,7 +60,7 @@ def show(blocks: tuple[Block, ...], key: str) -> None:
     paragraphs by tone."""
     for i, b in enumerate(blocks):
         if isinstance(b, Table) and any(len(cell) > 60 for row in b.rows for cell in row):
-            st.markdown(services.markdown_table(b))
+            st.markdown(md_table(b))
         elif isinstance(b, Table):
             st.dataframe(services.table_frame(b), hide_index=True, width="stretch", key=f"{key}.{i}")
         elif isinstance(b, Bullets):
