@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from ..render import Column, Table, fmt, md_table
 from .paper import PAPER_TABLE3, PAPER_TABLE4
 from .protocol import METRICS, SCORED_ON
 
@@ -105,17 +106,27 @@ def table4_markdown(records: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+_T5_PARAMS = (("alpha", "deg", "α/°", "Δα/°"), ("a", "mm", "a/mm", "Δa/mm"), ("d", "mm", "d/mm", "Δd/mm"),
+              ("theta_offset", "deg", "θ offset/°", "Δθ/°"))
+
+
+def _table5(dh_table: Sequence[dict[str, Any]]) -> Table:
+    """Table V layout as a renderer table: one row per joint, each DH parameter calibrated and its delta against
+    nominal (4 decimals; RESULT.json ``dh_table`` rows)."""
+    cols = (Column("Joint"), *(Column(h) for _, _, value, delta in _T5_PARAMS for h in (value, delta)))
+    rows = tuple((str(row["joint"]), *(c for key, unit, _, _ in _T5_PARAMS
+                                       for c in (fmt(float(row[f"{key}_{unit}"]), 4),
+                                                 fmt(float(row[f"delta_{key}_{unit}"]), 4, signed=True))))
+                 for row in dh_table)
+    return Table(cols, rows)
+
+
 def table5_markdown(dh_table: Sequence[dict[str, Any]] | None, method: str, dataset: str, repeat: int) -> str:
     """Table V layout: calibrated DH per joint with deltas against nominal."""
     title = f"Calibrated DH parameters after {method} on {dataset} (repeat {repeat}), deltas against nominal."
     if not dh_table:
         return f"{title}\n\nNot available: {method} was not run or failed.\n"
-    lines = [title, "", *_head(["Joint", "α/°", "Δα/°", "a/mm", "Δa/mm", "d/mm", "Δd/mm", "θ offset/°", "Δθ/°"])]
-    for row in dh_table:
-        cells = [str(row["joint"])]
-        for key, unit in (("alpha", "deg"), ("a", "mm"), ("d", "mm"), ("theta_offset", "deg")):
-            cells += [f"{row[f'{key}_{unit}']:.4f}", f"{row[f'delta_{key}_{unit}']:+.4f}"]
-        lines.append(_row(cells))
+    lines = [title, "", md_table(_table5(dh_table))]
     lines += ["", "θ offset: added to the joint reading (the nominal offsets are 0; Table I's θ column is the home "
               "pose). A delta of exactly 0 means the parameter was kept at nominal (not identifiable, or the model "
               "choice kept the nominal kinematics)."]
