@@ -59,16 +59,18 @@ class IdentifiabilityReport:
         return [v for v in self.verdicts if v.status == "weak"]
 
     def markdown(self) -> str:
-        lines = ["| parameter | status | reason |", "|---|---|---|"]
-        for v in self.verdicts:
-            if v.status != "identifiable":
-                lines.append(f"| {v.name} | {v.status} | {v.reason} |")
+        """The ``report_markdown`` of RESULT.json: the counts and condition number, then the parameters that are
+        not identifiable with their reasons."""
+        from .render import Column, Table, md_table
+
+        table = Table((Column("parameter"), Column("status"), Column("reason")),
+                      tuple((v.name, v.status, v.reason) for v in self.verdicts if v.status != "identifiable"))
         head = (
             f"{sum(v.status == 'identifiable' for v in self.verdicts)} parameters identifiable, "
             f"{len(self.weak)} weakly determined (held near nominal by the prior), {len(self.fixed)} fixed at nominal. "
             f"Condition number of the scaled Jacobian: {self.condition:.3g}."
         )
-        return head + "\n\n" + "\n".join(lines)
+        return head + "\n\n" + md_table(table)
 
 
 def _priority(problem: CalibrationProblem) -> list[int]:
