@@ -9,12 +9,20 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 
-def tangent_basis(n: FloatArray, helper: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+_AXES = {"x": np.array([1.0, 0.0, 0.0]), "y": np.array([0.0, 1.0, 0.0])}
+
+
+def tangent_basis(n: FloatArray, helper: FloatArray | None = None, *,
+                  first: str = "x") -> tuple[FloatArray, FloatArray]:
     """An orthonormal basis (e1, e2) of the plane with unit normal ``n`` (3,): e1 = n × helper normalised, e2 = n × e1.
 
-    ``helper`` defaults to the x axis (the y axis when n is nearly along x)."""
+    ``helper`` defaults to the ``first`` axis (``x`` or ``y``), the other one when n is nearly along it
+    (|component| ≥ 0.9)."""
     if helper is None:
-        helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        if first not in _AXES:
+            raise ValueError(f"first must be 'x' or 'y', got {first!r}")
+        k, other = (0, "y") if first == "x" else (1, "x")
+        helper = _AXES[first] if abs(n[k]) < 0.9 else _AXES[other]
     e1 = np.cross(n, helper)
     e1 = e1 / np.linalg.norm(e1)
     return np.asarray(e1, dtype=float), np.asarray(np.cross(n, e1), dtype=float)

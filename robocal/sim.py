@@ -268,8 +268,7 @@ class SimRig:
             seed = self.seed_q.get(pl.label)
             if seed is None:
                 seed = plane_seed(model, pl)
-            e1, e2 = tangent_basis(pl.normal, np.array([0.0, 1.0, 0.0]) if abs(pl.normal[1]) < 0.9
-                                   else np.array([1.0, 0.0, 0.0]))
+            e1, e2 = tangent_basis(pl.normal, first="y")
             tries = 0
             bias = 0.0  # how far the true dial reading sits from the nominal plan: aimed off, like a taught pose
             while sum(len(g) for g in got) < n_per_plane and tries < 20:

@@ -24,6 +24,7 @@ from plotly.subplots import make_subplots
 
 from robocal.bench import METRICS, datasets_in, methods_in, summarise
 from robocal.data import Dataset
+from robocal.geometry import tangent_basis
 from robocal.problem import fit_plane_svd
 
 if TYPE_CHECKING:
@@ -147,10 +148,9 @@ def _plane_basis(points: np.ndarray, normal_hint: np.ndarray,
     largest extent (else a direction fixed by the normal)."""
     n, _ = fit_plane_svd(points, normal_hint)
     c = points.mean(axis=0)
-    if principal:
-        e1 = np.linalg.svd(points - c, full_matrices=False)[2][0]
-    else:
-        e1 = np.cross(n, [0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
+    if not principal:
+        return (c, *tangent_basis(n, first="y"))
+    e1 = np.linalg.svd(points - c, full_matrices=False)[2][0]
     e1 = e1 / np.linalg.norm(e1)
     return c, e1, np.cross(n, e1)
 
