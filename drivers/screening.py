@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robocal.kinematics import RobotModel, fk_jacobian
-from robocal.metrics import robust_sigma
+from robocal.metrics import robust_sigma, within_robust
 from robocal.problem import fit_anchor_linear
 
 
@@ -58,7 +58,7 @@ class GlitchScreen:
         coef, *_ = np.linalg.lstsq(B, r, rcond=None)
         e = r - B @ coef
         sigma = robust_sigma(e)
-        keep = np.abs(e - np.median(e)) <= self.threshold * max(sigma, 1e-9)  # one robust pass
+        keep = within_robust(e, self.threshold)  # one robust pass
         if keep.sum() >= B.shape[1] + 2 and not keep.all():
             coef, *_ = np.linalg.lstsq(B[keep], r[keep], rcond=None)
             e = r - B @ coef
