@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from .kinematics import N_DH
 from .problem import CalibrationProblem
+from .render import Column, Table, md_table
 
 FloatArray = NDArray[np.float64]
 
@@ -62,8 +63,6 @@ class IdentifiabilityReport:
     def markdown(self) -> str:
         """The ``report_markdown`` of RESULT.json: the counts and condition number, then the parameters that are
         not identifiable with their reasons."""
-        from .render import Column, Table, md_table
-
         table = Table((Column("parameter"), Column("status"), Column("reason")),
                       tuple((v.name, v.status, v.reason) for v in self.verdicts if v.status != "identifiable"))
         head = (
