@@ -4,7 +4,6 @@ archive, with no exception on any page; then the same for the HSR-P workbook (sk
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 from typing import Any
 
@@ -123,12 +122,11 @@ def test_upload_select_calibrate_export(root: Path, tmp_path: Path) -> None:
 
 def test_hsrp_workbook_through_the_wizard(root: Path, hsrp_path: Path) -> None:
     at = start("hsrp")
-    t0 = time.perf_counter()
+    # a hang fails the run below: AppTest's default_timeout (120 s) bounds every script run
     at.file_uploader(key="capture.upload").set_value(("HSR-P.xlsx", hsrp_path.read_bytes(),
                                                       "application/vnd.openxmlformats-officedocument.spreadsheetml.sheet"))
     at.run()
     ok(at)
-    load_s = time.perf_counter() - t0
     metrics: dict[str, Any] = {m.label: m.value for m in at.metric}
     assert int(metrics["valid samples"]) >= 2390 and any("The file's planes" in str(i.value) for i in at.info)
     st = services.load_state(store.open_session(at.session_state["robocal.sid"]))
@@ -141,4 +139,4 @@ def test_hsrp_workbook_through_the_wizard(root: Path, hsrp_path: Path) -> None:
     goto(at, "results")
     res = store.load_result(store.open_session(at.session_state["robocal.sid"]), snap.finished[0])
     assert res["n_train"] + res["n_test"] == int(metrics["used"]) and res["robot"] == "HSR-JR680"
-    assert res["data_issues"] and load_s < 120
+    assert res["data_issues"]

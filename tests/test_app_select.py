@@ -184,7 +184,7 @@ def test_the_capture_page_prefetches_the_model_choice_of_an_upload(root: Path, s
     assert k in model_cache._FUTURES  # started by the page (in flight or made)
     model_cache._FUTURES[k].result(120)
     sel = services.compute_selection(loaded.ds, st.robot_model(), replace(st, select_enabled=True, select_k=8))
-    assert sel["time_s"]["model_choice"] < 0.05  # the click did not make it
+    assert sel["model_choice_known"] is True  # the click did not make it
 
 
 # ------------------------------------------------------------------------------------------------ the curve

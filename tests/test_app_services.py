@@ -406,4 +406,4 @@ def test_model_choice_is_prefetched_while_the_page_is_read(root: Path, sim_csv: 
     _, known = model_cache.get(loaded.ds, robot, opts, timeout=120)
     assert known  # the background thread made it
     sel = services.compute_selection(loaded.ds, robot, st)
-    assert sel["time_s"]["model_choice"] < 0.05
+    assert sel["model_choice_known"] is True  # the click found the background thread's choice

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import pytest
@@ -16,13 +19,16 @@ from drivers.poses import plan_poses_for_config
 from drivers.rig import Rig
 from drivers.sim_server import SIM_CAPTURE, SimulatedRigServer
 
+T = TypeVar("T")
+
 
 def _rig(srv: SimulatedRigServer) -> Rig:
     assert srv.config is not None
     return build_rig(srv.config)
 
 
-def _read_until_ok(read, deadline_s: float = 5.0):  # type: ignore[no-untyped-def]
+def _read_until_ok(read, deadline_s: float = 30.0):  # type: ignore[no-untyped-def]
+    """(the first good reading, the faults before it); ``deadline_s`` is a hang guard, not a measure."""
     t_end = time.monotonic() + deadline_s
     errors: list[DeviceFault] = []
     while time.monotonic() < t_end:
@@ -32,6 +38,27 @@ def _read_until_ok(read, deadline_s: float = 5.0):  # type: ignore[no-untyped-de
             errors.append(exc)
             time.sleep(0.02)
     raise AssertionError(f"device did not recover within {deadline_s} s: {errors[-3:]}")
+
+
+def _without_hang(call: Callable[[], T], guard_s: float = 30.0) -> T:
+    """``call()`` in a daemon thread; a hang (no return within ``guard_s``, far beyond any driver timeout here)
+    fails the test instead of blocking the suite. What it returned or raised is passed on."""
+    out: list[T] = []
+    err: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            out.append(call())
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+            err.append(exc)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(guard_s)
+    assert not t.is_alive(), f"hung: no return within {guard_s} s"
+    if err:
+        raise err[0]
+    return out[0]
 
 
 @pytest.mark.parametrize(
@@ -90,12 +117,10 @@ def test_unplug_and_replug(device: str) -> None:
             with pytest.raises(DeviceDisconnected):
                 dev.read()  # the request makes the device unplug: port lost (or no answer, then lost)
             srv.set_faults(0.0)
-            t0 = time.monotonic()
-            value, errors = _read_until_ok(dev.read)
+            value, errors = _read_until_ok(dev.read)  # the same client reconnects once the port is back
             assert errors, "reads during the unplug must fail"
             assert all(isinstance(e, (DeviceDisconnected, DeviceTimeout)) for e in errors)
             assert any("cannot open" in str(e) for e in errors)
-            assert time.monotonic() - t0 < 5.0
             assert link.exists() and srv.injected["unplug"] == 1
             assert value.value is not None
         finally:
@@ -187,10 +212,12 @@ def test_capture_marks_persistently_failing_pose(tmp_path: Path) -> None:
     assert any("attempt 1/2 failed (timeout)" in m for m in msgs)
 
 
-def test_hung_pty_reads_time_out() -> None:
+def test_hung_pty_reads_time_out(monkeypatch: pytest.MonkeyPatch) -> None:
     """A device that never answers (a pty nobody serves): every driver gives up within its timeout."""
     import os
     import tty
+
+    import serial
 
     from drivers.ascii import AsciiLineSensor, LineJointController
     from drivers.modbus import ModbusBus, ModbusRegisterSensor
@@ -208,17 +235,28 @@ def test_hung_pty_reads_time_out() -> None:
             AsciiLineSensor("dial", settings, request=""),  # streaming device that went silent
             LineJointController("robot", settings),
         ]
-        for dev in devices:
-            t0 = time.monotonic()
-            with pytest.raises(DeviceTimeout, match=r"no answer"):
-                dev.read()
-            assert time.monotonic() - t0 < 2.0
+        # giving up within the timeout, deterministically: one request per read (no retry loop behind the
+        # driver's back: the streaming one sends none) and the timeout named is the configured one; a hang fails
+        # through the guard
+        writes: list[bytes] = []
+        write = serial.Serial.write
+
+        def counted(self: serial.Serial, data: bytes) -> int | None:
+            writes.append(bytes(data))
+            return write(self, data)
+
+        monkeypatch.setattr(serial.Serial, "write", counted)
+        for dev, n_requests in zip(devices, (1, 1, 0, 1), strict=True):
+            writes.clear()
+            with pytest.raises(DeviceTimeout, match=r"no answer (from device 1 )?within 0.2 s"):
+                _without_hang(dev.read)
+            assert len(writes) == n_requests, (dev, writes)
             dev.close()
         stream = AsciiLineSensor("dial", settings, request="")
         stream.port._port()  # opened (pyserial discards pending input on open)
         os.write(master, b"01A+0001.5")  # a partial line, then silence
         with pytest.raises(DeviceTimeout, match=r"no answer within 0.2 s \(partial b'01A\+0001.5'\)"):
-            stream.read()
+            _without_hang(stream.read)
         stream.close()
     finally:
         os.close(master)

@@ -46,7 +46,8 @@ def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_
     """MCS preview on the training split: robocal.mcs.select with the model calibrate() will use (the same model
     choice — computed here once, with ``progress``, and reused by the calibration — the same noise levels and
     fit, so the same rows, glitches skipped alike). Returns the selected sample positions in ``ds``, their
-    rows/lines/keys, the index value, and the index-vs-k curve (about ``curve_points`` values of k per plane:
+    rows/lines/keys, the index value, whether the model choice was already known (``model_choice_known``: made
+    or being made before the call, so the call did not compute it), and the index-vs-k curve (about ``curve_points`` values of k per plane:
     from 2 to the chosen k, then 1.5k and CURVE_REACH·k, capped by the smallest plane; the curve's greedy build is the exchange's start, so every
     round beyond k is extra work in the click)."""
     import time
@@ -58,7 +59,7 @@ def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_
     k = int(state.select_k)
     if k < 1:
         raise ValueError(f"k must be at least 1, got {k}")
-    choice, _ = model_cache.get(ds, robot, opts, progress=progress)
+    choice, choice_known = model_cache.get(ds, robot, opts, progress=progress)
     t_choice = time.perf_counter() - t0
     train_pos = training_positions(ds, opts)
     train = ds.subset(train_pos)
@@ -102,6 +103,7 @@ def compute_selection(ds: Dataset, robot: RobotModel, state: WizardState, curve_
         "n_train": len(train),
         "n_planes": n_pl,
         "time_s": {"model_choice": t_choice, "total": time.perf_counter() - t0},
+        "model_choice_known": bool(choice_known),  # made (or in flight) before this call: not computed by it
         "settings": {"anchor": choice.config.anchor, "kinematics": choice.kinematics, "seed": state.seed,
                      "test_fraction": state.test_fraction},
     }
