@@ -193,9 +193,11 @@ def test_selection_preview_is_what_calibrate_uses(root: Path, sim_csv: bytes) ->
     assert len(poses) == 24 and np.allclose([p.q_deg for p in poses], loaded.ds.q_deg[np.sort(pos)])
 
 
-def test_selection_preview_skips_glitches_like_calibrate(root: Path, tmp_path: Path) -> None:
+def test_selection_preview_skips_glitches_like_calibrate(root: Path, tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     """Issue 12: the preview re-implemented the selection without the glitch screening and picked glitch rows that
-    calibrate() did not use (the poses an operator would export to measure). Both now call robocal.mcs.select."""
+    calibrate() did not use (the poses an operator would export to measure). Both now call robocal.mcs.select,
+    and a calibrate() that does not reuse the preview's selection skips the same glitches and picks the same rows."""
     clean, _ = make_rig(4, glitch_rate=0.0).dataset(40, seed=3)
     glitch = np.zeros(len(clean), dtype=bool)
     glitch[np.random.default_rng(0).choice(len(clean), 8, replace=False)] = True
@@ -208,6 +210,30 @@ def test_selection_preview_skips_glitches_like_calibrate(root: Path, tmp_path: P
     assert len(glitch_rows) >= 4 and not glitch_rows & set(sel["rows"])
     assert set(sel["glitches_skipped"]) & glitch_rows
     calibrate_on_the_preview(s, st, loaded, sel)
+
+    # an independent calibrate() (its own model choice, no preview selection to reuse) skips the same glitch rows
+    # and selects the same rows: the preview is what `robocal calibrate --select 10` would fit on
+    import robocal.mcs
+    from robocal.calibrate import CalibrationOptions, calibrate
+    from robocal.problem import ProblemConfig
+
+    made: list[tuple[Dataset, Any]] = []
+    select = robocal.mcs.select
+
+    def spy(train: Dataset, *args: Any, **kw: Any) -> Any:
+        made.append((train, select(train, *args, **kw)))
+        return made[-1][1]
+
+    monkeypatch.setattr(robocal.mcs, "select", spy)
+    opts = CalibrationOptions(method="lm", select_k=10, anchor=st.anchor, drift="auto", kinematics=st.kinematics,
+                              test_fraction=st.test_fraction, seed=st.seed, index=st.select_index,
+                              selector=st.selector, config=ProblemConfig(sigma_L_mm=st.sigma_L_mm,
+                                                                         sigma_D_mm=st.sigma_D_mm))
+    res = calibrate(loaded.ds, st.robot_model(), opts)
+    assert len(made) == 1, "calibrate() selected once, on its own"
+    train, own = made[0]
+    assert sorted(train.row[own.glitches].tolist()) == sorted(sel["glitches_skipped"])
+    assert sorted(res["selected_rows"]) == sorted(sel["rows"])
 
 
 def test_worker_live_records_stop_and_single_job(root: Path, sim_csv: bytes) -> None:
