@@ -20,10 +20,9 @@ the best rigid fit (the base frame the rig cannot observe).
 
 from __future__ import annotations
 
-import os
+from robocal.threads import limit_blas_threads
 
-for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
+limit_blas_threads()  # before numpy (an explicit setting in the environment wins)
 
 import argparse  # noqa: E402
 import json  # noqa: E402

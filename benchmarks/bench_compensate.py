@@ -25,13 +25,13 @@ targets compensated in ≤ 1 s. Writes docs/benchmarks-compensate.md and prints 
 
 from __future__ import annotations
 
-import os
+from robocal.threads import limit_blas_threads
 
-for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
+limit_blas_threads()  # before numpy (an explicit setting in the environment wins)
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import os  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 from dataclasses import replace  # noqa: E402

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from robocal.threads import blas_thread_env
+
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "benchmarks-io.md"
 HEADER = "q1,q2,q3,q4,q5,q6,L,D,plane"
@@ -106,7 +108,7 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     repeat = 1 if args.quick else 3
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    env = blas_thread_env(1)  # the children measured with one BLAS thread, whatever this process has
     load0 = os.getloadavg()
     results = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -11,10 +11,9 @@ too. Writes docs/benchmarks-planning.md.
 
 from __future__ import annotations
 
-import os
+from robocal.threads import limit_blas_threads
 
-for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
+limit_blas_threads()  # before numpy (an explicit setting in the environment wins)
 
 import json  # noqa: E402
 import statistics  # noqa: E402
