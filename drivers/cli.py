@@ -16,6 +16,8 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
+from robocal.kinematics import DEFAULT_ROBOT
+
 from .base import DeviceFault
 from .config import FAULT_KINDS, RigConfigError, build_rig, load_rig_config
 
@@ -45,6 +47,9 @@ def add_subparsers(subparsers: Any) -> None:
     p.add_argument("--move-time", type=float, default=0.05, metavar="S", help="simulated robot move time (s)")
     p.add_argument("--repeatability", type=float, default=None, metavar="DEG",
                    help="the simulated robot's repeatability per joint (deg; default 0.002, 0: exact)")
+    p.add_argument("--robot", default=DEFAULT_ROBOT,
+                   help=f"nominal robot of the simulated rig: preset name or robot JSON file (default {DEFAULT_ROBOT}); "
+                   "its planes, anchor and start pose come from its work zone")
     p.set_defaults(drivers_command="rig simulate")
     p = rsub.add_parser("poses", help="plan N reachable poses over the rig's planes")
     p.add_argument("--config", required=True, metavar="RIG.toml", help="rig configuration")
@@ -129,6 +134,7 @@ def _rig_simulate(args: argparse.Namespace) -> int:
         config_path=args.config_out,
         move_time_s=args.move_time,
         repeatability_deg=args.repeatability,
+        robot=args.robot,
     )
     stop = threading.Event()
 
@@ -139,7 +145,8 @@ def _rig_simulate(args: argparse.Namespace) -> int:
     try:
         server.start()
         print(
-            f"simulated rig (seed {args.seed}, faults {args.faults:g}) running; devices in {server.dir}; "
+            f"simulated rig ({server.rig.nominal.name}, seed {args.seed}, faults {args.faults:g}) running; devices in "
+            f"{server.dir}; "
             f"config {server.config_path}. Stop with Ctrl-C.",
             file=sys.stderr,
             flush=True,

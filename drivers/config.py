@@ -34,7 +34,7 @@ Schema (defaults in parentheses; ``*`` = required)::
                 | "triangle")
     [simulation] seed (0), faults (0.0, rate 0..1), fault_kinds (all of "timeout", "crc", "garbage",
                 "unplug", "unstable"), move_time_s (0.05), wander_s (0.3), unplug_s (0.3) — written by the
-                simulator; its presence makes ``rig poses`` plan with robocal.sim (hidden truth make_rig(seed)).
+                simulator; its presence makes ``rig poses`` plan with robocal.sim (hidden truth make_rig(seed, robot)).
 
 Longer than ~500 lines for a reason: one schema, kept in one place — its reader (one validator per section), its
 writer and the device factory must change together when a key is added.
@@ -126,7 +126,8 @@ class PlaneConfig:
 
 @dataclass(frozen=True)
 class SimulationConfig:
-    """[simulation]: the hidden truth is ``robocal.sim.make_rig(seed)``; fault injection rate and kinds."""
+    """[simulation]: the hidden truth is ``robocal.sim.make_rig(seed, robot=[rig] robot)``; fault injection rate and
+    kinds."""
 
     seed: int = 0
     faults: float = 0.0

@@ -57,10 +57,11 @@ def _cable_ok(cfg: RigConfig, p: FloatArray, anchor: FloatArray | None, offset: 
 
 
 def plan_simulated(cfg: RigConfig, n: int, seed: int = 0, rig: SimRig | None = None) -> list[Pose]:
-    """Poses for a simulated rig (``rig``; default ``make_rig([simulation] seed)``), planned on its nominal model."""
+    """Poses for a simulated rig (``rig``; default ``make_rig([simulation] seed, robot=[rig] robot)``, the rig
+    ``rig simulate --robot`` serves), planned on its nominal model."""
     if cfg.simulation is None:
         raise ValueError("not a simulated rig: RIG.toml has no [simulation] section")
-    rig = rig if rig is not None else make_rig(cfg.simulation.seed)
+    rig = rig if rig is not None else make_rig(cfg.simulation.seed, robot=get_robot(cfg.robot))
     labels = cfg.plane_labels or rig.plane_labels
     unknown = [lab for lab in labels if lab not in rig.plane_labels]
     if unknown:

@@ -8,7 +8,7 @@
 
 Each device has its own pty; RIG.toml points to stable symlinks in ``dir`` (``cable``, ``dial``, ``robot``), so
 an unplug (master closed, symlink removed, a new pty linked ``unplug_s`` later) looks like a USB adapter pulled
-and put back. The physics is ``robocal.sim``: the hidden true model ``make_rig(seed)``; the dial reads the plane
+and put back. The physics is ``robocal.sim``: the hidden true model ``make_rig(seed, robot=...)``; the dial reads the plane
 its tool axis meets within the stroke (D = (n·p − c)/(n·z), contact point inside the plane's 1 m patch, the
 axis within 30° of the plane's normal — the most perpendicular such plane), else 0 (no contact); L = ‖p − anchor‖ − cable_offset; Gaussian noise per reading (sigma_L, sigma_D of the rig).
 
@@ -42,7 +42,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from robocal.sim import HSRP_SEED_Q, SimRig, make_rig
+from robocal.kinematics import PRESETS, RobotModel, get_robot
+from robocal.sim import SimRig, make_rig, work_zone
 
 from .config import (
     FAULT_KINDS,
@@ -134,7 +135,8 @@ class _Pty:
 
 
 class SimPhysics:
-    """Robot state and sensor physics of a ``SimRig``; thread-safe; times from ``time.monotonic``."""
+    """Robot state and sensor physics of a ``SimRig``; thread-safe; times from ``time.monotonic``. The arm starts
+    at ``start_q`` (deg), by default the centre pose of its robot's work zone (``robocal.sim.work_zone``)."""
 
     def __init__(
         self,
@@ -150,7 +152,8 @@ class SimPhysics:
         self.move_time_s = move_time_s
         self.wander_s = wander_s
         self.unstable_rate = unstable_rate
-        q0 = np.asarray(HSRP_SEED_Q if start_q is None else start_q, dtype=float)
+        # default: the centre pose of the robot's work zone (for the HSR-JR680 where HSR-P was recorded)
+        q0 = np.asarray(work_zone(rig.nominal).seed_q if start_q is None else start_q, dtype=float)
         self._from = q0.copy()
         self._to = q0.copy()
         self._t0 = time.monotonic() - 10.0
@@ -399,9 +402,11 @@ class SimulatedRigServer:
     """The simulated rig on ptys; ``start()`` writes ``config_path`` (RIG.toml) pointing at stable symlinks.
 
     ``dir``: folder for the symlinks (and RIG.toml unless ``config_path``); a temporary folder (removed by
-    ``stop``) when None. ``rig`` is the hidden truth (``robocal.sim.SimRig``; default ``make_rig(seed)``, whose robot
-    has a realistic repeatability — ``repeatability_deg`` sets it, 0 for a robot that stands exactly where it
-    reports); ``injected`` counts faults by kind.
+    ``stop``) when None. ``rig`` is the hidden truth (``robocal.sim.SimRig``; default ``make_rig(seed, robot=...)``,
+    whose robot has a realistic repeatability — ``repeatability_deg`` sets it, 0 for a robot that stands exactly
+    where it reports). ``robot``: the nominal robot of that default rig, a preset name, a robot JSON path or a
+    model (default: ``robocal.kinematics.DEFAULT_ROBOT``); RIG.toml names it (the preset, or the file's absolute
+    path). ``injected`` counts faults by kind.
     """
 
     def __init__(
@@ -423,7 +428,10 @@ class SimulatedRigServer:
         start_q: Sequence[float] | None = None,
         rig: SimRig | None = None,
         repeatability_deg: float | None = None,
+        robot: str | Path | RobotModel | None = None,
     ) -> None:
+        if rig is not None and robot is not None:
+            raise ValueError("give either the rig or its robot, not both")
         for k in fault_kinds:
             if k not in FAULT_KINDS:
                 raise ValueError(f"unknown fault kind {k!r} (allowed: {', '.join(FAULT_KINDS)})")
@@ -446,7 +454,11 @@ class SimulatedRigServer:
         # the simulator answers within ms but is a Python thread that a loaded machine can stall: without injected
         # faults a generous serial timeout costs nothing; with them, a short one keeps injected timeouts quick
         self.timeout_s = timeout_s if timeout_s is not None else (0.2 if faults > 0 else 1.0)
-        self.rig = rig or make_rig(seed, sigma_q_deg=repeatability_deg)
+        model = None if robot is None else get_robot(robot if isinstance(robot, RobotModel) else str(robot))
+        self.rig = rig or make_rig(seed, sigma_q_deg=repeatability_deg, robot=model)
+        self.robot_ref = self.rig.nominal.name  # the [rig] robot of RIG.toml: what get_robot() finds again
+        if isinstance(robot, (str, Path)) and self.rig.nominal is not PRESETS.get(self.robot_ref):
+            self.robot_ref = str(Path(robot).resolve())
         self.injected: Counter[str] = Counter()
         self.physics = SimPhysics(
             self.rig,
@@ -500,7 +512,7 @@ class SimulatedRigServer:
             capture=self.capture_settings,
             planes=planes,
             name=f"simulated rig (seed {self.seed})",
-            robot=self.rig.nominal.name,
+            robot=self.robot_ref,
             simulation=sim,
         )
 
@@ -555,7 +567,8 @@ class SimulatedRigServer:
         write_rig_config(
             cfg,
             self.config_path,
-            header=f"simulated rig (robocal.sim.make_rig({self.seed})), devices on ptys linked in {d}\n"
+            header=f"simulated rig {self.rig.nominal.name} (robocal.sim.make_rig({self.seed})), devices on ptys linked in "
+            f"{d}\n"
             "written by SimulatedRigServer; valid while the simulator runs",
         )
         return self

@@ -66,6 +66,7 @@ def _bad_inputs(tmp: Path, cfg: Path, poses: Path) -> list[tuple[list[str], str]
         (["rig", "poses", "--config", str(bad_toml), "--n", "5", "--out", str(tmp / "p.csv")], "missing section"),
         (["devices", "read", "--rig", str(bad_toml)], "missing section [dial]"),
         (["rig", "simulate", "--faults", "2", "--config-out", str(tmp / "r.toml")], "faults must be a rate"),
+        (["rig", "simulate", "--robot", "NOPE", "--config-out", str(tmp / "r.toml")], "unknown robot preset 'NOPE'"),
     ]
 
 

@@ -75,6 +75,62 @@ def test_simulate_read_plan_capture_and_clean_stop(tmp_path: Path) -> None:
     assert not (devdir / "cable").exists() and not (devdir / "robot").exists()
 
 
+def test_simulate_a_ur5_rig(tmp_path: Path) -> None:
+    """``rig simulate --robot UR5``: RIG.toml names the UR5, the arm starts at the centre of the UR5's work zone
+    (not at the HSR-JR680's HSR-P pose), and the captured readings are those of the UR5 rig make_rig(7, UR5)."""
+    from robocal.kinematics import PRESETS
+    from robocal.sim import HSRP_SEED_Q, make_rig, work_zone
+
+    ur5 = PRESETS["UR5"]
+    cfg = tmp_path / "RIG.toml"
+    sim = popen("rig", "simulate", "--robot", "ur5", "--seed", "7", "--repeatability", "0", "--config-out", str(cfg))
+    try:
+        wait_for(cfg.exists, 30, "RIG.toml from rig simulate")
+        from drivers.config import load_rig_config
+
+        assert load_rig_config(cfg).robot == "UR5"
+        r = cli("devices", "read", "--rig", str(cfg))
+        assert r.returncode == 0, r.stdout + r.stderr
+        joints = r.stdout.splitlines()[2]
+        q0 = np.array([float(v) for v in joints.split(": ", 1)[1].split(" deg")[0].split()])
+        seed_q = work_zone(ur5).seed_q
+        assert np.allclose(q0, seed_q, atol=1e-4) and not np.allclose(q0, HSRP_SEED_Q, atol=1.0)
+        poses = tmp_path / "POSES.csv"
+        assert cli("rig", "poses", "--config", str(cfg), "--n", "6", "--out", str(poses)).returncode == 0
+        r = cli("capture", "--rig", str(cfg), "--poses", str(poses), "--session-dir", str(tmp_path / "s"),
+                "--no-progress")  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        ds = load_captured_dataset(tmp_path / "s")
+        L, D = make_rig(7, robot=ur5).true_readings(ds.q_deg, ds.plane)
+        assert len(ds) == 6 and np.max(np.abs(ds.L_mm - L)) < 0.1 and np.max(np.abs(ds.D_mm - D)) < 0.03
+        L_hsr, _ = make_rig(7).true_readings(ds.q_deg, ds.plane)
+        assert np.min(np.abs(ds.L_mm - L_hsr)) > 10.0  # not the HSR-JR680 rig
+    finally:
+        sim.send_signal(signal.SIGTERM)
+        try:
+            _, err = sim.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            raise
+    assert sim.returncode == 0, err
+    assert "simulated rig (UR5, seed 7" in err
+
+
+def test_simulated_rig_of_a_robot_file(tmp_path: Path) -> None:
+    """A robot JSON file: the rig is built on it and RIG.toml gives the file's path (get_robot finds it again)."""
+    from robocal.kinematics import PRESETS, get_robot, save_robot
+
+    path = tmp_path / "my_ur5.json"
+    save_robot(replace(PRESETS["UR5"], name="my UR5"), path)
+    srv = SimulatedRigServer(seed=3, robot=path)
+    cfg = srv.build_config(tmp_path)  # the config only, no ptys
+    assert cfg.robot == str(path.resolve()) and srv.rig.nominal.name == "my UR5"
+    assert np.array_equal(get_robot(cfg.robot).params, PRESETS["UR5"].params)
+    assert SimulatedRigServer(seed=3).build_config(tmp_path).robot == "HSR-JR680"  # the default robot
+    with pytest.raises(ValueError, match="either the rig or its robot"):
+        SimulatedRigServer(rig=srv.rig, robot="UR5")
+
+
 def test_kill_9_mid_capture_then_resume(tmp_path: Path) -> None:
     with SimulatedRigServer(seed=8, move_time_s=0.1) as srv:
         assert srv.config_path is not None
