@@ -646,7 +646,7 @@ def capture_simulated_session(
     with SimulatedRigServer(seed=seed, faults=faults, **server_kw) as server:
         assert server.config is not None
         cfg = server.config
-        poses = plan_poses_for_config(cfg, n_poses, seed=pose_seed)
+        poses = plan_poses_for_config(cfg, n_poses, seed=pose_seed, rig=server.rig)  # the robot it serves
         samples_path, failures_path = session_files(d)
         sink, failures = CsvSink(samples_path), CsvFailureLog(failures_path)
         rig = build_rig(cfg)
