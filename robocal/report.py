@@ -121,6 +121,8 @@ def param_words(text: str) -> str:
             text = re.sub(pat, lambda m: _dh_word(m.group(0)), text)
         else:
             text = re.sub(pat, rep, text)
+    # a plane's two tilt angles read the same in words: name them once
+    text = re.sub(r"\b(plane \S+ tilt)(, \1\b)+", r"\1", text)
     return text.replace(" by the prior", "")
 
 

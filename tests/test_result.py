@@ -314,6 +314,9 @@ def test_parameter_names_in_words() -> None:
                        "cable_offset[shared], theta1, alpha2, drift[P1].1 and is held near nominal by the prior") == (
         "d1 cannot be separated from plane P2 position, plane P2 tilt, anchor y, cable offset, θ1, α2, cable drift "
         "of P1 and is held near nominal")
+    # both tilt angles of one plane read as one tilt (the wizard showed "plane P2 tilt, plane P2 tilt")
+    assert param_words("d1 cannot be separated from plane[P2].offset, plane[P2].t1, plane[P2].t2, plane[P3].t1") == (
+        "d1 cannot be separated from plane P2 position, plane P2 tilt, plane P3 tilt")
 
 
 def test_backends() -> None:
