@@ -27,6 +27,7 @@ from robocal.calibrate import CalibrationOptions, calibrate
 from robocal.data import Dataset
 from robocal.io import DataFormatError
 from robocal.kinematics import RobotModel
+from robocal.metrics import cable_kept_rms
 from robocal.solvers.base import IterationRecord
 
 from . import model_cache
@@ -168,7 +169,7 @@ class CalibrationWorker:
 
         def cb(rec: IterationRecord) -> bool:
             d = {"step": int(rec.nit), "phase": str(rec.phase or "solve"), "cost": float(rec.cost),
-                 "cable_rms_mm": float((rec.block_rms or {}).get("cable", float("nan"))),
+                 "cable_rms_mm": cable_kept_rms(rec.block_rms),
                  "t_s": time.perf_counter() - t0}
             with self._lock:
                 self._records[run].append(d)

@@ -32,7 +32,7 @@ from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, fre
 from .geometry import drift_basis
 from .glitches import cable_residual, cable_z, exclude_glitches, glitch_issues
 from .kinematics import DH_NAMES, N_DH, RobotModel
-from .metrics import cable_metrics, robust_sigma, within_robust
+from .metrics import GLITCH_SIGMA, cable_metrics, robust_sigma, within_robust
 from .modelchoice import ModelChoice, band95, better, kfold, significant  # noqa: F401 - re-exported
 from .modelchoice import choose_model as _choose_model
 from .noise import VCE_METHODS, levels_of
@@ -69,7 +69,7 @@ class CalibrationOptions:
     loss: str = "tukey"  # robust on the whitened residuals (soft-L1, then Tukey's biweight): glitches get weight 0
     f_scale: float = 3.0  # in σ units of the whitened residuals
     cv_folds: int = 5
-    glitch_sigma: float = 5.0  # flag samples whose standardised cable residual exceeds this many robust σ
+    glitch_sigma: float = GLITCH_SIGMA  # flag samples whose standardised cable residual exceeds this many robust σ
     exclude_outliers: bool = False  # leave flagged samples out and refit until none is new
     refit_all: bool = True  # after the held-out check, refit the chosen model on train + test for the exported model
     max_excluded: float = 0.1  # at most this share of the training samples may be excluded as glitches

@@ -5,8 +5,12 @@ The paper's 'STD' column is, by its formula, the mean absolute error; we call it
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 from numpy.typing import NDArray
+
+GLITCH_SIGMA = 5.0  # a gross glitch: a standardised cable residual beyond this many robust σ (the default threshold)
 
 
 def robust_sigma(r: NDArray[np.float64]) -> float:
@@ -25,6 +29,13 @@ def robust_deviation(z: NDArray[np.float64], ref: NDArray[np.float64] | None = N
 def within_robust(z: NDArray[np.float64], k: float, ref: NDArray[np.float64] | None = None) -> NDArray[np.bool_]:
     """The values within ``k`` robust σ of the median (of ``ref``, default z): what a screening keeps."""
     return np.asarray(robust_deviation(z, ref) <= k, dtype=bool)
+
+
+def cable_kept_rms(block_rms: Mapping[str, float] | None) -> float:
+    """The training cable RMS (mm) an iteration record's ``block_rms`` shows a user: without the gross glitches
+    (``cable_kept``) where recorded, else over every sample (records written before it existed); NaN if neither."""
+    b = block_rms or {}
+    return float(b.get("cable_kept", b.get("cable", float("nan"))))
 
 
 def cable_metrics(residual_mm: NDArray[np.float64]) -> dict[str, float]:

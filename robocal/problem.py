@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 from .data import Dataset
 from .geometry import drift_basis, scaled_order, tangent_basis
 from .kinematics import DEG, DH_NAMES, DH_THETA, DH_UNITS, N_DH, RobotModel, fk_batch, fk_jacobian
+from .metrics import GLITCH_SIGMA, within_robust
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -702,9 +703,12 @@ class CalibrationProblem:
         return np.stack(rows, axis=1)
 
     def block_rms(self, x: FloatArray) -> dict[str, float]:
-        """Unweighted RMS (mm) of the data blocks."""
+        """Unweighted RMS (mm) of the data blocks; ``cable_kept``: the cable RMS without the gross glitches (beyond
+        GLITCH_SIGMA robust σ), the number a robust fit lowers and the training metric reports."""
         rc, rp = self.sample_residuals(x)
         out = {"cable": float(np.sqrt(np.mean(rc**2)))}
+        kept = rc[within_robust(rc, GLITCH_SIGMA)]
+        out["cable_kept"] = float(np.sqrt(np.mean(kept**2))) if kept.size else out["cable"]
         if self.config.use_plane:
             out["plane"] = float(np.sqrt(np.mean(rp**2)))
         if self.n_points:

@@ -25,6 +25,7 @@ from plotly.subplots import make_subplots
 from robocal.bench import METRICS, datasets_in, methods_in, summarise
 from robocal.data import Dataset
 from robocal.geometry import tangent_basis
+from robocal.metrics import cable_kept_rms
 from robocal.problem import fit_plane_svd
 
 if TYPE_CHECKING:
@@ -231,8 +232,7 @@ def convergence_series(recs: Sequence[Mapping[str, Any]]) -> tuple[list[int], li
     """(step, weighted misfit, training cable RMS mm) of one run's records (see :func:`convergence_figure`)."""
     it = [int(r.get("step", r.get("nit", 0))) for r in recs]
     cost = [max(float(r["cost"]), 1e-300) for r in recs]
-    rms = [float(r["cable_rms_mm"]) if "cable_rms_mm" in r else
-           float((r.get("block_rms") or {}).get("cable", np.nan)) for r in recs]
+    rms = [float(r["cable_rms_mm"]) if "cable_rms_mm" in r else cable_kept_rms(r.get("block_rms")) for r in recs]
     return it, cost, rms
 
 
@@ -278,7 +278,7 @@ def convergence_figure(records: Mapping[str, Sequence[Mapping[str, Any]]], heigh
     solve only)."""
     fig = make_subplots(rows=1, cols=2, horizontal_spacing=0.1,
                         subplot_titles=("weighted misfit (log scale)",
-                                        "cable-length error on the training samples, RMS (mm)"))
+                                        "training cable-length RMS, gross errors left out (mm)"))
     shaded = False
     for i, (run, recs) in enumerate(records.items()):
         if not recs:

@@ -72,6 +72,19 @@ def test_glitches_flagged(seed: int) -> None:
     assert "re-measure" in msg and "robust σ" in msg
 
 
+def test_training_rms_without_glitches_is_what_the_fit_lowers() -> None:
+    """The live plot's training RMS (block_rms ``cable_kept``) leaves the gross glitches out: with a few 5-20 mm
+    glitches the RMS over every sample stays at millimetres while the robust fit reaches the sensor noise (the
+    wizard's all-samples curve stayed flat at 2.6 mm); it equals the RESULT's training RMS at the end."""
+    rig = make_rig(seed=16, glitch_rate=0.02, clean=True)
+    ds, glitch = rig.dataset(100, seed=0)
+    res = calibrate(ds, rig.nominal, CalibrationOptions(seed=0, test_fraction=0.0, refit_all=False, config=CFG))
+    last = res["history"][-1]["block_rms"]
+    assert glitch.sum() >= 3
+    assert last["cable"] > 0.5 and last["cable_kept"] < 0.05
+    assert last["cable_kept"] == pytest.approx(res["metrics"]["train"]["rmse_mm"], rel=0.05)
+
+
 def test_model_selection_evidence_reported() -> None:
     rig = make_rig(seed=18)
     ds, _ = rig.dataset(50, seed=0)

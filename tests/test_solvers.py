@@ -151,7 +151,7 @@ def test_result_fields_and_history(method: str, fits: dict[str, Fit], rig: SimRi
     assert len(res.history) == res.nit + 1
     assert all(isinstance(h, IterationRecord) for h in res.history)
     assert [h.nit for h in res.history] == list(range(res.nit + 1))
-    assert set(res.history[0].block_rms) == {"cable", "plane"}
+    assert set(res.history[0].block_rms) == {"cable", "cable_kept", "plane"}
     assert res.history[-1].cost == pytest.approx(res.cost)
     assert res.cost == pytest.approx(0.5 * float(np.sum(prob.residual(res.x) ** 2)), rel=1e-9)
     assert res.success == (res.status > 0) and res.status in (-2, -1, 0, 1, 2, 3)
