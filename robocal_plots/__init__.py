@@ -242,8 +242,13 @@ def _bands(records: Mapping[str, Sequence[Mapping[str, Any]]]) -> list[tuple[str
     if first is None:
         return []
     spans = phase_spans(first)
-    total = max(spans[-1][2] - spans[0][1] + 1, 1)
-    return [(ph, a, b, (b - a + 1) >= 0.1 * total) for ph, a, b in spans]  # a label on a narrow band would overlap
+    # a label needs about a fifth of the axis (every run's steps, not only the shaded run's) before the next band
+    # starts, else it runs into the next label; the last band's label may run on to the end of the axis
+    start = min(spans[0][1], *(int(r.get("step", r.get("nit", 0))) for v in records.values() for r in v[:1]))
+    end = max(spans[-1][2], *(int(r.get("step", r.get("nit", 0))) for v in records.values() for r in v[-1:]))
+    extent = max(end - start + 1, 1)
+    return [(ph, a, b, (b - a + 1) >= 0.2 * extent or (i == len(spans) - 1 and end - a + 1 >= 0.1 * extent))
+            for i, (ph, a, b) in enumerate(spans)]
 
 
 def convergence_layout(records: Mapping[str, Sequence[Mapping[str, Any]]]) -> tuple[Any, ...]:

@@ -292,3 +292,18 @@ def test_live_figure_updated_in_place_equals_a_new_drawing() -> None:
     assert [list(t.x) for t in fig.data] == [list(t.x) for t in fresh.data]
     assert [list(t.y) for t in fig.data] == [list(t.y) for t in fresh.data]
     assert [(s.x0, s.x1) for s in fig.layout.shapes] == [(s.x0, s.x1) for s in fresh.layout.shapes]
+
+
+def test_phase_labels_do_not_run_into_each_other() -> None:
+    """A phase band too narrow on the whole axis (all runs' steps) gets no label: SA's 20-step noise model on a
+    141-step axis (PSO ran longer) printed "noise model" over "final solve"; the last band may run on."""
+    from robocal_plots import _bands
+
+    def run(setup: int, weights: int, solve: int) -> list[dict[str, Any]]:
+        ph = ["setup"] * setup + ["weights"] * weights + ["solve"] * solve
+        return [{"step": i + 1, "phase": p, "cost": 1.0} for i, p in enumerate(ph)]
+
+    wide = {ph: w for ph, _, _, w in _bands({"sa": run(0, 21, 80), "pso": run(0, 21, 120)})}
+    assert wide == {"weights": False, "solve": True}
+    wide = {ph: w for ph, _, _, w in _bands({"ampc": run(12, 24, 5)})}
+    assert wide == {"setup": True, "weights": True, "solve": True}
