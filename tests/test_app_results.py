@@ -199,6 +199,11 @@ def test_results_page_exclude_and_recalibrate_in_one_click(root: Path, tmp_path:
     assert not any("Re-measure" in b for b in labels)
     assert any("to re-measure them, connect the rig in step 3" in str(c.value) for c in at.caption)
     assert not any("re-measure these poses now" in str(w.value).lower() for w in at.warning)
+    # how the fit treats them, in numbers that match the table (not "no weight" for down-weighted rows)
+    n_train = sum(1 for i in res["data_issues"] if i.get("kind") == "glitch" and i.get("part") == "train")
+    gross = next(str(w.value) for w in at.warning if "far off the fitted model" in str(w.value))
+    assert f"the robust fit gives the {n_train} training one(s) little or no weight" in gross.lower()
+    assert "nothing was dropped silently" in gross
     next(b for b in at.button if b.label == "Exclude the flagged samples and recalibrate").click()
     at.run()
     w = worker.get_worker(s)

@@ -160,11 +160,15 @@ glitches = services.fit_glitches(res, lines)
 if glitches:
     n_train = sum(1 for g in glitches if g.part == "train" and not g.excluded)
     n_out = sum(1 for g in glitches if g.excluded)
+    n_held = sum(1 for g in glitches if g.part != "train")
+    how = [f"{n_out} were left out of this fit" if n_out else
+           f"the robust fit gives the {n_train} training one(s) little or no weight (column “in the fit”)"
+           if n_train else "", f"the {n_held} held-out one(s) are not scored" if n_held else ""]
+    how_text = "; ".join(h for h in how if h)
     st.subheader("Gross reading errors")
     st.warning(f"{len(glitches)} sample(s) have a cable reading far off the fitted model (a snag or slack in the "
                "cable, a mistyped value, or the tool not settled on the plane). "
-               + (f"{n_out} were left out of this fit. " if n_out else
-                  "The robust fit already gives them no weight; they are listed, nothing was dropped silently. "),
+               + how_text[:1].upper() + how_text[1:] + ". They are listed here: nothing was dropped silently.",
                icon=":material/warning:")
     st.dataframe(services.table_frame(rpt.glitch_table(glitches)), hide_index=True, width="stretch",
                  key="results.glitches")
