@@ -377,7 +377,7 @@ def correction_figure(rows: Sequence[int], dq_deg: np.ndarray, uncorrected_mm: S
     fig.add_trace(go.Scatter(x=x, y=np.maximum(np.asarray(residual_mm, dtype=float), floor), mode="markers",
                              name="corrected joints", marker={"color": colour(2), "size": 5}), row=1, col=2)
     fig.update_xaxes(title_text="target (row of the file)")
-    fig.update_yaxes(title_text="mm", type="log", row=1, col=2)
+    fig.update_yaxes(title_text="mm", type="log", exponentformat="power", row=1, col=2)  # not "1µ" mm
     fig.update_layout(height=height, margin={"l": 10, "r": 10, "t": 50, "b": 10}, legend={"orientation": "h", "y": -0.25})
     return _readable(fig)
 

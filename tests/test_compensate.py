@@ -345,3 +345,11 @@ def test_rpy_matrix_is_fixed_axis_xyz() -> None:
         return m
 
     assert np.allclose(rpy_matrix([rx, ry, rz]), R(2, rz) @ R(1, ry) @ R(0, rx), atol=1e-15)
+
+
+def test_correction_figure_miss_axis_in_powers_of_ten() -> None:
+    """The log axis of the tool-point miss is in mm: powers of ten, not SI prefixes ("1µ" mm read as a unit)."""
+    from robocal_plots import correction_figure
+
+    fig = correction_figure([1, 2], np.zeros((2, 6)), [2.0, 3.0], [1e-6, 2e-6])
+    assert fig.layout.yaxis2.type == "log" and fig.layout.yaxis2.exponentformat == "power"
