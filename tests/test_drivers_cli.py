@@ -34,6 +34,18 @@ def data_lines(path: Path) -> int:
     return max(0, path.read_bytes().count(b"\n") - 1) if path.exists() else 0
 
 
+def stop(sim: StartedModule) -> str:
+    """SIGTERM the ``rig simulate`` process; it exits 0 (a clean stop); its stderr."""
+    sim.send_signal(signal.SIGTERM)
+    try:
+        _, err = sim.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        sim.kill()
+        raise
+    assert sim.returncode == 0, err
+    return err
+
+
 def test_simulate_read_plan_capture_and_clean_stop(tmp_path: Path) -> None:
     cfg = tmp_path / "RIG.toml"
     devdir = tmp_path / "dev"
@@ -64,13 +76,7 @@ def test_simulate_read_plan_capture_and_clean_stop(tmp_path: Path) -> None:
         L, D = make_rig(7).true_readings(ds.q_deg, ds.plane)
         assert np.max(np.abs(ds.L_mm - L)) < 0.1 and np.max(np.abs(ds.D_mm - D)) < 0.03
     finally:
-        sim.send_signal(signal.SIGTERM)
-        try:
-            _, err = sim.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            raise
-    assert sim.returncode == 0, err
+        err = stop(sim)
     assert "simulated rig stopped" in err
     assert not (devdir / "cable").exists() and not (devdir / "robot").exists()
 
@@ -106,13 +112,7 @@ def test_simulate_a_ur5_rig(tmp_path: Path) -> None:
         L_hsr, _ = make_rig(7).true_readings(ds.q_deg, ds.plane)
         assert np.min(np.abs(ds.L_mm - L_hsr)) > 10.0  # not the HSR-JR680 rig
     finally:
-        sim.send_signal(signal.SIGTERM)
-        try:
-            _, err = sim.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            raise
-    assert sim.returncode == 0, err
+        err = stop(sim)
     assert "simulated rig (UR5, seed 7" in err
 
 
