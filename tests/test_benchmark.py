@@ -25,6 +25,7 @@ from robocal.bench import (
     resolve_methods,
     summarise,
     table3_markdown,
+    table4_markdown,
 )
 from robocal.sim import make_rig
 
@@ -233,6 +234,21 @@ def test_table3_layout_from_records() -> None:
     rows = parse_markdown_table(table3_markdown(recs))
     assert rows[1] == ["Before", "1.100 ± 0.141", "0.550 ± 0.071", "2.200 ± 0.283"]
     assert rows[2][0] == "M3" and rows[2][1] == "0.600 ± 0.141"
+
+
+def test_table4_markdown_lines() -> None:
+    """The exact markdown of Table IV (render.md_table): text columns, the dataset cell only on its first row,
+    '–' where a method has no fit on a dataset, and a dataset the paper has no time for."""
+    recs = [{"dataset": d, "method": m, "repeat": 0, "rmse_mm": 1.0, "mean_mm": 0.8, "max_mm": 2.0,
+             "iterations": 4, "time_s": 0.5, "cpu_s": 0.5, "solve_time_s": 0.2, "train_rmse_mm": 1.0}
+            for d, m in (("H1", "M1"), ("H1", "M3"), ("X9", "M3"))]
+    lines = table4_markdown(recs).splitlines()
+    assert lines[:6] == ["| Dataset | Item | M1 | M3 |", "|---|---|---|---|",
+                         "| H1 | Iteration | 4.0 ± 0.0 | 4.0 ± 0.0 |", "|  | Time/s | 0.5 ± 0 | 0.5 ± 0 |",
+                         "| X9 | Iteration | – | 4.0 ± 0.0 |", "|  | Time/s | – | 0.5 ± 0 |"]
+    assert lines[-5:] == ["| Dataset | Method | ours/s | paper/s | paper ÷ ours |", "|---|---|---|---|---|",
+                          "| H1 | M1 | 0.5 | 75.8 | 152× |", "| H1 | M3 | 0.5 | 108.5 | 217× |",
+                          "| X9 | M3 | 0.5 | – | – |"]
 
 
 def test_table3_caption_says_what_is_scored() -> None:

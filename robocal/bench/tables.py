@@ -54,25 +54,24 @@ def datasets_in(records: Sequence[dict[str, Any]]) -> list[str]:
     return list(dict.fromkeys(r["dataset"] for r in records))
 
 
-def _row(cells: Sequence[str]) -> str:
-    return "| " + " | ".join(cells) + " |"
-
-
-def _head(cells: Sequence[str]) -> list[str]:
-    return [_row(cells), "|" + "---|" * len(cells)]
+def _table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> Table:
+    """A renderer table of text columns named ``headers`` (every cell already formatted; ``–`` for no value)."""
+    return Table(tuple(Column(h) for h in headers), tuple(tuple(r) for r in rows))
 
 
 def table3_markdown(records: Sequence[dict[str, Any]]) -> str:
     """Table III layout: rows Before, M1..M9; per dataset RMSE / Mean / MAX (mm) as mean ± std over repeats."""
     s = summarise(records)
     dsets = datasets_in(records)
-    lines = _head(["Algorithm"] + [f"{d} {c}" for d in dsets for c in ("RMSE/mm", "Mean/mm", "MAX/mm")])
+    rows = []
     for m in ["Before", *methods_in(records)]:
         cells = [m]
         for d in dsets:
             st = s.get((d, m))
             cells += [pm(*st[f]) if st else "–" for f in METRICS]
-        lines.append(_row(cells))
+        rows.append(cells)
+    heads = ["Algorithm"] + [f"{d} {c}" for d in dsets for c in ("RMSE/mm", "Mean/mm", "MAX/mm")]
+    lines = [md_table(_table(heads, rows))]
     n_rep = max((r["repeat"] for r in records), default=0) + 1
     lines += ["", f"Held-out cable-length residual, mean ± std over {n_rep} repeats. {SCORED_CAPTION} 'Mean' is the "
               "mean absolute error (the paper's 'STD' column, by its formula). 'Before': nominal kinematics with the "
@@ -86,15 +85,12 @@ def table4_markdown(records: Sequence[dict[str, Any]]) -> str:
     s = summarise(records)
     dsets = datasets_in(records)
     methods = methods_in(records)
-    lines = _head(["Dataset", "Item", *methods])
+    rows: list[list[str]] = []
     for d in dsets:
         it = [pm(*s[(d, m)]["iterations"], ".1f") if (d, m) in s else "–" for m in methods]
         tm = [pm(*s[(d, m)]["time_s"], ".3g") if (d, m) in s else "–" for m in methods]
-        lines += [_row([d, "Iteration", *it]), _row(["", "Time/s", *tm])]
-    lines += ["", "Time/s: wall time of one calibration (set-up fit, identifiability, solver, metrics; M9 also the "
-              "configuration selection) with the shared model choice, in one worker process.", "",
-              "### Time per fit against the paper's Table IV", "",
-              *_head(["Dataset", "Method", "ours/s", "paper/s", "paper ÷ ours"])]
+        rows += [[d, "Iteration", *it], ["", "Time/s", *tm]]  # the dataset cell spans its two rows
+    vs_paper = []
     for d in dsets:
         for m in methods:
             if (d, m) not in s:
@@ -102,7 +98,12 @@ def table4_markdown(records: Sequence[dict[str, Any]]) -> str:
             ours = s[(d, m)]["time_s"][0]
             paper = PAPER_TABLE4.get(d, {}).get(m)
             ratio = f"{paper[1] / ours:.0f}×" if paper and ours > 0 else "–"
-            lines.append(_row([d, m, f"{ours:.3g}", f"{paper[1]}" if paper else "–", ratio]))
+            vs_paper.append([d, m, f"{ours:.3g}", f"{paper[1]}" if paper else "–", ratio])
+    lines = [md_table(_table(["Dataset", "Item", *methods], rows)),
+             "", "Time/s: wall time of one calibration (set-up fit, identifiability, solver, metrics; M9 also the "
+             "configuration selection) with the shared model choice, in one worker process.", "",
+             "### Time per fit against the paper's Table IV", "",
+             md_table(_table(["Dataset", "Method", "ours/s", "paper/s", "paper ÷ ours"], vs_paper))]
     return "\n".join(lines) + "\n"
 
 
@@ -138,8 +139,7 @@ def table3_vs_paper_markdown(records: Sequence[dict[str, Any]]) -> str:
     s = summarise(records)
     lines: list[str] = []
     for d in datasets_in(records):
-        lines += [f"**{d}**", "", *_head(["Algorithm", "RMSE/mm ours", "paper", "Mean/mm ours", "paper 'STD'",
-                                          "MAX/mm ours", "paper"])]
+        rows = []
         for m in ["Before", *methods_in(records)]:
             st = s.get((d, m))
             if st is None:
@@ -148,8 +148,9 @@ def table3_vs_paper_markdown(records: Sequence[dict[str, Any]]) -> str:
             cells = [m]
             for j, f in enumerate(METRICS):
                 cells += [pm(*st[f]), f"{paper[j]:.3f}" if paper else "–"]
-            lines.append(_row(cells))
-        lines.append("")
+            rows.append(cells)
+        heads = ["Algorithm", "RMSE/mm ours", "paper", "Mean/mm ours", "paper 'STD'", "MAX/mm ours", "paper"]
+        lines += [f"**{d}**", "", md_table(_table(heads, rows)), ""]
     lines.append(SCORED_CAPTION)
     return "\n".join(lines) + "\n"
 
