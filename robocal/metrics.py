@@ -5,12 +5,65 @@ The paper's 'STD' column is, by its formula, the mean absolute error; we call it
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
+from statistics import NormalDist
 
 import numpy as np
 from numpy.typing import NDArray
 
 GLITCH_SIGMA = 5.0  # a gross glitch: a standardised cable residual beyond this many robust σ (the default threshold)
+
+
+def normal_quantile(p: float) -> float:
+    """The standard normal quantile Φ⁻¹(p), 0 < p < 1 (the standard library's, Wichura's AS 241: scipy.special
+    would cost 0.1 s of import in every fresh process for this one number)."""
+    return NormalDist().inv_cdf(p)
+
+
+def t_quantile(p: float, df: int) -> float:
+    """Student's t quantile for ``df`` ≥ 1 (an integer) degrees of freedom, 0 < p < 1; NaN for df < 1.
+
+    The CDF of an integer df is a finite sum (Abramowitz & Stegun 26.7.3-4, in θ = atan(t/√df)); it is inverted by
+    bisection on θ to the last bit.
+    """
+    if df < 1:
+        return float("nan")
+    if int(df) != df:
+        raise ValueError(f"t_quantile: df must be an integer, got {df!r}")
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"t_quantile: p must be in (0, 1), got {p!r}")
+    if p < 0.5:
+        return -t_quantile(1.0 - p, df)
+    target = 2.0 * p - 1.0  # P(|T| ≤ t)
+    lo, hi = 0.0, math.pi / 2
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        if _t_two_sided(mid, int(df)) < target:
+            lo = mid
+        else:
+            hi = mid
+    return math.sqrt(df) * math.tan(0.5 * (lo + hi))
+
+
+def _t_two_sided(theta: float, df: int) -> float:
+    """P(|T| ≤ √df·tan θ) for T ~ t(df), df ≥ 1 an integer (A&S 26.7.3 odd df, 26.7.4 even df)."""
+    s, c2 = math.sin(theta), math.cos(theta) ** 2
+    if df % 2:  # odd
+        if df == 1:
+            return 2.0 * theta / math.pi
+        term, total = 1.0, 1.0
+        for k in range(1, (df - 1) // 2):
+            term *= c2 * (2 * k) / (2 * k + 1)
+            total += term
+        return 2.0 / math.pi * (theta + s * math.cos(theta) * total)
+    term, total = 1.0, 1.0
+    for k in range(1, df // 2):
+        term *= c2 * (2 * k - 1) / (2 * k)
+        total += term
+    return s * total
 
 
 def robust_sigma(r: NDArray[np.float64]) -> float:

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from .data import Dataset
 from .estimate import Fit, fit
 from .kinematics import RobotModel
-from .metrics import within_robust
+from .metrics import t_quantile, within_robust
 from .noise import NoiseLevels, levels_of
 from .problem import CalibrationProblem, ProblemConfig
 from .solvers.common import robust_rows
@@ -150,9 +150,7 @@ def better(cand: FloatArray, ref: FloatArray, margin: float = 0.02) -> bool:
 
 def band95(gain: FloatArray) -> tuple[float, float]:
     """Paired fold gains: the 95 % band (t-based, small K) of their mean as (low, high)."""
-    from scipy.special import stdtrit  # the t quantile without importing scipy.stats (0.6 s)
-
-    half = float(stdtrit(gain.size - 1, 0.975)) * float(gain.std(ddof=1)) / np.sqrt(gain.size)
+    half = t_quantile(0.975, gain.size - 1) * float(gain.std(ddof=1)) / np.sqrt(gain.size)
     return float(gain.mean()) - half, float(gain.mean()) + half
 
 

@@ -135,3 +135,51 @@ def test_accelerated_settle_reaches_the_fixed_point_in_fewer_steps(seed: int, mo
     off_fast, off_plain = levels_of(fast).change(levels_of(ref)), levels_of(plain).change(levels_of(ref))
     assert n_fast * 1.5 < n_plain
     assert off_fast < 0.05 and off_fast < off_plain
+
+
+@pytest.mark.parametrize("df", [1, 2, 3, 4, 5, 9, 10, 29, 30, 99, 100])
+def test_t_quantile_matches_scipy(df: int) -> None:
+    """The model choice's 95 % band uses robocal's own t quantile (scipy.special costs 0.1 s of import in every
+    fresh process); it equals scipy's to 1e-10 over the tails a band uses."""
+    from scipy.special import stdtrit
+
+    from robocal.metrics import t_quantile
+
+    for p in (0.025, 0.1, 0.5, 0.6, 0.9, 0.95, 0.975, 0.995, 0.9995):
+        assert t_quantile(p, df) == pytest.approx(float(stdtrit(df, p)), rel=1e-10, abs=1e-12), p
+    assert np.isnan(t_quantile(0.975, 0))
+    with pytest.raises(ValueError, match=r"^t_quantile: df must be an integer, got 2.5$"):
+        t_quantile(0.975, 2.5)  # type: ignore[arg-type]
+
+
+def test_normal_quantile_matches_scipy() -> None:
+    from scipy.special import ndtri
+
+    from robocal.metrics import normal_quantile
+
+    for p in (1e-9, 0.001, 0.25, 0.5, 0.9, 1 - 0.25 / 1000, 1 - 0.25 / 33_000):
+        assert normal_quantile(p) == pytest.approx(float(ndtri(p)), rel=1e-12, abs=1e-14)
+
+
+def test_reading_and_the_model_choice_band_import_no_scipy() -> None:
+    """Reading a CSV (its screening's normal quantile) and the model choice's 95 % band (its t quantile) import
+    no scipy module in a fresh process: scipy.special alone cost the command 0.1 s."""
+    import subprocess
+    import sys
+
+    code = """
+import sys
+import numpy as np
+from robocal.calibrate import calibrate
+from robocal.io import load_dataset_bytes
+from robocal.io.screening import size_factor
+from robocal.modelchoice import band95
+
+rows = ["q1,q2,q3,q4,q5,q6,L,D,plane"] + [f"{i},{i % 7},{i % 5},1,2,3,{600 + i % 11},{i % 3},P{1 + i % 3}"
+                                          for i in range(60)]
+data = load_dataset_bytes(("\\n".join(rows) + "\\n").encode(), "d.csv")
+assert len(data) == 60 and size_factor(33_000, 1000) > 1.2 and band95(np.array([0.1, 0.2, 0.15]))[0] > 0
+print(sorted(m for m in sys.modules if m == "scipy" or m.startswith("scipy.")))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -26,10 +26,9 @@ import numpy as np
 import pandas as pd
 from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import NDArray
-from scipy.special import ndtri
 
 from ..data import FloatArray
-from ..metrics import robust_sigma
+from ..metrics import normal_quantile, robust_sigma
 from ._common import _RAD_LIMIT, BoolArray, IntpArray
 
 
@@ -72,7 +71,7 @@ def size_factor(m: int, reference_rows: int) -> float:
     """
     if m <= reference_rows:
         return 1.0
-    return float(ndtri(1.0 - 0.25 / m) / ndtri(1.0 - 0.25 / reference_rows))
+    return normal_quantile(1.0 - 0.25 / m) / normal_quantile(1.0 - 0.25 / reference_rows)
 
 
 def _screen_column(
