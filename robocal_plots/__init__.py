@@ -392,6 +392,7 @@ def index_curve_figure(k: Sequence[int], values: Sequence[float], index: str, k_
     fig.update_layout(height=height, margin=MARGIN,
                       title=f"{index} of the best k configurations per plane", xaxis_title="k (per plane)",
                       yaxis_title=index)
+    fig.update_yaxes(exponentformat="power")  # O6 ~ 1e-7: "200n" would read as a unit
     return _readable(fig)
 
 

@@ -347,9 +347,11 @@ def test_rpy_matrix_is_fixed_axis_xyz() -> None:
     assert np.allclose(rpy_matrix([rx, ry, rz]), R(2, rz) @ R(1, ry) @ R(0, rx), atol=1e-15)
 
 
-def test_correction_figure_miss_axis_in_powers_of_ten() -> None:
-    """The log axis of the tool-point miss is in mm: powers of ten, not SI prefixes ("1µ" mm read as a unit)."""
-    from robocal_plots import correction_figure
+def test_small_numbers_on_axes_in_powers_of_ten() -> None:
+    """Axes of small numbers use powers of ten, not SI prefixes, which read as units: the tool-point miss in mm
+    ("1µ" mm) and the observability index O6 ("200n")."""
+    from robocal_plots import correction_figure, index_curve_figure
 
     fig = correction_figure([1, 2], np.zeros((2, 6)), [2.0, 3.0], [1e-6, 2e-6])
     assert fig.layout.yaxis2.type == "log" and fig.layout.yaxis2.exponentformat == "power"
+    assert index_curve_figure([1, 2], [1e-7, 2e-7], "O6", 2).layout.yaxis.exponentformat == "power"

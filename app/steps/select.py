@@ -97,7 +97,8 @@ else:
         kin_txt = kin_words.get(set_["kinematics"], set_["kinematics"])
         skipped = (f" {len(sel['glitches_skipped'])} sample(s) that look like gross reading errors were not "
                    "candidates." if sel.get("glitches_skipped") else "")
-        took_txt = f" Computed in {took['total']:.1f} s." if "total" in took else ""
+        took_txt = ("" if "total" not in took else " Computed in under 0.1 s." if took["total"] < 0.05 else
+                    f" Computed in {took['total']:.1f} s.")
         st.caption(f"Selected for the model the calibration will use: {anchor_txt}, {kin_txt}; "
                    f"{len(sel['parameters'])} parameters.{skipped}{took_txt}")
         st.plotly_chart(figures.index_curve_figure(sel["k"], sel["values"], sel["index"], sel["k_per_plane"]),
