@@ -76,6 +76,8 @@ __all__ = [
 ]  # fmt: skip
 
 APPLICATION_ID = "robocal"
+# the series names of the per-block RMS in the viewer (block_rms keys; others keep their key)
+RMS_WORDS = {"cable": "cable", "cable_kept": "cable without gross errors", "plane": "plane", "point": "point"}
 RECORD_WAIT_S = 120.0  # how long a run that could not record live waits for the session's recorder to close
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -612,7 +614,7 @@ class Recorder:
                 path = f"runs/{run}/{sub}/{_part(k)}"
                 if sub == "rms" and path not in self._styled:
                     self._styled.add(path)
-                    self._rec.log(path, rr.SeriesLines(names=f"{run}: {k} RMS (mm)"), static=True)
+                    self._rec.log(path, rr.SeriesLines(names=f"{run}: {RMS_WORDS.get(k, k)} RMS (mm)"), static=True)
                 self._rec.send_columns(
                     path,
                     indexes=[rr.TimeColumn("iteration", sequence=nit[mask])],
