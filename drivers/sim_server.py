@@ -4,22 +4,28 @@
 
 * the drawstring sensor and the dial indicator as Modbus RTU slaves (RTU framing and CRC implemented here on the
   pty master; the client side is the real pymodbus driver), or the dial as an ASCII line indicator;
-* the robot as the joint line protocol (``get joints`` / ``move to``), moving smoothly in ``move_time_s``.
+* the robot as the joint line protocol (``get joints`` / ``move to``), moving smoothly in ``move_time_s``
+  (``robocal.sim.motion_profile``).
 
 Each device has its own pty; RIG.toml points to stable symlinks in ``dir`` (``cable``, ``dial``, ``robot``), so
 an unplug (master closed, symlink removed, a new pty linked ``unplug_s`` later) looks like a USB adapter pulled
-and put back. The physics is ``robocal.sim``: the hidden true model ``make_rig(seed, robot=...)``; the dial reads the plane
-its tool axis meets within the stroke (D = (n·p − c)/(n·z), contact point inside the plane's 1 m patch, the
-axis within 30° of the plane's normal — the most perpendicular such plane), else 0 (no contact); L = ‖p − anchor‖ − cable_offset; Gaussian noise per reading (sigma_L, sigma_D of the rig).
+and put back. The physics is ``robocal.sim``; this module keeps only the clock, the lock and the random draws
+(``SimPhysics``). The hidden true model is ``make_rig(seed, robot=...)``; ``SimRig.contact``/``read``: the dial
+reads the plane its tool axis meets within the stroke (D = (n·p − c)/(n·z), contact point inside the plane's 1 m
+patch, the axis within 30° of the plane's normal — the most perpendicular such plane), else 0 (no contact);
+L = ‖p − anchor‖ − cable_offset; Gaussian noise per reading (sigma_L, sigma_D of the rig); the robot stands where
+its repeatability (``SimRig.pose_error``, drawn once per move) puts it.
 
 Faults (``faults`` = RATE, ``fault_kinds`` ⊆ timeout, crc, garbage, unplug, unstable): each request to a device
 draws a transport fault with probability RATE (kind uniform among the enabled ones the device supports: crc only
 for Modbus); each robot move is followed, with probability RATE, by ``wander_s`` seconds of unstable cable and
-dial readings (a decaying 0.08 s-period oscillation plus jitter, 0.5 mm / 0.2 mm) before they settle; a capture
-hold shorter than about one period can mistake a crest for a settled value (the default hold here is 0.08 s).
+dial readings (``robocal.sim.settling_wander``: a decaying 0.08 s-period oscillation plus jitter, 0.5 mm / 0.2 mm)
+before they settle; a capture hold shorter than about one period can mistake a crest for a settled value (the
+default hold here is 0.08 s).
 
 (Over 500 lines on purpose: the wire side of three simulated devices — Modbus RTU framing and CRC, the joint line
-protocol, the ASCII dial, fault injection — shares the pty plumbing; the physics is robocal.sim.SimRig.)
+protocol, the ASCII dial, fault injection — shares the pty plumbing; the physics is robocal.sim: ``SimRig``'s
+readings, contact and repeatability, ``motion_profile`` and ``settling_wander``.)
 """
 
 from __future__ import annotations
@@ -43,7 +49,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from robocal.kinematics import PRESETS, RobotModel, get_robot
-from robocal.sim import SimRig, make_rig, work_zone
+from robocal.sim import SimRig, make_rig, motion_profile, settling_wander, work_zone
 
 from .config import (
     FAULT_KINDS,
@@ -135,8 +141,10 @@ class _Pty:
 
 
 class SimPhysics:
-    """Robot state and sensor physics of a ``SimRig``; thread-safe; times from ``time.monotonic``. The arm starts
-    at ``start_q`` (deg), by default the centre pose of its robot's work zone (``robocal.sim.work_zone``)."""
+    """Robot state and sensor readings of a ``SimRig`` over time; thread-safe; times from ``time.monotonic``. The
+    physics is robocal.sim's (``SimRig.read``/``contact``/``pose_error``, ``motion_profile``, ``settling_wander``);
+    here are the clock, the lock and the random draws (in a fixed order, so a seed gives the same readings). The
+    arm starts at ``start_q`` (deg), by default the centre pose of its robot's work zone (``robocal.sim.work_zone``)."""
 
     def __init__(
         self,
@@ -163,9 +171,7 @@ class SimPhysics:
         self.lock = threading.Lock()
 
     def _q_at(self, t: float) -> np.ndarray:
-        s = 1.0 if self.move_time_s <= 0 else min(max((t - self._t0) / self.move_time_s, 0.0), 1.0)
-        s = s * s * (3.0 - 2.0 * s)
-        return np.asarray(self._from + (self._to - self._from) * s)
+        return motion_profile(self._from, self._to, t - self._t0, self.move_time_s)
 
     def q_now(self) -> np.ndarray:
         with self.lock:
@@ -189,21 +195,17 @@ class SimPhysics:
 
     def readings(self) -> tuple[float, float]:
         """Noisy (L, D) in mm at the current pose (D = 0 when the dial touches no plane): robocal.sim's reading,
-        plus the device's unsettled wander after a move."""
+        plus the device's unsettled wander after an unstable move (``settling_wander``)."""
         with self.lock:
             now = time.monotonic()
             q = self._q_at(now)
             wander = self._wander
             jitter = self.rng.uniform(-1.0, 1.0, 2)
             label, L, D = self.rig.read(q, self.rng, self._q_error)
-        if wander is not None and self.wander_s > 0:
-            t = now - wander[0]
-            if 0.0 <= t < self.wander_s:
-                decay = 1.0 - t / self.wander_s
-                osc = math.sin(2 * math.pi * t / 0.08 + wander[1])
-                L += 0.5 * decay * (osc + jitter[0])
-                if label is not None:
-                    D += 0.2 * decay * (osc + jitter[1])
+        if wander is not None:
+            dL, dD = settling_wander(now - wander[0], self.wander_s, wander[1], jitter, label is not None)
+            L += dL
+            D += dD
         return L, D
 
 

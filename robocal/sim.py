@@ -10,11 +10,14 @@ each plane within the dial stroke, with the tool orientation varied.
 Realistic by default, as a real rig is: the robot's repeatability (the joint angles it reports differ from where
 it really is by σ_q per joint), a slow drift of the cable reading along each recording, and a few gross glitches
 (cable snag or slack, 5–20 mm). ``make_rig(..., sigma_q_deg=0, drift_mm=0, glitch_rate=0)`` is the ideal rig.
+The live devices' physics (drivers/sim_server.py keeps their clock): ``SimRig.read`` for a reading,
+:func:`motion_profile` for the arm between poses, :func:`settling_wander` for readings not yet settled after a move.
 All lengths mm, angles degrees.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -305,6 +308,38 @@ class SimRig:
         L, D, glitch = self.measure(q, lab, rng, order=order)
         ds = Dataset.from_arrays(q, L, D, lab, order=order, source="simulated rig")
         return ds, glitch
+
+
+def motion_profile(q_from: FloatArray, q_to: FloatArray, t_s: float | FloatArray, move_time_s: float) -> FloatArray:
+    """Joint angles (deg) of a move from ``q_from`` to ``q_to`` (J,) at ``t_s`` seconds after it began: a smoothstep
+    s²(3 − 2s) of s = t/move_time clipped to [0, 1], so the arm starts and stops at rest; at ``q_to`` from
+    ``move_time_s`` on (at once if it is ≤ 0). ``t_s`` a scalar gives (J,), an array (N,) gives (N, J)."""
+    t = np.asarray(t_s, dtype=float)
+    s = np.ones_like(t) if move_time_s <= 0 else np.clip(t / move_time_s, 0.0, 1.0)
+    s = s * s * (3.0 - 2.0 * s)
+    q0 = np.asarray(q_from, dtype=float)
+    return np.asarray(q0 + (np.asarray(q_to, dtype=float) - q0) * s[..., None], dtype=float)
+
+
+WANDER_PERIOD_S = 0.08  # period of an unsettled reading's oscillation (12.5 Hz)
+WANDER_L_MM = 0.5  # its starting amplitude on the cable reading
+WANDER_D_MM = 0.2  # and on the dial reading
+
+
+def settling_wander(t_s: float, wander_s: float, phase: float, jitter: FloatArray,
+                    on_plane: bool) -> tuple[float, float]:
+    """How far the readings of a rig that has not settled after a move sit from the settled ones, ``t_s`` seconds
+    after the wander began: (dL, dD) in mm. A ``WANDER_PERIOD_S`` oscillation of phase ``phase`` (rad) plus the
+    sample's ``jitter`` (2,) in [−1, 1] (cable, dial), scaled by ``WANDER_L_MM`` / ``WANDER_D_MM`` and decaying
+    linearly to 0 over ``wander_s`` seconds; (0, 0) outside [0, wander_s), dD = 0 when the dial touches no plane
+    (``on_plane`` False: it reads 0)."""
+    if wander_s <= 0 or not 0.0 <= t_s < wander_s:
+        return 0.0, 0.0
+    decay = 1.0 - t_s / wander_s
+    osc = math.sin(2 * math.pi * t_s / WANDER_PERIOD_S + phase)
+    dL = WANDER_L_MM * decay * (osc + float(jitter[0]))
+    dD = WANDER_D_MM * decay * (osc + float(jitter[1])) if on_plane else 0.0
+    return dL, dD
 
 
 def plane_seed(model: RobotModel, plane: SimPlane, samples: int = 20000, near: FloatArray | None = None) -> FloatArray:
