@@ -11,7 +11,7 @@ import time
 import traceback
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
+from typing import Any, TypeVar
 
 from ..calibrate import calibrate, choose_model, split_indices
 from ..data import Dataset
@@ -20,10 +20,12 @@ from ..kinematics import RobotModel, get_robot
 from ..mcs import configuration_jacobian
 from ..predict import predict_arrays
 from ..problem import ProblemConfig
+from ..result import CalibrationResult, RecordError
 from ..selection import index_curve, select_de, select_exchange
 from .protocol import SCORED_ON, BenchmarkOptions, MethodSpec, dataset_planes
 
 _STATE: dict[str, Any] = {}
+_T = TypeVar("_T")
 
 
 def init_worker(data: str, exclude_outliers: bool, robot: str) -> None:
@@ -48,36 +50,50 @@ def _dataset(name: str) -> Dataset:
     return sets[name]
 
 
-def metrics_record(dataset: str, method: str, solver: str, repeat: int, res: dict[str, Any], wall_s: float,
+def metrics_record(dataset: str, method: str, solver: str, repeat: int, res: CalibrationResult, wall_s: float,
                    cpu_s: float) -> dict[str, Any]:
     """One row of results.json: the scores on all held-out rows (``metrics.test_all``), the score without the
     flagged glitches, iterations, times and the shared model choice."""
-    m = res["metrics"][SCORED_ON]
-    clean = res["metrics"].get("test") or {}
+    mt = res.metrics
+    m = _present(getattr(mt, SCORED_ON), f"metrics.{SCORED_ON}")
+    train = _present(mt.train, "metrics.train")
+    glitches = _present(mt.glitches_left_out, "metrics.glitches_left_out")
+    clean = mt.test.rmse_mm if mt.test is not None else None
+    ms = res.model_selection
     return {
         "dataset": dataset, "method": method, "repeat": repeat,
-        "rmse_mm": m["rmse_mm"], "mean_mm": m["mean_mm"], "max_mm": m["max_mm"],
-        "iterations": int(res["iterations"]), "time_s": float(wall_s), "cpu_s": float(cpu_s),
-        "solver": solver, "solve_time_s": float(res["solve_time_s"]),
-        "train_rmse_mm": float(res["metrics"]["train"]["rmse_mm"]),
-        "n_train": int(res["n_train"]), "n_test": int(res["n_test"]),
-        "rmse_without_glitches_mm": float(clean.get("rmse_mm", float("nan"))),
-        "n_test_glitches": int(res["metrics"]["glitches_left_out"]["test"]),
-        "status": int(res["status"]),
-        "anchor": res["model_selection"]["anchor"], "kinematics": res["model_selection"]["kinematics"],
-        "drift_order": int(res["model_selection"]["drift_order"]),
+        "rmse_mm": m.rmse_mm, "mean_mm": m.mean_mm, "max_mm": m.max_mm,
+        "iterations": res.iterations, "time_s": float(wall_s), "cpu_s": float(cpu_s),
+        "solver": solver, "solve_time_s": res.solve_time_s,
+        "train_rmse_mm": float(_present(train.rmse_mm, "metrics.train.rmse_mm")),
+        "n_train": res.n_train, "n_test": res.n_test,
+        "rmse_without_glitches_mm": float("nan") if clean is None else clean,
+        "n_test_glitches": glitches.test,
+        "status": res.status,
+        "anchor": ms.anchor, "kinematics": ms.kinematics,
+        "drift_order": ms.drift_order,
     }
 
 
-def held_out_residuals(res: dict[str, Any], test: Dataset) -> dict[str, Any]:
+def _present(v: _T | None, path: str) -> _T:
+    """``v``, which the benchmark needs; a RecordError naming ``path`` when the result has it null or absent."""
+    if v is None:
+        raise RecordError(f"calibration result: {path} is null or absent (the benchmark scores it)")
+    return v
+
+
+def held_out_residuals(res: dict[str, Any], test: Dataset, typed: CalibrationResult | None = None) -> dict[str, Any]:
     """Cable residual (predicted − measured L, mm) of every held-out row under the result ``res``, in split order,
     and which rows the calibration flagged as gross glitches (left out of ``metrics.test``). ``res`` must be the fit
-    on the training samples alone (the benchmark's ``refit_all=False``): a model refit on every sample has seen them."""
-    if (res.get("final_fit") or {}).get("fitted_on") == "train+test":
+    on the training samples alone (the benchmark's ``refit_all=False``): a model refit on every sample has seen them.
+    ``typed``: ``res`` already read as a CalibrationResult (else it is read here)."""
+    if typed is None:
+        typed = CalibrationResult.from_json(res, "calibration result")
+    if typed.final_fit is not None and typed.final_fit.fitted_on == "train+test":
         raise ValueError("held-out residuals need the fit on the training samples alone; this result was refit on "
                          "every sample (calibrate with refit_all=False, robocal calibrate --train-only)")
     L_pred, _ = predict_arrays(res, test, "calibration result")
-    scored = {(str(r.get("sheet", "")), int(r["row"])) for r in res["test_rows"]}
+    scored = {(r.sheet or "", r.row) for r in typed.test_rows}
     keys = [(str(s), int(r)) for s, r in zip(test.sheet, test.row, strict=True)]
     return {"residual_mm": (L_pred - test.L_mm).tolist(), "flagged": [k not in scored for k in keys]}
 
@@ -105,11 +121,13 @@ def _choice(dataset: str, repeat: int, opts: BenchmarkOptions, detail: bool) -> 
     t_choice, c_choice = time.perf_counter() - t0, time.process_time() - c0
     t1, c1 = time.perf_counter(), time.process_time()
     res = calibrate(ds, robot, co, choice=replace(choice, kinematics="nominal"))
-    rec = metrics_record(dataset, "Before", "nominal", repeat, res, time.perf_counter() - t1, time.process_time() - c1)
+    wall, cpu = time.perf_counter() - t1, time.process_time() - c1
+    typed = CalibrationResult.from_json(res, "calibration result")
+    rec = metrics_record(dataset, "Before", "nominal", repeat, typed, wall, cpu)
     out: dict[str, Any] = {"choice": choice, "choice_time_s": t_choice, "choice_cpu_s": c_choice, "record": rec}
     if detail:
         test = ds.subset(test_idx)
-        out["before"] = held_out_residuals(res, test)
+        out["before"] = held_out_residuals(res, test, typed)
         out["test_planes"] = [str(p) for p in test.plane]
         out["test_labels"] = [f"{s}!{r}" if s else str(r) for s, r in zip(test.sheet, test.row, strict=True)]
     return out
@@ -129,15 +147,16 @@ def _fit(dataset: str, repeat: int, spec: MethodSpec, choice: Any, opts: Benchma
     t0, c0 = time.perf_counter(), time.process_time()
     res = calibrate(ds, robot, co, choice=choice)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    out: dict[str, Any] = {"record": metrics_record(dataset, spec.id, spec.solver, repeat, res, wall, cpu)}
+    typed = CalibrationResult.from_json(res, "calibration result")
+    out: dict[str, Any] = {"record": metrics_record(dataset, spec.id, spec.solver, repeat, typed, wall, cpu)}
     if detail:
         _, test_idx = split_indices(ds, co.test_fraction, co.seed, co.per_plane)
-        out["history"] = [{"nit": h["nit"], "cost": h["cost"], "cable_rms_mm": h["block_rms"].get("cable"),
-                           "time_s": h["time_s"]} for h in res["history"]]
-        out["after"] = held_out_residuals(res, ds.subset(test_idx))
-        out["dh_table"] = res["dh_table"]
-        if "observability" in res:
-            out["observability"] = res["observability"]
+        out["history"] = [{"nit": h.nit, "cost": h.cost, "cable_rms_mm": h.block_rms.get("cable"),
+                           "time_s": h.time_s} for h in typed.history]
+        out["after"] = held_out_residuals(res, ds.subset(test_idx), typed)
+        out["dh_table"] = [row.to_json() for row in typed.dh_table]
+        if typed.observability is not None:
+            out["observability"] = typed.observability.to_json()
     return out
 
 
