@@ -12,6 +12,7 @@ estimated and the prior, and states the predicted 1σ TCP error over the poses (
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -26,6 +27,7 @@ from .identifiability import analyse
 from .kinematics import DEG, RobotModel, fk_jacobian
 from .noise import NoiseLevels
 from .problem import CalibrationProblem, ProblemConfig
+from .result import CalibrationResult
 from .sim import ik_position_z
 
 FloatArray = NDArray[np.float64]
@@ -54,7 +56,12 @@ class PlannedMeasurement:
         return "\n".join(lines) + "\n"
 
 
-def plan_next(robot: RobotModel, result: dict[str, Any], measured: Dataset, *, n_per_plane: int = 40,
+def _typed(result: Mapping[str, Any] | CalibrationResult) -> CalibrationResult:
+    """The result typed (a RESULT.json dict is read here: RecordError naming the key that is missing or wrong)."""
+    return result if isinstance(result, CalibrationResult) else CalibrationResult.from_json(result)
+
+
+def plan_next(robot: RobotModel, result: Mapping[str, Any] | CalibrationResult, measured: Dataset, *, n_per_plane: int = 40,
               tilt_deg: float = 20.0, patch_scale: float = 1.5, stroke_mm: tuple[float, float] = DEFAULT_STROKE_MM,
               margin_mm: float = 1.5, seed: int = 0) -> tuple[FloatArray, NDArray[np.str_], FloatArray]:
     """Poses (q (N, 6), plane (N,), predicted dial reading (N,)) per plane of ``result`` with varied tool
@@ -66,14 +73,14 @@ def plan_next(robot: RobotModel, result: dict[str, Any], measured: Dataset, *, n
     if hi <= lo:
         raise ValueError(f"dial stroke {stroke_mm} leaves no room for a {margin_mm} mm margin")
     qs, labels, dials = [], [], []
-    for pl in result["planes"]:
-        label = str(pl["label"])
+    for pl in _typed(result).planes:
+        label = pl.label
         sel = measured.plane == label
         if not sel.any():
             continue
-        n = np.asarray(pl["normal"], dtype=float)
+        n = np.asarray(pl.normal, dtype=float)
         n /= np.linalg.norm(n)
-        c = float(pl["offset_mm"])
+        c = pl.offset_mm
         q_meas = measured.q_deg[sel]
         p, z, _, _ = fk_jacobian(robot, q_meas)
         contact = p - measured.D_mm[sel, None] * z
@@ -120,28 +127,29 @@ def plan_next(robot: RobotModel, result: dict[str, Any], measured: Dataset, *, n
     return np.concatenate(qs), np.concatenate(labels), np.concatenate(dials)
 
 
-def predicted_plan_accuracy(robot: RobotModel, result: dict[str, Any], q_deg: FloatArray, plane: NDArray[np.str_],
+def predicted_plan_accuracy(robot: RobotModel, result: Mapping[str, Any] | CalibrationResult, q_deg: FloatArray, plane: NDArray[np.str_],
                             dial_mm: FloatArray, config: ProblemConfig | None = None,
                             noise: NoiseLevels | None = None) -> dict[str, Any]:
     """The TCP accuracy (RESULT.json ``accuracy`` layout) a calibration on these poses would reach: the
     problem's covariance with readings predicted by the nominal model on the result's set-up (one anchor: the
     first of the result), the given (or the result's estimated) noise levels and the result's prior."""
-    anchor = result["anchors"][0]
-    a = np.asarray(anchor["position_mm"], dtype=float)
+    r = _typed(result)
+    anchor = r.anchors[0]
+    a = np.asarray(anchor.position_mm, dtype=float)
     p, _, _, _ = fk_jacobian(robot, q_deg)
-    L = np.linalg.norm(p - a, axis=1) - float(anchor["cable_offset_mm"])
+    L = np.linalg.norm(p - a, axis=1) - anchor.cable_offset_mm
     ds = Dataset.from_arrays(q_deg, L, dial_mm, plane, source="planned measurement")
-    nz = result.get("noise") or {}
-    if noise is None and nz:
+    nz = r.noise
+    if noise is None and nz is not None:
         # with nominal kinematics the estimated levels include the kinematic misfit: use the stated noise then
-        lv = nz["stated"] if (result.get("model_selection") or {}).get("kinematics") == "nominal" else nz
-        noise = NoiseLevels(float(lv["sigma_L_mm"]), float(lv["sigma_D_mm"]), tuple(float(v) for v in lv["sigma_q_deg"]))
-    prior = (result.get("model_selection") or {}).get("prior") or {}
+        lv = nz.stated if not r.corrected else nz
+        noise = NoiseLevels(lv.sigma_L_mm, lv.sigma_D_mm, tuple(lv.sigma_q_deg))
+    prior = r.model_selection.prior
     cfg = config or ProblemConfig()
     cfg = replace(cfg, anchor="shared", drift_order=0, auto_weights=False,
-                  prior_len_mm=float(prior.get("prior_len_mm", cfg.prior_len_mm)),
-                  prior_ang_deg=float(prior.get("prior_ang_deg", cfg.prior_ang_deg)))
-    refs = {str(pl["label"]): np.asarray(pl["normal"], dtype=float) for pl in result["planes"]}
+                  prior_len_mm=prior.prior_len_mm if prior is not None else cfg.prior_len_mm,
+                  prior_ang_deg=prior.prior_ang_deg if prior is not None else cfg.prior_ang_deg)
+    refs = {pl.label: np.asarray(pl.normal, dtype=float) for pl in r.planes}
     prob = CalibrationProblem(ds, robot, cfg, plane_refs=refs)
     if noise is not None:
         prob = prob.with_noise(*noise.astuple())
@@ -151,16 +159,19 @@ def predicted_plan_accuracy(robot: RobotModel, result: dict[str, Any], q_deg: Fl
     return predicted_accuracy(prob, x, cov, q_deg)
 
 
-def plan_measurement(robot: RobotModel, result: dict[str, Any], measured: Dataset, **kw: Any) -> PlannedMeasurement:
-    """:func:`plan_next` and :func:`predicted_plan_accuracy` together."""
+def plan_measurement(robot: RobotModel, result: Mapping[str, Any] | CalibrationResult, measured: Dataset,
+                     **kw: Any) -> PlannedMeasurement:
+    """:func:`plan_next` and :func:`predicted_plan_accuracy` together (``result``: a RESULT.json dict or the typed
+    result)."""
+    r = _typed(result)
     accuracy_kw = {k: kw.pop(k) for k in ("config", "noise") if k in kw}
-    q, plane, dial = plan_next(robot, result, measured, **kw)
-    acc = predicted_plan_accuracy(robot, result, q, plane, dial, **accuracy_kw)
+    q, plane, dial = plan_next(robot, r, measured, **kw)
+    acc = predicted_plan_accuracy(robot, r, q, plane, dial, **accuracy_kw)
     assumptions = {
-        "planes": [str(p["label"]) for p in result["planes"]], "anchor": "one, at the last calibration's first anchor",
+        "planes": [p.label for p in r.planes], "anchor": "one, at the last calibration's first anchor",
         "tilt_deg": kw.get("tilt_deg", 20.0), "poses_per_plane": kw.get("n_per_plane", 40),
-        "noise": ("the stated sensor noise" if not result.get("noise") or (result.get("model_selection") or {}).get(
-            "kinematics") == "nominal" else "the levels the last calibration estimated"),
+        "noise": ("the stated sensor noise" if r.noise is None or not r.corrected
+                  else "the levels the last calibration estimated"),
         "readings": "predicted by the nominal model (only the poses' geometry enters the covariance)",
     }
     return PlannedMeasurement(q, plane, dial, acc, assumptions)
