@@ -52,11 +52,11 @@ def build_report(result: Mapping[str, Any] | CalibrationResult, *, run: str, ses
     """The report as one HTML string (UTF-8), all figures interactive, no network needed to view it. ``threshold_mm``:
     the threshold the run was graded against; ``why``, ``plan``, ``comparison``: see :func:`_advice_html`."""
     typed = result if isinstance(result, CalibrationResult) else CalibrationResult.from_json(result, f"run {run}")
-    plain = typed.to_json() if isinstance(result, CalibrationResult) else result  # the figures read the dict
+    plain = typed.to_json() if isinstance(result, CalibrationResult) else result  # convergence_figure reads the dict
     figs: dict[str, list[str]] = {"verdict": _advice_html(why, plan, comparison),
-                                  "accuracy": [_fig(figures.residual_figure(plain, threshold_mm), True)]}
+                                  "accuracy": [_fig(figures.residual_figure(typed, threshold_mm), True)]}
     if typed.corrected:
-        figs["dh"] = [_fig(figures.dh_delta_figure(plain), False)]
+        figs["dh"] = [_fig(figures.dh_delta_figure(typed), False)]
     if plain.get("history"):
         figs["run"] = ["<h3>Convergence</h3>", _fig(figures.convergence_figure({run: plain["history"]}), False)]
     facts = (("session", session_id), ("operator", operator or "—"),

@@ -27,6 +27,7 @@ from robocal.data import Dataset
 from robocal.geometry import tangent_basis
 from robocal.metrics import cable_kept_rms
 from robocal.problem import fit_plane_svd
+from robocal.result import CalibrationResult, RowRef
 
 if TYPE_CHECKING:
     from robocal.bench import BenchmarkRun
@@ -310,29 +311,28 @@ def convergence_figure(records: Mapping[str, Sequence[Mapping[str, Any]]], heigh
     return _readable(fig)
 
 
-def residual_figure(result: Mapping[str, Any], threshold_mm: float | None = None, height: int = 400,
+def residual_figure(result: CalibrationResult, threshold_mm: float | None = None, height: int = 400,
                     lines: Mapping[tuple[str, int], int] | None = None) -> go.Figure:
     """Paper Fig. 5 of one calibration: cable-length error per evaluation sample, after (solid) and before
     (nominal kinematics, dashed, drawn on top so that it shows where the two coincide). ``lines``: (sheet, data
     row) → the line the user's file shows, for the hover text."""
-    res = result.get("residuals") or {}
-    before = np.asarray(res.get("before_mm") or [], dtype=float)
-    after = np.asarray(res.get("after_mm") or [], dtype=float)
-    where = res.get("evaluated_on", "test")
-    rows = result.get("test_rows") if where == "test" else result.get("train_rows")
+    res = result.residuals
+    before = np.asarray(res.before_mm, dtype=float)
+    after = np.asarray(res.after_mm, dtype=float)
+    where = res.evaluated_on
+    rows = result.test_rows if where == "test" else result.train_rows
 
-    def label(r: Mapping[str, Any]) -> str:
-        sheet, row = str(r.get("sheet", "") or ""), int(r["row"])
+    def label(r: RowRef) -> str:
+        sheet, row = r.sheet or "", r.row
         n = (lines or {}).get((sheet, row))
         at = f"line {n}" if n is not None else f"data row {row}"
         return f"{sheet} {at}" if sheet else at
 
-    labels = [label(r) for r in rows] if isinstance(rows, list) and len(rows) == after.size else \
-        [str(i + 1) for i in range(after.size)]
+    labels = [label(r) for r in rows] if len(rows) == after.size else [str(i + 1) for i in range(after.size)]
     x = np.arange(1, after.size + 1)
     same = before.size == after.size and before.size > 0 and bool(np.allclose(before, after, atol=1e-9))
     fig = go.Figure()
-    fig.add_trace(go.Scatter(x=x, y=after, mode="lines", name=f"after ({result.get('method', '')})",
+    fig.add_trace(go.Scatter(x=x, y=after, mode="lines", name=f"after ({result.method})",
                              line={"color": "#1f77b4", "width": 1.5}, hovertext=labels))
     fig.add_trace(go.Scatter(x=x, y=before, mode="lines", name="before (nominal kinematics)" +
                              (" — the same: nothing was changed" if same else ""),
@@ -395,16 +395,15 @@ def index_curve_figure(k: Sequence[int], values: Sequence[float], index: str, k_
     return _readable(fig)
 
 
-def dh_delta_figure(result: Mapping[str, Any], height: int = 320) -> go.Figure:
+def dh_delta_figure(result: CalibrationResult, height: int = 320) -> go.Figure:
     """Calibrated minus nominal DH per parameter (with ±1σ error bars where known)."""
-    rows = result.get("dh_table") or []
     names, vals, errs = [], [], []
-    for key, unit, sym in (("alpha", "deg", "α"), ("a", "mm", "a"), ("d", "mm", "d"), ("theta_offset", "deg", "θ")):
-        for r in rows:
-            names.append(f"{sym}{r['joint']} ({unit})")
-            vals.append(r.get(f"delta_{key}_{unit}", 0.0))
-            s = r.get(f"std_{key}_{unit}")
-            errs.append(s if isinstance(s, (int, float)) else 0.0)
+    for kind, unit, sym in (("alpha", "deg", "α"), ("a", "mm", "a"), ("d", "mm", "d"), ("theta", "deg", "θ")):
+        for r in result.dh_table:
+            names.append(f"{sym}{r.joint} ({unit})")
+            vals.append(r.delta(kind))
+            s = r.std(kind)
+            errs.append(0.0 if s is None else s)
     fig = go.Figure(go.Bar(x=names, y=vals, error_y={"type": "data", "array": errs, "visible": True}))
     fig.update_layout(height=height, margin=MARGIN, title="Change of each DH parameter: calibrated − nominal (±1σ)", yaxis_title="deg or mm")
     return _readable(fig)

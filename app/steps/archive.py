@@ -115,8 +115,7 @@ if typed_runs:
     best, best_result = min(typed_runs, key=lambda nr: nr[1].test_rmse_mm or float("inf"))
     try:
         st.caption(f"Best run: {best} (lowest held-out cable-length error).")
-        st.plotly_chart(figures.residual_figure(best_result.to_json(), graded_threshold(best_result,
-                                                                                       state.threshold_mm)),
+        st.plotly_chart(figures.residual_figure(best_result, graded_threshold(best_result, state.threshold_mm)),
                         key="archive.fig", width="stretch")
     except (KeyError, TypeError, ValueError) as exc:
         st.warning(f"Run {best}: its residuals cannot be drawn ({type(exc).__name__}: {exc}).")

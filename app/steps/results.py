@@ -90,12 +90,12 @@ if typed.stopped_by_operator or typed.status < 0:
 cost = services.selection_cost(session, res)
 if cost is not None:
     st.info(cost.sentence(), icon=":material/compare_arrows:")
-elif isinstance(res.get("reference_for"), str):
+elif typed.reference_for is not None:
     st.caption(f"This run is the calibration on all samples, made for comparison with the selection run "
-               f"{res['reference_for']}.")
-check = res.get("selection_check")
-if isinstance(check, dict) and not check.get("same") and not res.get("exclusion"):
-    st.warning(f"This run was fitted on {check.get('run')} poses, the selection of step 4 had {check.get('preview')}: "
+               f"{typed.reference_for}.")
+check = typed.selection_check
+if check is not None and not check.same and typed.exclusion is None:
+    st.warning(f"This run was fitted on {check.run} poses, the selection of step 4 had {check.preview}: "
                "the data or settings changed after the selection was computed.")
 
 # ------------------------------------------------------------------ why no correction, the next measurement
@@ -153,7 +153,7 @@ if acc is not None and acc.tcp_rms_mm is not None and ds is not None and len(ds)
         if sig is not None:
             st.plotly_chart(figures.accuracy_map_figure(p, sig, ds.plane.tolist()), key="results.map",
                             width="stretch")
-st.plotly_chart(figures.residual_figure(res, thr, lines=lines), key="results.fig5", width="stretch")
+st.plotly_chart(figures.residual_figure(typed, thr, lines=lines), key="results.fig5", width="stretch")
 
 # ---------------------------------------------------------------------------------------- reading errors
 glitches = services.fit_glitches(res, lines)
@@ -173,7 +173,7 @@ if glitches:
     st.dataframe(services.table_frame(rpt.glitch_table(glitches)), hide_index=True, width="stretch",
                  key="results.glitches")
     g1, g2 = st.columns(2)
-    if n_train and not res.get("exclusion") and not c.readonly:
+    if n_train and typed.exclusion is None and not c.readonly:
         if g1.button("Exclude the flagged samples and recalibrate", key="results.exclude", type="primary",
                      icon=":material/filter_alt_off:",
                      help="Runs the calibration again with the same settings, leaving out the samples it flags as "
@@ -217,7 +217,7 @@ for name in ("model", "dh"):
     for note in section.notes:
         st.caption(note)
 if typed.corrected:
-    st.plotly_chart(figures.dh_delta_figure(res), key="results.dh", width="stretch")
+    st.plotly_chart(figures.dh_delta_figure(typed), key="results.dh", width="stretch")
 
 if len(runs) > 1:
     st.subheader("All runs of this session")
