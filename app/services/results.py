@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -147,16 +147,25 @@ def with_lines(issues: Sequence[Mapping[str, Any]], lines: Mapping[tuple[str, in
     return out
 
 
-def fit_glitches(result: Mapping[str, Any], lines: Mapping[tuple[str, int], int]) -> list[DataIssueRecord]:
+def _with_line(issue: DataIssueRecord, lines: Mapping[tuple[str, int], int]) -> DataIssueRecord:
+    """:func:`with_lines` of one typed issue."""
+    if issue.line is None and issue.row > 0:
+        n = lines.get((issue.sheet or "", issue.row))
+        if n is not None:
+            return replace(issue, line=n)
+    return issue
+
+
+def fit_glitches(result: Mapping[str, Any] | CalibrationResult,
+                 lines: Mapping[tuple[str, int], int]) -> list[DataIssueRecord]:
     """The gross reading errors found after the fit (kind glitch with a part), with the file's lines."""
-    raw = [i for i in result.get("data_issues") or [] if i.get("kind") == "glitch" and i.get("part") is not None]
-    return [DataIssueRecord.from_json(d, f"data_issues[{k}]") for k, d in enumerate(with_lines(raw, lines))]
+    return [_with_line(i, lines) for i in typed_result(result).glitches]
 
 
-def import_issues(result: Mapping[str, Any], lines: Mapping[tuple[str, int], int]) -> list[DataIssueRecord]:
+def import_issues(result: Mapping[str, Any] | CalibrationResult,
+                  lines: Mapping[tuple[str, int], int]) -> list[DataIssueRecord]:
     """What import and plane screening found (every issue but the fit-time glitches), with the file's lines."""
-    raw = [i for i in result.get("data_issues") or [] if not (i.get("kind") == "glitch" and i.get("part") is not None)]
-    return [DataIssueRecord.from_json(d, f"data_issues[{k}]") for k, d in enumerate(with_lines(raw, lines))]
+    return [_with_line(i, lines) for i in typed_result(result).import_issues]
 
 
 def remeasure_poses(glitches: Sequence[DataIssueRecord]) -> list[Any]:
@@ -203,16 +212,16 @@ class SelectionCost:
         return head + f": the selection gained {-self.cost_mm:.3f} mm here."
 
 
-def selection_cost(session: store.Session, result: Mapping[str, Any]) -> SelectionCost | None:
+def selection_cost(session: store.Session, result: Mapping[str, Any] | CalibrationResult) -> SelectionCost | None:
     """For an MCS run with an all-samples reference run (``all_samples_run``): the comparison; else None."""
-    ref = result.get("all_samples_run")
-    if not isinstance(ref, str) or ref not in store.list_runs(session):
+    mine = typed_result(result)
+    ref = mine.all_samples_run
+    if ref is None or ref not in store.list_runs(session):
         return None
     try:
         other = typed_result(store.load_result(session, ref), ref)
     except (OSError, ValueError):
         return None
-    mine = typed_result(result)
 
     def held_out(r: CalibrationResult) -> dict[tuple[str, int], float]:
         if r.residuals.evaluated_on != "test" or len(r.test_rows) != len(r.residuals.after_mm):

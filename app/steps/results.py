@@ -87,7 +87,7 @@ box(sentence + graded, icon=":material/help:" if ok is None or setup_problem els
 if typed.stopped_by_operator or typed.status < 0:
     st.warning(f"The solver did not finish normally ({rpt.solver_words(typed.status, typed.stopped_by_operator)}); "
                "this is its best point so far.")
-cost = services.selection_cost(session, res)
+cost = services.selection_cost(session, typed)
 if cost is not None:
     st.info(cost.sentence(), icon=":material/compare_arrows:")
 elif typed.reference_for is not None:
@@ -156,7 +156,7 @@ if acc is not None and acc.tcp_rms_mm is not None and ds is not None and len(ds)
 st.plotly_chart(figures.residual_figure(typed, thr, lines=lines), key="results.fig5", width="stretch")
 
 # ---------------------------------------------------------------------------------------- reading errors
-glitches = services.fit_glitches(res, lines)
+glitches = services.fit_glitches(typed, lines)
 if glitches:
     n_train = sum(1 for g in glitches if g.part == "train" and not g.excluded)
     n_out = sum(1 for g in glitches if g.excluded)
@@ -199,7 +199,7 @@ if glitches:
                 st.error(str(exc))
     elif s.source == "upload":
         g2.caption("These samples come from the uploaded file; to re-measure them, connect the rig in step 3.")
-imports = services.import_issues(res, lines)
+imports = services.import_issues(typed, lines)
 if imports:
     with st.expander(f"What the import found ({len(imports)} issue(s): {sum(i.excluded for i in imports)} samples "
                      "left out)"):
