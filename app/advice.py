@@ -15,6 +15,7 @@ import numpy as np
 from robocal.data import Dataset
 from robocal.kinematics import DH_NAMES, RobotModel, fk_jacobian
 from robocal.nextplan import PlannedMeasurement, plan_measurement
+from robocal.result import CalibrationResult
 
 ONE_ORIENTATION_DEG = 3.0  # the tool axis varied less than this within every plane: "one tool orientation"
 PARALLEL_DEG = 15.0  # plane normals all within this of each other: "the planes are nearly parallel"
@@ -33,14 +34,24 @@ def _angle(u: np.ndarray, v: np.ndarray) -> float:
     return float(np.degrees(np.arccos(min(c, 1.0))))
 
 
-def why_no_correction(result: Mapping[str, Any], ds: Dataset, robot: RobotModel,
+def _mean(vals: tuple[float | None, ...]) -> float:
+    """Mean of a ``cv_rmse_mm`` list (a fold without a value counts as NaN)."""
+    return float(np.mean(np.asarray(vals, dtype=float)))
+
+
+def _typed(result: Mapping[str, Any] | CalibrationResult) -> CalibrationResult:
+    return result if isinstance(result, CalibrationResult) else CalibrationResult.from_json(result)
+
+
+def why_no_correction(result: Mapping[str, Any] | CalibrationResult, ds: Dataset, robot: RobotModel,
                       anchor_said: bool = False) -> list[str]:
     """Reasons, in words and with the measured numbers, why these data support no kinematic correction (the
     causes a technician can change first; an empty list when none of the known causes applies). ``anchor_said``:
     the verdict already says that the anchor moved (it is not repeated)."""
     out: list[str] = []
-    planes = [p for p in result.get("planes") or [] if isinstance(p, Mapping)]
-    used = ds.plane_subset([str(p.get("label")) for p in planes]) if planes else ds
+    r = _typed(result)
+    planes = r.planes
+    used = ds.plane_subset([p.label for p in planes]) if planes else ds
     if len(used):
         p, z, _, _ = fk_jacobian(robot, used.q_deg)
         spreads, extents = [], []
@@ -64,38 +75,37 @@ def why_no_correction(result: Mapping[str, Any], ds: Dataset, robot: RobotModel,
         if extents and max(extents) < SMALL_PATCH * reach:
             out.append(f"Small patches: the touched areas are at most {max(extents):.0f} mm across, against a reach "
                        f"of about {reach:.0f} mm; larger patches see more of the arm's geometry.")
-    normals = [np.asarray(p["normal"], dtype=float) for p in planes if "normal" in p]
+    normals = [np.asarray(p.normal, dtype=float) for p in planes]
     if len(normals) >= 2:
         worst = max(_angle(a, b) for i, a in enumerate(normals) for b in normals[i + 1:])
         if worst < PARALLEL_DEG:
             out.append(f"Nearly parallel planes: the fitted planes differ in orientation by {worst:.1f}° at most, so "
                        "the dial constrains the tool tip in almost one direction only; planes at clearly different "
                        "angles (e.g. 0°, 45°, 90°) constrain it in three.")
-    anchor = ((result.get("model_selection") or {}).get("evidence") or {}).get("anchor") or {}
-    if anchor.get("choice") == "per-plane" and not anchor_said:
-        cv = anchor.get("cv_rmse_mm") or {}
+    evidence = r.model_selection.evidence
+    anchor = evidence.anchor
+    if anchor is not None and anchor.choice == "per-plane" and not anchor_said:
+        cv = anchor.cv_rmse_mm or {}
         nums = ""
         if cv.get("per-plane") and cv.get("shared"):
-            nums = (f" (one anchor per plane predicts held-out cable lengths to {np.mean(cv['per-plane']):.3f} mm, "
-                    f"one shared anchor to {np.mean(cv['shared']):.3f} mm)")
+            nums = (f" (one anchor per plane predicts held-out cable lengths to {_mean(cv['per-plane']):.3f} mm, "
+                    f"one shared anchor to {_mean(cv['shared']):.3f} mm)")
         out.append("The drawstring anchor moved between the planes" + nums + ": every plane then needs its own "
                    "anchor position, which absorbs much of what the cable says about the arm. Keep the sensor fixed "
                    "for all planes of the next measurement.")
-    verdicts = [v for v in (result.get("identifiability") or {}).get("verdicts") or []
-                if isinstance(v, Mapping) and v.get("name") in DH_NAMES]
-    weak = [str(v["name"]) for v in verdicts if v.get("status") == "weak"]
-    fixed = [str(v["name"]) for v in verdicts if v.get("status") == "fixed"]
+    verdicts = [v for v in r.identifiability.verdicts if v.name in DH_NAMES]
+    weak = [v.name for v in verdicts if v.status == "weak"]
+    fixed = [v.name for v in verdicts if v.status == "fixed"]
     if weak or fixed:
         out.append(f"Of the 24 DH parameters, {len(weak)} are only weakly determined by these data and {len(fixed)} "
                    "not at all (each is compensated by others: changing it changes no reading).")
-    kin = ((result.get("model_selection") or {}).get("evidence") or {}).get("kinematics") or {}
-    cv = kin.get("cv_rmse_mm") or {}
+    cv = (evidence.kinematics.cv_rmse_mm if evidence.kinematics is not None else None) or {}
     if "nominal" in cv and len(cv) > 1:
-        best = min((k for k in cv if k != "nominal"), key=lambda k: float(np.mean(cv[k])))
+        best = min((k for k in cv if k != "nominal"), key=lambda k: _mean(cv[k]))
         which = "all determinable" if best == "identifiable" else "the well-determined"
         out.append(f"On held-out folds the best correction ({which} parameters) predicted the cable lengths to "
-                   f"{np.mean(cv[best]):.3f} mm against "
-                   f"{np.mean(cv['nominal']):.3f} mm with the nominal robot: not a reliable improvement, so the "
+                   f"{_mean(cv[best]):.3f} mm against "
+                   f"{_mean(cv['nominal']):.3f} mm with the nominal robot: not a reliable improvement, so the "
                    "nominal kinematics were kept.")
     return out
 
@@ -127,9 +137,9 @@ class NextMeasurement:
                 f"({acc['tcp_p95_mm']:.3f} mm for 95 % of these poses), before anything is measured.")
 
 
-def next_measurement(result: Mapping[str, Any], ds: Dataset, robot: RobotModel, per_plane: int = PLAN_PER_PLANE,
+def next_measurement(result: Mapping[str, Any] | CalibrationResult, ds: Dataset, robot: RobotModel, per_plane: int = PLAN_PER_PLANE,
                      tilt_deg: float = PLAN_TILT_DEG) -> NextMeasurement:
     """The next measurement planned on the run's fitted planes from the measured poses (ValueError when the
     planner finds no such poses: its message says which plane and what to lower)."""
-    plan = plan_measurement(robot, dict(result), ds, n_per_plane=int(per_plane), tilt_deg=float(tilt_deg))
+    plan = plan_measurement(robot, _typed(result), ds, n_per_plane=int(per_plane), tilt_deg=float(tilt_deg))
     return NextMeasurement(plan, int(per_plane), float(tilt_deg))

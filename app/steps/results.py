@@ -77,7 +77,7 @@ icon = {"corrected": ":material/verified:", "nominal": ":material/info:", "setup
 {"good": st.success, "info": st.info, "bad": st.error}[o.tone](f"**{o.headline[0].upper() + o.headline[1:]}**",
                                                                  icon=icon)
 st.markdown("\n".join(f"- {md_escape(x[0].upper() + x[1:])}" for x in (*o.reasons, *(f"Note: {n}" for n in o.notes))))
-ok, sentence, thr = run_verdict(res, s.threshold_mm)
+ok, sentence, thr = run_verdict(typed, s.threshold_mm)
 graded = "" if abs(thr - s.threshold_mm) < 1e-12 else (
     f" (graded when the run finished; the threshold set in step 2 is now {s.threshold_mm:.3f} mm)")
 setup_problem = o.kind == rpt.SETUP
@@ -102,13 +102,13 @@ if check is not None and not check.same and typed.exclusion is None:
 if not typed.corrected and ds is not None:
     st.subheader("Why no correction is supported, and what to measure next")
     anchor_said = any("anchor moved" in r for r in o.reasons)
-    why = advice.why_no_correction(res, ds, robot, anchor_said=anchor_said)
+    why = advice.why_no_correction(typed, ds, robot, anchor_said=anchor_said)
     if why:
         st.markdown("\n".join(f"- {md_escape(w)}" for w in why))
     pkey = ("results.plan", run, typed.time_s)
     if pkey not in st.session_state:
         try:
-            st.session_state[pkey] = advice.next_measurement(res, ds, robot)
+            st.session_state[pkey] = advice.next_measurement(typed, ds, robot)
         except ValueError as exc:
             st.session_state[pkey] = str(exc)
     plan: Any = st.session_state[pkey]
@@ -307,8 +307,8 @@ if key not in cache:
     cache.clear()
     plan_for_report = st.session_state.get(("results.plan", run, typed.time_s))
     cache[key] = report.build_report(
-        typed, run=run, session_id=session.id, operator=s.operator, threshold_mm=graded_threshold(res, s.threshold_mm),
-        why=advice.why_no_correction(res, ds, robot, anchor_said=any("anchor moved" in r for r in o.reasons))
+        typed, run=run, session_id=session.id, operator=s.operator, threshold_mm=graded_threshold(typed, s.threshold_mm),
+        why=advice.why_no_correction(typed, ds, robot, anchor_said=any("anchor moved" in r for r in o.reasons))
         if not typed.corrected and ds is not None else (),
         plan=plan_for_report if isinstance(plan_for_report, advice.NextMeasurement) else None,
         comparison=cost.sentence() if cost is not None else None).encode("utf-8")
