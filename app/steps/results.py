@@ -77,7 +77,7 @@ icon = {"corrected": ":material/verified:", "nominal": ":material/info:", "setup
 {"good": st.success, "info": st.info, "bad": st.error}[o.tone](f"**{o.headline[0].upper() + o.headline[1:]}**",
                                                                  icon=icon)
 st.markdown("\n".join(f"- {md_escape(x[0].upper() + x[1:])}" for x in (*o.reasons, *(f"Note: {n}" for n in o.notes))))
-ok, sentence, thr = run_verdict(res, s.threshold_mm)
+ok, sentence, thr = run_verdict(typed, s.threshold_mm)
 graded = "" if abs(thr - s.threshold_mm) < 1e-12 else (
     f" (graded when the run finished; the threshold set in step 2 is now {s.threshold_mm:.3f} mm)")
 setup_problem = o.kind == rpt.SETUP
@@ -87,28 +87,28 @@ box(sentence + graded, icon=":material/help:" if ok is None or setup_problem els
 if typed.stopped_by_operator or typed.status < 0:
     st.warning(f"The solver did not finish normally ({rpt.solver_words(typed.status, typed.stopped_by_operator)}); "
                "this is its best point so far.")
-cost = services.selection_cost(session, res)
+cost = services.selection_cost(session, typed)
 if cost is not None:
     st.info(cost.sentence(), icon=":material/compare_arrows:")
-elif isinstance(res.get("reference_for"), str):
+elif typed.reference_for is not None:
     st.caption(f"This run is the calibration on all samples, made for comparison with the selection run "
-               f"{res['reference_for']}.")
-check = res.get("selection_check")
-if isinstance(check, dict) and not check.get("same") and not res.get("exclusion"):
-    st.warning(f"This run was fitted on {check.get('run')} poses, the selection of step 4 had {check.get('preview')}: "
+               f"{typed.reference_for}.")
+check = typed.selection_check
+if check is not None and not check.same and typed.exclusion is None:
+    st.warning(f"This run was fitted on {check.run} poses, the selection of step 4 had {check.preview}: "
                "the data or settings changed after the selection was computed.")
 
 # ------------------------------------------------------------------ why no correction, the next measurement
 if not typed.corrected and ds is not None:
     st.subheader("Why no correction is supported, and what to measure next")
     anchor_said = any("anchor moved" in r for r in o.reasons)
-    why = advice.why_no_correction(res, ds, robot, anchor_said=anchor_said)
+    why = advice.why_no_correction(typed, ds, robot, anchor_said=anchor_said)
     if why:
         st.markdown("\n".join(f"- {md_escape(w)}" for w in why))
     pkey = ("results.plan", run, typed.time_s)
     if pkey not in st.session_state:
         try:
-            st.session_state[pkey] = advice.next_measurement(res, ds, robot)
+            st.session_state[pkey] = advice.next_measurement(typed, ds, robot)
         except ValueError as exc:
             st.session_state[pkey] = str(exc)
     plan: Any = st.session_state[pkey]
@@ -153,10 +153,10 @@ if acc is not None and acc.tcp_rms_mm is not None and ds is not None and len(ds)
         if sig is not None:
             st.plotly_chart(figures.accuracy_map_figure(p, sig, ds.plane.tolist()), key="results.map",
                             width="stretch")
-st.plotly_chart(figures.residual_figure(res, thr, lines=lines), key="results.fig5", width="stretch")
+st.plotly_chart(figures.residual_figure(typed, thr, lines=lines), key="results.fig5", width="stretch")
 
 # ---------------------------------------------------------------------------------------- reading errors
-glitches = services.fit_glitches(res, lines)
+glitches = services.fit_glitches(typed, lines)
 if glitches:
     n_train = sum(1 for g in glitches if g.part == "train" and not g.excluded)
     n_out = sum(1 for g in glitches if g.excluded)
@@ -173,7 +173,7 @@ if glitches:
     st.dataframe(services.table_frame(rpt.glitch_table(glitches)), hide_index=True, width="stretch",
                  key="results.glitches")
     g1, g2 = st.columns(2)
-    if n_train and not res.get("exclusion") and not c.readonly:
+    if n_train and typed.exclusion is None and not c.readonly:
         if g1.button("Exclude the flagged samples and recalibrate", key="results.exclude", type="primary",
                      icon=":material/filter_alt_off:",
                      help="Runs the calibration again with the same settings, leaving out the samples it flags as "
@@ -199,7 +199,7 @@ if glitches:
                 st.error(str(exc))
     elif s.source == "upload":
         g2.caption("These samples come from the uploaded file; to re-measure them, connect the rig in step 3.")
-imports = services.import_issues(res, lines)
+imports = services.import_issues(typed, lines)
 if imports:
     with st.expander(f"What the import found ({len(imports)} issue(s): {sum(i.excluded for i in imports)} samples "
                      "left out)"):
@@ -217,7 +217,7 @@ for name in ("model", "dh"):
     for note in section.notes:
         st.caption(note)
 if typed.corrected:
-    st.plotly_chart(figures.dh_delta_figure(res), key="results.dh", width="stretch")
+    st.plotly_chart(figures.dh_delta_figure(typed), key="results.dh", width="stretch")
 
 if len(runs) > 1:
     st.subheader("All runs of this session")
@@ -307,8 +307,8 @@ if key not in cache:
     cache.clear()
     plan_for_report = st.session_state.get(("results.plan", run, typed.time_s))
     cache[key] = report.build_report(
-        typed, run=run, session_id=session.id, operator=s.operator, threshold_mm=graded_threshold(res, s.threshold_mm),
-        why=advice.why_no_correction(res, ds, robot, anchor_said=any("anchor moved" in r for r in o.reasons))
+        typed, run=run, session_id=session.id, operator=s.operator, threshold_mm=graded_threshold(typed, s.threshold_mm),
+        why=advice.why_no_correction(typed, ds, robot, anchor_said=any("anchor moved" in r for r in o.reasons))
         if not typed.corrected and ds is not None else (),
         plan=plan_for_report if isinstance(plan_for_report, advice.NextMeasurement) else None,
         comparison=cost.sentence() if cost is not None else None).encode("utf-8")
