@@ -34,9 +34,9 @@ def data_lines(path: Path) -> int:
     return max(0, path.read_bytes().count(b"\n") - 1) if path.exists() else 0
 
 
-def stop(sim: StartedModule) -> str:
-    """SIGTERM the ``rig simulate`` process; it exits 0 (a clean stop); its stderr."""
-    sim.send_signal(signal.SIGTERM)
+def stop(sim: StartedModule, sig: int = signal.SIGTERM) -> str:
+    """Signal the ``rig simulate`` process (SIGTERM, or SIGINT as Ctrl-C); it exits 0 (a clean stop); its stderr."""
+    sim.send_signal(sig)
     try:
         _, err = sim.communicate(timeout=10)
     except subprocess.TimeoutExpired:
@@ -220,13 +220,7 @@ def test_simulate_stops_cleanly_on_sigint(tmp_path: Path) -> None:
         devdir = Path(load_port(cfg)).parent
         assert devdir.exists()
     finally:
-        sim.send_signal(signal.SIGINT)
-        try:
-            _, err = sim.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            raise
-    assert sim.returncode == 0, err
+        err = stop(sim, signal.SIGINT)
     assert "faults 0.05" in err and "simulated rig stopped" in err
     assert not devdir.exists()  # the temporary device folder is removed
 
