@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from . import __version__
 from .accuracy import parameter_covariance, predicted_accuracy, with_prior_variance
 from .data import DataIssue, Dataset
 from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, free_mask, refit, setup_only  # noqa: F401
@@ -350,7 +351,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     ms_evidence = dict(choice.evidence)
     result: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION,
-        "robocal_version": _version(),
+        "robocal_version": __version__,
         "robot": robot.name,
         "method": opts.method,
         "dh": model.to_dict()["dh"],
@@ -455,9 +456,3 @@ def summary_text(choice: ModelChoice) -> str:
         parts.append(f"A drift of order {choice.config.drift_order} along each recording was modelled "
                      "(sensor set-up only; not in the exported kinematics).")
     return " ".join(parts)
-
-
-def _version() -> str:
-    from . import __version__
-
-    return __version__

@@ -704,7 +704,8 @@ class CalibrationProblem:
 
     def block_rms(self, x: FloatArray) -> dict[str, float]:
         """Unweighted RMS (mm) of the data blocks; ``cable_kept``: the cable RMS without the gross glitches (beyond
-        GLITCH_SIGMA robust σ), the number a robust fit lowers and the training metric reports."""
+        GLITCH_SIGMA robust σ of the raw residual), the number a robust fit lowers; close to the training metric, which
+        screens the standardised residual."""
         rc, rp = self.sample_residuals(x)
         out = {"cable": float(np.sqrt(np.mean(rc**2)))}
         kept = rc[within_robust(rc, GLITCH_SIGMA)]

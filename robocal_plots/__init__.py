@@ -217,11 +217,16 @@ PHASE_NAMES = {"setup": "set-up fit", "weights": "noise model", "solve": "final 
 PHASE_FILL = {"setup": "rgba(31,119,180,0.08)", "weights": "rgba(255,127,14,0.09)", "solve": "rgba(44,160,44,0.09)"}
 
 
+def _step(r: Mapping[str, Any]) -> int:
+    """A record's step across all phases (the wizard's ``step``, else RESULT.json history's ``nit``)."""
+    return int(r.get("step", r.get("nit", 0)))
+
+
 def phase_spans(records: Sequence[Mapping[str, Any]]) -> list[tuple[str, int, int]]:
     """(phase, first step, last step) of each run of consecutive records with the same phase."""
     spans: list[tuple[str, int, int]] = []
     for r in records:
-        ph, k = str(r.get("phase") or "solve"), int(r.get("step", r.get("nit", 0)))
+        ph, k = str(r.get("phase") or "solve"), _step(r)
         if spans and spans[-1][0] == ph:
             spans[-1] = (ph, spans[-1][1], k)
         else:
@@ -231,7 +236,7 @@ def phase_spans(records: Sequence[Mapping[str, Any]]) -> list[tuple[str, int, in
 
 def convergence_series(recs: Sequence[Mapping[str, Any]]) -> tuple[list[int], list[float], list[float]]:
     """(step, weighted misfit, training cable RMS mm) of one run's records (see :func:`convergence_figure`)."""
-    it = [int(r.get("step", r.get("nit", 0))) for r in recs]
+    it = [_step(r) for r in recs]
     cost = [max(float(r["cost"]), 1e-300) for r in recs]
     rms = [float(r["cable_rms_mm"]) if "cable_rms_mm" in r else cable_kept_rms(r.get("block_rms")) for r in recs]
     return it, cost, rms
@@ -245,8 +250,8 @@ def _bands(records: Mapping[str, Sequence[Mapping[str, Any]]]) -> list[tuple[str
     spans = phase_spans(first)
     # a label needs about a fifth of the axis (every run's steps, not only the shaded run's) before the next band
     # starts, else it runs into the next label; the last band's label may run on to the end of the axis
-    start = min(spans[0][1], *(int(r.get("step", r.get("nit", 0))) for v in records.values() for r in v[:1]))
-    end = max(spans[-1][2], *(int(r.get("step", r.get("nit", 0))) for v in records.values() for r in v[-1:]))
+    start = min(spans[0][1], *(_step(v[0]) for v in records.values() if v))
+    end = max(spans[-1][2], *(_step(v[-1]) for v in records.values() if v))
     extent = max(end - start + 1, 1)
     return [(ph, a, b, (b - a + 1) >= 0.2 * extent or (i == len(spans) - 1 and end - a + 1 >= 0.1 * extent))
             for i, (ph, a, b) in enumerate(spans)]

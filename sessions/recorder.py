@@ -76,8 +76,8 @@ __all__ = [
 ]  # fmt: skip
 
 APPLICATION_ID = "robocal"
-# the series names of the per-block RMS in the viewer (block_rms keys; others keep their key)
-RMS_WORDS = {"cable": "cable", "cable_kept": "cable without gross errors", "plane": "plane", "point": "point"}
+# the viewer's series name of a block_rms key that is not a block name
+RMS_WORDS = {"cable_kept": "cable without gross errors"}
 RECORD_WAIT_S = 120.0  # how long a run that could not record live waits for the session's recorder to close
 F = TypeVar("F", bound=Callable[..., Any])
 
