@@ -61,10 +61,10 @@ def kinematic_problem(seed: int = 0, n: int = N) -> tuple[np.ndarray, np.ndarray
     u = (pos - anchor) / np.linalg.norm(pos - anchor, axis=1, keepdims=True)
     n_cols = N_DH + 4 + 3  # DH, anchor, cable offset, three plane offsets
     J = np.zeros((n, 2, n_cols))
-    J[:, 0, :N_DH] = np.einsum("nk,nkj->nj", u, Jp)
+    J[:, 0, :N_DH] = np.einsum("nk,nkj->nj", u, Jp[:, :, :N_DH])
     J[:, 0, N_DH:N_DH + 3] = -u  # anchor position
     J[:, 0, N_DH + 3] = -1.0  # cable offset
-    J[:, 1, :N_DH] = np.einsum("nk,nkj->nj", normal, Jp)
+    J[:, 1, :N_DH] = np.einsum("nk,nkj->nj", normal, Jp[:, :, :N_DH])
     J[np.arange(n), 1, N_DH + 4 + plane] = -1.0  # plane offsets
     Js, _ = scale_columns(J)
     _, s, vt = np.linalg.svd(Js.reshape(-1, n_cols), full_matrices=False)

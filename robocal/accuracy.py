@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .kinematics import DH_NAMES, RobotModel, fk_jacobian
+from .kinematics import KIN_NAMES, RobotModel, fk_jacobian
 from .noise import robust_mask
 from .problem import CalibrationProblem
 
@@ -41,9 +41,9 @@ class ParameterCovariance:
         return np.sqrt(np.maximum(np.diag(self.matrix), 0.0))
 
     def dh_block(self) -> tuple[list[int], FloatArray]:
-        """Indices into DH_NAMES and the DH sub-block of the covariance."""
-        sel = [i for i, n in enumerate(self.names) if n in DH_NAMES]
-        return [DH_NAMES.index(self.names[i]) for i in sel], self.matrix[np.ix_(sel, sel)]
+        """Indices into KIN_NAMES and the DH sub-block of the covariance."""
+        sel = [i for i, n in enumerate(self.names) if n in KIN_NAMES]
+        return [KIN_NAMES.index(self.names[i]) for i in sel], self.matrix[np.ix_(sel, sel)]
 
     def to_dict(self) -> dict[str, Any]:
         return {"names": list(self.names), "matrix": self.matrix.tolist(), "variance_factor": self.variance_factor,
@@ -136,14 +136,14 @@ def predicted_accuracy(prob: CalibrationProblem, x: FloatArray, cov: ParameterCo
     per_pose = np.sqrt(np.maximum(np.einsum("nii->n", S), 0.0))
     prior_var = prob.prior_sigma[dh_index] ** 2
     share = np.diag(cov_dh) / prior_var
-    by_prior = [DH_NAMES[i] for i, s in zip(dh_index, share, strict=True) if s > PRIOR_DOMINATED]
+    by_prior = [KIN_NAMES[i] for i, s in zip(dh_index, share, strict=True) if s > PRIOR_DOMINATED]
     out: dict[str, Any] = {
         "tcp_rms_mm": float(np.sqrt(np.mean(per_pose**2))),
         "tcp_p95_mm": float(np.percentile(per_pose, 95)),
         "tcp_max_mm": float(per_pose.max()),
         "over": over,
         "set_by_prior": by_prior,
-        "gauge": {"dh_names": [DH_NAMES[i] for i in dh_index], "rigid_from_params": C.tolist(),
+        "gauge": {"dh_names": [KIN_NAMES[i] for i in dh_index], "rigid_from_params": C.tolist(),
                   "centre_mm": [float(v) for v in centre],
                   "meaning": "δ(rigid motion: t mm, ω rad about centre) = rigid_from_params · δθ; subtracted from "
                              "every pose's TCP error"},
@@ -175,7 +175,7 @@ def predict_tcp(result: dict[str, Any], q_deg: FloatArray, where: str = "RESULT.
     sel = [cov_names.index(n) for n in names]
     C_all = np.asarray(cov["matrix"], dtype=float)
     cov_dh = C_all[np.ix_(sel, sel)]
-    dh_index = [DH_NAMES.index(n) for n in names]
+    dh_index = [KIN_NAMES.index(n) for n in names]
     C = np.asarray(gauge["rigid_from_params"], dtype=float)
     centre = np.asarray(gauge["centre_mm"], dtype=float)
     _, S = pose_covariance(robot, q, dh_index, cov_dh, C, centre)

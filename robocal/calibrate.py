@@ -32,7 +32,7 @@ from .data import DataIssue, Dataset
 from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, free_mask, refit, setup_only  # noqa: F401
 from .geometry import drift_basis
 from .glitches import cable_residual, cable_z, exclude_glitches, glitch_issues
-from .kinematics import DH_NAMES, N_DH, RobotModel
+from .kinematics import DH_NAMES, N_DH, N_KIN, RobotModel
 from .metrics import GLITCH_SIGMA, cable_metrics, robust_sigma, within_robust
 from .modelchoice import ModelChoice, band95, better, kfold, significant  # noqa: F401 - re-exported
 from .modelchoice import choose_model as _choose_model
@@ -177,7 +177,9 @@ def choose_model(train: Dataset, robot: RobotModel, opts: CalibrationOptions, pr
 
 # --------------------------------------------------------------------------- full run
 def dh_table(model: RobotModel, nominal: RobotModel, std: FloatArray | None = None) -> list[dict[str, Any]]:
-    """Per-joint calibrated DH with deltas (and standard deviations where known)."""
+    """Per-joint calibrated DH with deltas (and standard deviations where known); ``std`` (24,) or (30,) in
+    KIN_NAMES order. The tilt β (``beta_deg``, ``delta_beta_deg``, ``std_beta_deg``) is added to every row when the
+    model has one (a β the fit could move, or a non-zero one)."""
     rows = []
     d = model.params - nominal.params
     for i in range(6):
@@ -188,6 +190,12 @@ def dh_table(model: RobotModel, nominal: RobotModel, std: FloatArray | None = No
             row[f"delta_{key}_{unit}"] = float(d[k])
             if std is not None:
                 row[f"std_{key}_{unit}"] = float(std[k]) if np.isfinite(std[k]) else None
+        if model.has_tilt or nominal.has_tilt or (std is not None and std.size > N_DH and np.any(np.isfinite(std[N_DH:]))):
+            k = N_DH + i  # Hayati's tilt, where the model has one
+            row["beta_deg"] = float(model.beta_deg[i])
+            row["delta_beta_deg"] = float(model.beta_deg[i] - nominal.beta_deg[i])
+            if std is not None and std.size > k:
+                row["std_beta_deg"] = float(std[k]) if np.isfinite(std[k]) else None
         rows.append(row)
     return rows
 
@@ -342,7 +350,8 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     if choice.kinematics == "nominal":
         fixed_names = {d["name"] for d in fixed}
         fixed += [{"name": n, "reason": "the data do not determine the kinematics better than nominal "
-                   "(cross-validation); kept at nominal"} for n in DH_NAMES if n not in fixed_names]
+                   "(cross-validation); kept at nominal"} for n in DH_NAMES + tuple(f"beta{i + 1}" for i in robot.parallel_links())
+                  if n not in fixed_names]
     elif choice.kinematics == "strong":
         fixed += [{"name": v.name, "reason": v.reason + "; fixed: CV preferred the model without it"} for v in f.report.weak]
     setup = prob.setup_of(x)
@@ -355,7 +364,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         "robot": robot.name,
         "method": opts.method,
         "dh": model.to_dict()["dh"],
-        "dh_table": dh_table(model, robot, std[:N_DH]),
+        "dh_table": dh_table(model, robot, std[:N_KIN]),
         "anchors": list(setup.anchors),
         "planes": list(setup.planes),
         "drift": {"order": cfg.drift_order, "coefficients_mm": setup.drift,

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from .data import Dataset
 from .identifiability import IdentifiabilityReport, analyse
-from .kinematics import N_DH, RobotModel
+from .kinematics import N_KIN, RobotModel
 from .noise import NoiseEstimate, NoiseLevels, levels_of, settle_at
 from .problem import CalibrationProblem, ProblemConfig
 from .solvers import get_solver
@@ -70,17 +70,17 @@ class Fit:
 def setup_only(problem: CalibrationProblem) -> CalibrationProblem:
     """The same problem with every DH parameter held at nominal."""
     free = problem.free.copy()
-    free[:N_DH] = False
+    free[:N_KIN] = False
     return problem.with_free(free)
 
 
 def twin_prior(problem: CalibrationProblem, report: IdentifiabilityReport, free: BoolArray) -> CalibrationProblem:
     """The problem with the prior variance of each free DH parameter raised by that of the exactly dependent DH
     parameters held at nominal whose effect it repeats (their error ends up in it)."""
-    mult = np.ones(N_DH)
+    mult = np.ones(N_KIN)
     for v in report.fixed:
         twin = v.twin
-        if twin is None or v.name not in problem.names[:N_DH] or twin not in problem.names[:N_DH]:
+        if twin is None or v.name not in problem.names[:N_KIN] or twin not in problem.names[:N_KIN]:
             continue
         i, j = problem.names.index(v.name), problem.names.index(twin)
         if free[j]:
@@ -220,7 +220,7 @@ def settle_noise(prob: CalibrationProblem, x: FloatArray, stated: NoiseLevels, s
     it only through the residuals and the hat matrix: cheap), then re-solves once; the rounds stop when a
     re-solve no longer moves the components.
     """
-    eb = prior == "auto" and bool(prob.free[:N_DH].any())
+    eb = prior == "auto" and bool(prob.free[:N_KIN].any())
     ref = prior_ref or (prob.config.prior_len_mm, prob.config.prior_ang_deg)
     bounds = ((PRIOR_RANGE[0] * ref[0], PRIOR_RANGE[1] * ref[0]), (PRIOR_RANGE[0] * ref[1], PRIOR_RANGE[1] * ref[1]))
     res = solve(prob, x)
@@ -343,12 +343,12 @@ def fit(
     x_set = base.x0
     if start_from is not None:
         x_kin = start_from[0].transfer_by_name(start_from[1], base)
-        x_kin[:N_DH] = np.clip(x_kin[:N_DH], base.lower[:N_DH], base.upper[:N_DH])
+        x_kin[:N_KIN] = np.clip(x_kin[:N_KIN], base.lower[:N_KIN], base.upper[:N_KIN])
         x_set = x_kin.copy()
-        x_set[:N_DH] = robot.params
+        x_set[:N_KIN] = robot.kin_params
     if setup_from is not None:
         x_set = setup_from[0].transfer_by_name(setup_from[1], base)
-        x_set[:N_DH] = robot.params
+        x_set[:N_KIN] = robot.kin_params
     ftol = 1e-7 if quick else 1e-9
     if quick and x_kin is not None and kinematics != "nominal":
         sres = None  # a candidate of the model choice: no "before" reference needed

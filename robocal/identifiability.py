@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .kinematics import N_DH
+from .kinematics import N_KIN
 from .problem import CalibrationProblem
 from .render import Column, Table, md_table
 
@@ -75,9 +75,9 @@ class IdentifiabilityReport:
 
 def _priority(problem: CalibrationProblem) -> list[int]:
     n = problem.n_params
-    setup = [i for i in range(N_DH, n)]
-    lengths = [i for i in range(N_DH) if problem.units[i] == "mm"]
-    angles = [i for i in range(N_DH) if problem.units[i] == "deg"]
+    setup = [i for i in range(N_KIN, n)]
+    lengths = [i for i in range(N_KIN) if problem.units[i] == "mm"]
+    angles = [i for i in range(N_KIN) if problem.units[i] == "deg"]
     return setup + lengths + angles
 
 

@@ -1,10 +1,19 @@
-"""Standard Denavit–Hartenberg kinematics, batch axis first.
+"""Denavit–Hartenberg kinematics with Hayati's tilt, batch axis first.
 
-Eq. (1) of the paper: A_i = RotZ(θ_i)·TransZ(d_i)·TransX(a_i)·RotX(α_i), θ_i = q_i + theta_offset_i.
+Eq. (1) of the paper: A_i = RotZ(θ_i)·TransZ(d_i)·TransX(a_i)·RotX(α_i), θ_i = q_i + theta_offset_i, extended by
+Hayati's (MDH) β: A_i = … ·RotX(α_i)·RotY(β_i). β_i tilts the axis of joint i+1 about link i's y axis; standard DH
+has no parameter for that where consecutive axes are (nearly) parallel (α_i ≈ 0), so a real arm's J2/J3 pair needs
+it. β is 0 in every preset; with β = 0 the model is standard DH exactly. An optional fixed base transform puts the
+DH frame 0 in the robot's base frame: T = Base·A_1…A_6·Tool (a URDF's base link below joint 1).
 Units: angles in degrees at every public boundary, lengths in mm.
 
 The 24 DH parameters are packed in the order of eq. (5): α1..α6, a1..a6, d1..d6, θ1..θ6
-(names ``alpha1`` … ``theta6``), in degrees and mm.
+(names ``alpha1`` … ``theta6``), in degrees and mm; the kinematic vector a calibration estimates appends the six
+tilts (``beta1`` … ``beta6``, deg): 30 values in KIN_NAMES order.
+
+(One module over 500 lines on purpose: the model, its JSON schema and the three forms of the forward kinematics —
+frames, the Jacobian, the population batch — share the parameter layout and composition order; a change to one
+must be made to all, which is easiest where they sit together and are tested together.)
 """
 
 from __future__ import annotations
@@ -31,6 +40,13 @@ DH_NAMES: tuple[str, ...] = tuple(f"{k}{i + 1}" for k in DH_KINDS for i in range
 DH_UNITS: tuple[str, ...] = tuple(
     ("deg" if k in ("alpha", "theta") else "mm") for k in DH_KINDS for _ in range(N_JOINTS)
 )
+# the kinematic parameter vector of a calibration: the DH table, then Hayati's tilts
+KIN_NAMES: tuple[str, ...] = DH_NAMES + tuple(f"beta{i + 1}" for i in range(N_JOINTS))
+KIN_UNITS: tuple[str, ...] = DH_UNITS + ("deg",) * N_JOINTS
+N_KIN = len(KIN_NAMES)
+DH_BETA = slice(N_DH, N_KIN)
+# a joint pair counts as parallel (β is its missing parameter) when |α| is within this of 0 or 180 deg
+PARALLEL_DEG = 5.0
 DEG = np.pi / 180.0
 
 
@@ -69,7 +85,9 @@ class RobotModel:
     """A 6-joint arm in standard DH form (degrees, mm).
 
     ``tool_xyz_mm`` / ``tool_rpy_deg``: the tool (TCP) frame in the flange frame (translation, fixed-axis roll,
-    pitch, yaw); the TCP is its origin and the tool axis its z (zero: TCP = flange). ``work_zone``: optional
+    pitch, yaw); the TCP is its origin and the tool axis its z (zero: TCP = flange). ``beta_deg``: Hayati's tilt per
+    link (module docstring; zero: standard DH). ``base_xyz_mm`` / ``base_rpy_deg``: the DH frame 0 in the robot's
+    base frame (zero: the same frame). ``work_zone``: optional
     description of where this robot is calibrated (``seed_q_deg``, ``centre_mm``, ``anchor_mm``, ``patch_mm``,
     ``spacing_mm``), used by the simulated rig; without it the zone is derived from the kinematics.
     """
@@ -83,12 +101,15 @@ class RobotModel:
     tool_xyz_mm: FloatArray = field(default_factory=lambda: np.zeros(3))
     tool_rpy_deg: FloatArray = field(default_factory=lambda: np.zeros(3))
     work_zone: dict[str, Any] | None = field(default=None, compare=False)
+    beta_deg: FloatArray = field(default_factory=lambda: np.zeros(N_JOINTS))
+    base_xyz_mm: FloatArray = field(default_factory=lambda: np.zeros(3))
+    base_rpy_deg: FloatArray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
-        for attr in ("alpha_deg", "a_mm", "d_mm", "theta_offset_deg", "home_deg"):
+        for attr in ("alpha_deg", "a_mm", "d_mm", "theta_offset_deg", "home_deg", "beta_deg"):
             object.__setattr__(self, attr, _arr6(getattr(self, attr), attr))
             getattr(self, attr).setflags(write=False)
-        for attr in ("tool_xyz_mm", "tool_rpy_deg"):
+        for attr in ("tool_xyz_mm", "tool_rpy_deg", "base_xyz_mm", "base_rpy_deg"):
             arr = np.asarray(getattr(self, attr), dtype=float).reshape(-1)
             if arr.shape != (3,) or not np.all(np.isfinite(arr)):
                 raise ValueError(f"{attr}: expected 3 finite values, got {getattr(self, attr)!r}")
@@ -101,8 +122,34 @@ class RobotModel:
         return np.concatenate([self.alpha_deg, self.a_mm, self.d_mm, self.theta_offset_deg])
 
     @property
+    def kin_params(self) -> FloatArray:
+        """Packed (30,) kinematic vector in KIN_NAMES order: the DH table, then the tilts β."""
+        return np.concatenate([self.alpha_deg, self.a_mm, self.d_mm, self.theta_offset_deg, self.beta_deg])
+
+    @property
     def has_tool(self) -> bool:
         return bool(np.any(self.tool_xyz_mm != 0) or np.any(self.tool_rpy_deg != 0))
+
+    @property
+    def has_base(self) -> bool:
+        return bool(np.any(self.base_xyz_mm != 0) or np.any(self.base_rpy_deg != 0))
+
+    @property
+    def has_tilt(self) -> bool:
+        return bool(np.any(self.beta_deg != 0))
+
+    def parallel_links(self) -> tuple[int, ...]:
+        """0-based links i (of the first five) whose α is within PARALLEL_DEG of 0 or ±180°: joints i+1 and i+2 are
+        (nominally) parallel, where β_i is the tilt standard DH cannot express."""
+        a = np.abs(np.mod(self.alpha_deg[:N_JOINTS - 1] + 90.0, 180.0) - 90.0)
+        return tuple(int(i) for i in np.flatnonzero(a <= PARALLEL_DEG))
+
+    def base_transform(self) -> FloatArray:
+        """The DH frame 0 in the robot's base frame (4, 4)."""
+        T = np.eye(4)
+        T[:3, :3] = rpy_matrix(self.base_rpy_deg)
+        T[:3, 3] = self.base_xyz_mm
+        return T
 
     def tool_transform(self) -> FloatArray:
         """The tool frame in the flange frame (4, 4)."""
@@ -112,27 +159,31 @@ class RobotModel:
         return T
 
     def with_params(self, x: FloatArray, name: str | None = None) -> RobotModel:
-        """Return a copy with the packed (24,) DH vector ``x`` (tool and work zone kept)."""
+        """Return a copy with the packed DH vector ``x``: (24,) DH_NAMES (the tilts β kept) or (30,) KIN_NAMES (the
+        tilts too); tool, base and work zone kept."""
         x = np.asarray(x, dtype=float)
-        if x.shape != (N_DH,):
-            raise ValueError(f"DH vector: expected {N_DH} values, got {x.size}")
+        if x.shape not in ((N_DH,), (N_KIN,)):
+            raise ValueError(f"DH vector: expected {N_DH} or {N_KIN} values, got {x.size}")
         # the fits build a model per evaluation: validate the one new vector, keep this model's checked arrays
         x = x.copy()
         x.setflags(write=False)
         out = object.__new__(RobotModel)
-        for j, attr in enumerate(("alpha_deg", "a_mm", "d_mm", "theta_offset_deg")):
+        attrs = ("alpha_deg", "a_mm", "d_mm", "theta_offset_deg") + (("beta_deg",) if x.size == N_KIN else ())
+        for j, attr in enumerate(attrs):
             part = x[N_JOINTS * j: N_JOINTS * (j + 1)]
             if not np.all(np.isfinite(part)):
                 raise ValueError(f"{attr}: values must be finite")
             object.__setattr__(out, attr, part)
-        for attr, value in (("name", name or self.name), ("home_deg", self.home_deg), ("tool_xyz_mm", self.tool_xyz_mm),
-                            ("tool_rpy_deg", self.tool_rpy_deg), ("work_zone", self.work_zone)):
+        kept = ("name", name or self.name), ("home_deg", self.home_deg), ("tool_xyz_mm", self.tool_xyz_mm), \
+            ("tool_rpy_deg", self.tool_rpy_deg), ("work_zone", self.work_zone), ("base_xyz_mm", self.base_xyz_mm), \
+            ("base_rpy_deg", self.base_rpy_deg)
+        for attr, value in kept + ((("beta_deg", self.beta_deg),) if x.size == N_DH else ()):
             object.__setattr__(out, attr, value)
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        """Robot JSON: ``{"name", "dh": [{alpha_deg, a_mm, d_mm, theta_offset_deg} × 6], "home_deg", "tool"?,
-        "work_zone"?}``."""
+        """Robot JSON: ``{"name", "dh": [{alpha_deg, a_mm, d_mm, theta_offset_deg, beta_deg?} × 6], "home_deg",
+        "tool"?, "base"?, "work_zone"?}`` (``beta_deg`` on every joint when any tilt is non-zero)."""
         out: dict[str, Any] = {
             "name": self.name,
             "dh": [
@@ -146,9 +197,15 @@ class RobotModel:
             ],
             "home_deg": [float(v) for v in self.home_deg],
         }
+        if self.has_tilt:  # only where tilted: a standard DH table stays byte-identical
+            for row, b in zip(out["dh"], self.beta_deg, strict=True):
+                row["beta_deg"] = float(b)
         if self.has_tool:
             out["tool"] = {"xyz_mm": [float(v) for v in self.tool_xyz_mm],
                            "rpy_deg": [float(v) for v in self.tool_rpy_deg]}
+        if self.has_base:
+            out["base"] = {"xyz_mm": [float(v) for v in self.base_xyz_mm],
+                           "rpy_deg": [float(v) for v in self.base_rpy_deg]}
         if self.work_zone is not None:
             out["work_zone"] = dict(self.work_zone)
         return out
@@ -158,8 +215,9 @@ class RobotModel:
         """Parse the robot JSON schema; every malformed field gives one ValueError line naming ``where`` and the field.
 
         ``dh``: 6 objects with finite ``alpha_deg``, ``theta_offset_deg`` (|v| <= 360 deg), ``a_mm``, ``d_mm``
-        (|v| <= 100 000 mm); optional ``home_deg``: 6 finite joint angles (|q| <= 720 deg); optional ``name``:
-        a string; optional ``tool`` {xyz_mm, rpy_deg} and ``work_zone`` (see the class). Other keys are ignored.
+        (|v| <= 100 000 mm), optional ``beta_deg`` (|v| <= 90 deg, default 0); optional ``home_deg``: 6 finite joint
+        angles (|q| <= 720 deg); optional ``name``: a string; optional ``tool`` and ``base`` {xyz_mm, rpy_deg} and
+        ``work_zone`` (see the class). Other keys are ignored.
         """
 
         def shown(v: Any) -> str:
@@ -187,6 +245,7 @@ class RobotModel:
             raise ValueError(f"{where}: 'dh' must be a list of {N_JOINTS} joints, got {shown(dh)}")
         limits = {"alpha_deg": (360.0, "deg"), "a_mm": (1e5, "mm"), "d_mm": (1e5, "mm"), "theta_offset_deg": (360.0, "deg")}
         cols: dict[str, list[float]] = {k: [] for k in limits}
+        beta: list[float] = []
         for i, row in enumerate(dh):
             if not isinstance(row, dict):
                 raise ValueError(f"{where}: dh[{i}] must be an object, got {shown(row)}")
@@ -199,6 +258,12 @@ class RobotModel:
                 if abs(val) > lim:
                     raise ValueError(f"{where}: dh[{i}].{key} = {val!r} is out of range (|{key}| <= {lim:g} {unit})")
                 cols[key].append(float(val))
+            b = row.get("beta_deg", 0.0)
+            if not number(b):
+                raise ValueError(f"{where}: dh[{i}].beta_deg must be a finite number, got {shown(b)}")
+            if abs(b) > 90.0:
+                raise ValueError(f"{where}: dh[{i}].beta_deg = {b!r} is out of range (|beta_deg| <= 90 deg)")
+            beta.append(float(b))
         home = obj.get("home_deg", [0.0] * N_JOINTS)
         if not isinstance(home, list) or len(home) != N_JOINTS or not all(number(v) for v in home):
             raise ValueError(f"{where}: 'home_deg' must be a list of {N_JOINTS} finite joint angles (deg), got {shown(home)}")
@@ -207,18 +272,24 @@ class RobotModel:
         name = obj.get("name", "robot")
         if not isinstance(name, str):
             raise ValueError(f"{where}: 'name' must be a string, got {shown(name)}")
-        tool_xyz, tool_rpy = np.zeros(3), np.zeros(3)
-        if "tool" in obj:
-            tool = obj["tool"]
-            if not isinstance(tool, dict):
-                raise ValueError(f"{where}: 'tool' must be an object with 'xyz_mm' and 'rpy_deg'")
-            unknown = set(tool) - {"xyz_mm", "rpy_deg"}
+        def frame(key: str) -> tuple[FloatArray, FloatArray]:
+            xyz, rpy = np.zeros(3), np.zeros(3)
+            if key not in obj:
+                return xyz, rpy
+            f = obj[key]
+            if not isinstance(f, dict):
+                raise ValueError(f"{where}: '{key}' must be an object with 'xyz_mm' and 'rpy_deg'")
+            unknown = set(f) - {"xyz_mm", "rpy_deg"}
             if unknown:
-                raise ValueError(f"{where}: 'tool' has unknown keys {', '.join(sorted(unknown))} (valid: xyz_mm, rpy_deg)")
-            if "xyz_mm" in tool:
-                tool_xyz = _finite_vector(tool["xyz_mm"], 3, f"{where}: 'tool.xyz_mm'")
-            if "rpy_deg" in tool:
-                tool_rpy = _finite_vector(tool["rpy_deg"], 3, f"{where}: 'tool.rpy_deg'")
+                raise ValueError(f"{where}: '{key}' has unknown keys {', '.join(sorted(unknown))} (valid: xyz_mm, rpy_deg)")
+            if "xyz_mm" in f:
+                xyz = _finite_vector(f["xyz_mm"], 3, f"{where}: '{key}.xyz_mm'")
+            if "rpy_deg" in f:
+                rpy = _finite_vector(f["rpy_deg"], 3, f"{where}: '{key}.rpy_deg'")
+            return xyz, rpy
+
+        tool_xyz, tool_rpy = frame("tool")
+        base_xyz, base_rpy = frame("base")
         zone = obj.get("work_zone")
         if zone is not None:
             if not isinstance(zone, dict):
@@ -236,6 +307,7 @@ class RobotModel:
             if "seed_q_deg" not in zone or "centre_mm" not in zone:
                 raise ValueError(f"{where}: 'work_zone' needs 'seed_q_deg' and 'centre_mm'")
         return RobotModel(name=name, home_deg=np.asarray(home, dtype=float), tool_xyz_mm=tool_xyz, tool_rpy_deg=tool_rpy, work_zone=zone,
+                          beta_deg=np.asarray(beta), base_xyz_mm=base_xyz, base_rpy_deg=base_rpy,
                           **{k: np.asarray(v) for k, v in cols.items()})
 
 
@@ -296,7 +368,8 @@ def frames(model: RobotModel, q_deg: Any) -> FloatArray:
 
     T_i = T_{i-1}·A_i with A_i of eq. (1), composed column by column: with c0, c1, c2 the axes of T_{i-1},
     x_i = cθ c0 + sθ c1, y_i = cα(−sθ c0 + cθ c1) + sα c2, z_i = sα(sθ c0 − cθ c1) + cα c2, o_i = o_{i-1} + a x_i
-    + d c2 — the same numbers as the 4×4 products, without the batched small-matrix multiplies.
+    + d c2 — the same numbers as the 4×4 products, without the batched small-matrix multiplies; a tilt β_i then
+    turns x_i, z_i about y_i (x ← cβ x − sβ z, z ← sβ x + cβ z). T_0 is the base transform (identity by default).
     """
     q = _check_q(q_deg)
     n = q.shape[0]
@@ -304,9 +377,11 @@ def frames(model: RobotModel, q_deg: Any) -> FloatArray:
     al = model.alpha_deg * DEG
     ct, st = np.cos(th), np.sin(th)  # (N, 6)
     ca, sa = np.cos(al), np.sin(al)  # (6,)
+    be = model.beta_deg * DEG
+    cb, sb = np.cos(be), np.sin(be)
     T = np.zeros((n, N_JOINTS + 1, 4, 4))
     T[:, :, 3, 3] = 1.0
-    T[:, 0, :3, :3] = np.eye(3)
+    T[:, 0] = model.base_transform()
     for i in range(N_JOINTS):  # loop over joints, not samples
         prev = T[:, i]
         c0, c1, c2, o = prev[:, :3, 0], prev[:, :3, 1], prev[:, :3, 2], prev[:, :3, 3]
@@ -314,9 +389,10 @@ def frames(model: RobotModel, q_deg: Any) -> FloatArray:
         x = cti * c0 + sti * c1
         w = sti * c0 - cti * c1  # −(y direction before the twist)
         cur = T[:, i + 1]
-        cur[:, :3, 0] = x
+        z = sa[i] * w + ca[i] * c2
+        cur[:, :3, 0] = cb[i] * x - sb[i] * z
         cur[:, :3, 1] = ca[i] * (-w) + sa[i] * c2
-        cur[:, :3, 2] = sa[i] * w + ca[i] * c2
+        cur[:, :3, 2] = sb[i] * x + cb[i] * z
         cur[:, :3, 3] = o + model.a_mm[i] * x + model.d_mm[i] * c2
     return T
 
@@ -328,10 +404,10 @@ def fk(model: RobotModel, q_deg: Any) -> FloatArray:
 
 
 def fk_jacobian(model: RobotModel, q_deg: Any) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """TCP position p (N,3) mm, tool z axis z (N,3), and their analytic Jacobians w.r.t. the 24 DH parameters.
+    """TCP position p (N,3) mm, tool z axis z (N,3), and their analytic Jacobians w.r.t. the 30 kinematic parameters.
 
-    Returns ``(p, z, Jp, Jz)`` with Jp (N, 3, 24) in mm per unit parameter (mm/deg for angles, mm/mm for
-    lengths) and Jz (N, 3, 24) in 1/deg or 1/mm, columns in DH_NAMES order.
+    Returns ``(p, z, Jp, Jz)`` with Jp (N, 3, 30) in mm per unit parameter (mm/deg for angles, mm/mm for
+    lengths) and Jz (N, 3, 30) in 1/deg or 1/mm, columns in KIN_NAMES order (the first 24 are DH_NAMES).
 
     The frames are composed as in :func:`frames`, on contiguous (3, N) component arrays (a calibration evaluates
     this Jacobian dozens of times: the strided (N, 7, 4, 4) layout cost twice the time).
@@ -342,41 +418,48 @@ def fk_jacobian(model: RobotModel, q_deg: Any) -> tuple[FloatArray, FloatArray, 
     ct, st = np.cos(th), np.sin(th)
     al = model.alpha_deg * DEG
     ca, sa = np.cos(al), np.sin(al)
-    c0, c1, c2 = (np.repeat(np.eye(3)[:, k:k + 1], n, axis=1) for k in range(3))  # axes of T_0, (3, N)
-    o = np.zeros((3, n))
+    be = model.beta_deg * DEG
+    cb, sb = np.cos(be), np.sin(be)
+    base = model.base_transform()
+    c0, c1, c2 = (np.repeat(base[:3, k:k + 1], n, axis=1) for k in range(3))  # axes of T_0, (3, N)
+    o = np.repeat(base[:3, 3:4], n, axis=1)
     z_prev = np.empty((N_JOINTS, 3, n))  # z_{i-1}: axis of θ_i and d_i
     o_prev = np.empty((N_JOINTS, 3, n))
-    x_cur = np.empty((N_JOINTS, 3, n))  # x_i: axis of a_i and α_i
+    x_cur = np.empty((N_JOINTS, 3, n))  # x_i before the tilt: axis of a_i and α_i
+    y_cur = np.empty((N_JOINTS, 3, n))  # y_i: axis of β_i
     o_cur = np.empty((N_JOINTS, 3, n))
     for i in range(N_JOINTS):  # loop over joints, not samples
         z_prev[i], o_prev[i] = c2, o
         x = ct[i] * c0 + st[i] * c1
         w = st[i] * c0 - ct[i] * c1  # −(y direction before the twist)
         o = o + model.a_mm[i] * x + model.d_mm[i] * c2
-        c0, c1, c2 = x, sa[i] * c2 - ca[i] * w, sa[i] * w + ca[i] * c2
-        x_cur[i], o_cur[i] = x, o
+        zz = sa[i] * w + ca[i] * c2
+        c0, c1, c2 = cb[i] * x - sb[i] * zz, sa[i] * c2 - ca[i] * w, sb[i] * x + cb[i] * zz
+        x_cur[i], y_cur[i], o_cur[i] = x, c1, o
     if model.has_tool:  # the tool rides on the flange
         tool = model.tool_transform()
         p = o + c0 * tool[0, 3] + c1 * tool[1, 3] + c2 * tool[2, 3]
         z = c0 * tool[0, 2] + c1 * tool[1, 2] + c2 * tool[2, 2]
     else:
         p, z = o, c2
-    Jp = np.empty((N_DH, 3, n))  # (parameter, xyz, sample): transposed once at the end
-    Jz = np.zeros((N_DH, 3, n))
+    Jp = np.empty((N_KIN, 3, n))  # (parameter, xyz, sample): transposed once at the end
+    Jz = np.zeros((N_KIN, 3, n))
     # α_i: rotation about x_i through o_i; a_i: translation along x_i
     _cross_rows(Jp[DH_ALPHA], x_cur, p - o_cur)
     _cross_rows(Jz[DH_ALPHA], x_cur, np.broadcast_to(z, x_cur.shape))
-    Jp[DH_ALPHA] *= DEG
-    Jz[DH_ALPHA] *= DEG
     Jp[DH_A] = x_cur
     # d_i: translation along z_{i-1}; θ_i: rotation about z_{i-1} through o_{i-1}
     Jp[DH_D] = z_prev
     _cross_rows(Jp[DH_THETA], z_prev, p - o_prev)
     _cross_rows(Jz[DH_THETA], z_prev, np.broadcast_to(z, z_prev.shape))
-    Jp[DH_THETA] *= DEG
-    Jz[DH_THETA] *= DEG
+    # β_i: rotation about y_i through o_i
+    _cross_rows(Jp[DH_BETA], y_cur, p - o_cur)
+    _cross_rows(Jz[DH_BETA], y_cur, np.broadcast_to(z, y_cur.shape))
+    for blk in (DH_ALPHA, DH_THETA, DH_BETA):
+        Jp[blk] *= DEG
+        Jz[blk] *= DEG
     # p, z contiguous (the residuals' row sums then do not depend on how many samples there are); the Jacobians
-    # (N, 3, 24) views of their (24, 3, N) blocks (CalibrationProblem contracts them in that order)
+    # (N, 3, 30) views of their (30, 3, N) blocks (CalibrationProblem contracts them in that order)
     return np.ascontiguousarray(p.T), np.ascontiguousarray(z.T), Jp.transpose(2, 1, 0), Jz.transpose(2, 1, 0)
 
 
@@ -388,24 +471,33 @@ def _cross_rows(out: FloatArray, a: FloatArray, b: FloatArray) -> None:
 
 
 def perturbed(model: RobotModel, delta: Any, name: str | None = None) -> RobotModel:
-    """Model with the packed (24,) DH vector shifted by ``delta`` (deg, mm)."""
-    return model.with_params(model.params + np.asarray(delta, dtype=float), name=name)
+    """Model with the packed DH vector shifted by ``delta`` (deg, mm): (24,) in DH_NAMES order, or (30,) in
+    KIN_NAMES order (the tilts too)."""
+    dx = np.asarray(delta, dtype=float)
+    return model.with_params((model.kin_params if dx.size == N_KIN else model.params) + dx, name=name)
 
 
-def fk_batch(params: Any, q_deg: Any, tool: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
-    """TCP position p (M, N, 3) mm and tool z axis z (M, N, 3) for M packed DH vectors (M, 24) at q (N, 6) deg;
-    ``tool`` (4, 4) is the tool frame in the flange frame (default identity: TCP = flange).
+def fk_batch(params: Any, q_deg: Any, tool: FloatArray | None = None,
+             base: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+    """TCP position p (M, N, 3) mm and tool z axis z (M, N, 3) for M packed vectors (M, 24) DH or (M, 30) KIN_NAMES
+    at q (N, 6) deg; ``tool`` (4, 4) is the tool frame in the flange frame (default identity: TCP = flange),
+    ``base`` (4, 4) the DH frame 0 in the robot's base frame (default identity).
 
     Vectorised over models and samples (population solvers): the tool point and axis are carried from the
-    flange back to the base through A_6 … A_1, each applied as RotX(α), Trans(a, d), RotZ(θ) on (M, N) arrays.
+    flange back to the base through A_6 … A_1, each applied as RotY(β), RotX(α), Trans(a, d), RotZ(θ) on (M, N)
+    arrays.
     """
     X = np.asarray(params, dtype=float)
-    if X.ndim != 2 or X.shape[1] != N_DH:
-        raise ValueError(f"DH vectors: expected shape (M, {N_DH}), got {X.shape}")
+    if X.ndim != 2 or X.shape[1] not in (N_DH, N_KIN):
+        raise ValueError(f"DH vectors: expected shape (M, {N_DH}) or (M, {N_KIN}), got {X.shape}")
     q = _check_q(q_deg) * DEG
     cq, sq = np.cos(q), np.sin(q)  # (N, 6)
     al, a, d, off = X[:, DH_ALPHA] * DEG, X[:, DH_A], X[:, DH_D], X[:, DH_THETA] * DEG
     ca, sa, co, so = np.cos(al), np.sin(al), np.cos(off), np.sin(off)  # (M, 6)
+    tilted = X.shape[1] == N_KIN and bool(np.any(X[:, DH_BETA]))
+    if tilted:
+        be = X[:, DH_BETA] * DEG
+        cb, sb = np.cos(be), np.sin(be)
     m, n = X.shape[0], q.shape[0]
     # TCP point (px, py, pz, w=1) and tool axis (zx, zy, zz, w=0) in the flange frame
     if tool is None:
@@ -416,6 +508,10 @@ def fk_batch(params: Any, q_deg: Any, tool: FloatArray | None = None) -> tuple[F
         c_a, s_a = ca[:, i, None], sa[:, i, None]
         ct = cq[None, :, i] * co[:, i, None] - sq[None, :, i] * so[:, i, None]  # cos(q + offset), (M, N)
         st = sq[None, :, i] * co[:, i, None] + cq[None, :, i] * so[:, i, None]
+        if tilted:  # RotY(β)
+            c_b, s_b = cb[:, i, None], sb[:, i, None]
+            px, pz = px * c_b + pz * s_b, pz * c_b - px * s_b
+            zx, zz = zx * c_b + zz * s_b, zz * c_b - zx * s_b
         # RotX(α)
         py, pz = py * c_a - pz * s_a, py * s_a + pz * c_a
         zy, zz = zy * c_a - zz * s_a, zy * s_a + zz * c_a
@@ -425,4 +521,16 @@ def fk_batch(params: Any, q_deg: Any, tool: FloatArray | None = None) -> tuple[F
         # RotZ(θ)
         px, py = px * ct - py * st, px * st + py * ct
         zx, zy = zx * ct - zy * st, zx * st + zy * ct
-    return np.stack([px, py, pz], axis=-1), np.stack([zx, zy, zz], axis=-1)
+    P, Z = np.stack([px, py, pz], axis=-1), np.stack([zx, zy, zz], axis=-1)
+    if base is not None:
+        P = P @ base[:3, :3].T + base[:3, 3]
+        Z = Z @ base[:3, :3].T
+    return P, Z
+
+
+def fk_points(model: RobotModel, q_deg: Any) -> tuple[FloatArray, FloatArray]:
+    """TCP position p (N, 3) mm and tool z axis z (N, 3) of one model (tilts, tool and base included), the
+    vectorised FK without Jacobians."""
+    p, z = fk_batch(model.kin_params[None], q_deg, model.tool_transform() if model.has_tool else None,
+                    model.base_transform() if model.has_base else None)
+    return p[0], z[0]

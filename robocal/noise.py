@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .kinematics import N_DH
+from .kinematics import N_KIN
 from .metrics import within_robust
 from .problem import CalibrationProblem
 
@@ -187,7 +187,7 @@ def component_step(problem: CalibrationProblem, raw_r: FloatArray, raw_J: FloatA
         tuple(float(v) for v in np.maximum(np.asarray(stated.sigma_q_deg), np.sqrt(new.get("joint", 1.0)) * sq)),
     )
     spread: tuple[float, float] | None = None
-    dh = np.flatnonzero(problem.free[:N_DH])
+    dh = np.flatnonzero(problem.free[:N_KIN])
     if prior and dh.size:
         sl_p = problem.blocks["prior"]
         rp, hp = r[sl_p], hdiag[sl_p]

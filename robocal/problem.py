@@ -5,7 +5,8 @@ Jacobian and their weighting share every index — and splitting it would scatte
 
 Parameters (full vector ``x``, natural units deg / mm), in this order:
 
-- the 24 DH parameters (``alpha1`` … ``theta6``);
+- the 30 kinematic parameters: the 24 DH ones (``alpha1`` … ``theta6``) and the six tilts ``beta1`` … ``beta6``
+  (deg; free only where two consecutive joint axes are nominally parallel, see RobotModel.parallel_links);
 - per anchor group g: ``anchor[g].x|y|z`` (mm) and ``cable_offset[g]`` (mm);
 - per plane j: ``plane[j].t1``, ``plane[j].t2`` (deg, tilt of the normal about a fixed reference normal
   n0_j in its tangent basis: n = normalize(n0 + t1·e1 + t2·e2) with t in rad) and ``plane[j].offset`` (mm);
@@ -43,7 +44,7 @@ from numpy.typing import NDArray
 
 from .data import Dataset
 from .geometry import drift_basis, scaled_order, tangent_basis
-from .kinematics import DEG, DH_NAMES, DH_THETA, DH_UNITS, N_DH, RobotModel, fk_batch, fk_jacobian
+from .kinematics import DEG, DH_THETA, KIN_NAMES, KIN_UNITS, N_DH, N_KIN, RobotModel, fk_batch, fk_jacobian
 from .metrics import GLITCH_SIGMA, within_robust
 
 FloatArray = NDArray[np.float64]
@@ -70,9 +71,12 @@ class _FkCache(threading.local):
 
     def get(self, robot: RobotModel, q_deg: FloatArray, tool_T: FloatArray | None,
             jac: bool) -> tuple[FloatArray, FloatArray, FloatArray | None, FloatArray | None]:
-        """TCP p (N, 3), tool axis z (N, 3) and, with ``jac``, their DH Jacobians (N, 3, 24) for ``robot`` at q."""
-        dh = robot.params
-        key = (hash(q_deg.tobytes()), dh.tobytes(), b"" if tool_T is None else tool_T.tobytes())
+        """TCP p (N, 3), tool axis z (N, 3) and, with ``jac``, their kinematic Jacobians (N, 3, 30) for ``robot``
+        at q."""
+        dh = robot.kin_params
+        base_T = robot.base_transform() if robot.has_base else None
+        key = (hash(q_deg.tobytes()), dh.tobytes() + (b"" if base_T is None else base_T.tobytes()),
+               b"" if tool_T is None else tool_T.tobytes())
         e = self.entries.get(key)
         if e is not None and (not jac or e[3] is not None) and np.array_equal(e[0], q_deg):
             self.entries.move_to_end(key)
@@ -80,7 +84,7 @@ class _FkCache(threading.local):
         if jac:
             p, z, Jp, Jz = fk_jacobian(robot, q_deg)
         else:  # residual only: the vectorised FK without the DH Jacobian (same numbers, several times faster)
-            pb, zb = fk_batch(dh[None, :], q_deg, tool_T)
+            pb, zb = fk_batch(dh[None, :], q_deg, tool_T, base_T)
             p, z, Jp, Jz = pb[0], zb[0], None, None
         for a in (p, z, Jp, Jz):
             if a is not None:
@@ -114,8 +118,11 @@ class ProblemConfig:
     sigma_drift_mm: float = 1.0
     sigma_P_mm: float = 0.05  # 3D point (laser tracker) noise per coordinate
     sigma_q_deg: float | tuple[float, ...] = 0.001  # robot repeatability per joint (deg), one value or six
-    dh_free: tuple[bool, ...] | None = None  # None: all 24 (identifiability decides later)
+    # None: the 24 DH parameters and the tilts β of the parallel joint pairs (identifiability decides later); 24
+    # values: those DH parameters, every β fixed (standard DH); 30 values: KIN_NAMES order
+    dh_free: tuple[bool, ...] | None = None
     auto_weights: bool = True  # variance components (σ_L, σ_D, σ_q scale) estimated on the final fit
+    tilts: bool = True  # Hayati's β at the parallel joint pairs (False: the paper's standard DH, 24 parameters)
 
     def __post_init__(self) -> None:
         if self.anchor not in ("shared", "per-plane"):
@@ -193,8 +200,8 @@ class CalibrationProblem:
             self.group_index = self.plane_index.copy()
         ng, npl, K = len(self.groups), len(self.plane_labels), cfg.drift_order
 
-        names: list[str] = list(DH_NAMES)
-        units: list[str] = list(DH_UNITS)
+        names: list[str] = list(KIN_NAMES)
+        units: list[str] = list(KIN_UNITS)
         for g in self.group_names:
             names += [f"anchor[{g}].x", f"anchor[{g}].y", f"anchor[{g}].z", f"cable_offset[{g}]"]
             units += ["mm"] * 4
@@ -222,12 +229,16 @@ class CalibrationProblem:
         self.names: tuple[str, ...] = tuple(names)
         self.units: tuple[str, ...] = tuple(units)
         self.n_params = len(names)
-        self.i_anchor = N_DH
-        self.i_plane = N_DH + 4 * ng
+        self.i_anchor = N_KIN
+        self.i_plane = N_KIN + 4 * ng
         self.i_drift = self.i_plane + 3 * npl
         self.i_base = self.i_drift + K * npl
+        # the kinematic parameters of the model: the 24 DH ones and the tilts of the parallel joint pairs (the other
+        # tilts are not part of it: standard DH already spans what they would do, and they stay at nominal)
         self.is_dh = np.zeros(self.n_params, dtype=bool)
         self.is_dh[:N_DH] = True
+        if cfg.tilts:
+            self.is_dh[[N_DH + i for i in robot.parallel_links()]] = True
 
         # sample order scaled to [-1, 1] per recording (plane), for the drift basis
         self.order_span: dict[str, tuple[float, float]] = {}
@@ -246,7 +257,7 @@ class CalibrationProblem:
         # the same samples and nominal robot
         p, z, _, _ = _FK.get(robot, data.q_deg, self.tool_T, jac=True)
         x0 = np.zeros(self.n_params)
-        x0[:N_DH] = robot.params
+        x0[:N_KIN] = robot.kin_params
         for gi, grp in enumerate(self.groups):
             sel = np.isin(data.plane, grp)
             a, o = fit_anchor_linear(p[sel], data.L_mm[sel])
@@ -284,27 +295,32 @@ class CalibrationProblem:
                 self.R0 = Vt.T @ dfix @ U.T
             x0[self.i_base + 3: self.i_base + 6] = (self.point_meas - pn @ self.R0.T).mean(axis=0)
         self.x0 = x0
-        self.x_nominal_dh = robot.params.copy()
+        self.x_nominal_dh = robot.kin_params.copy()
 
         free = np.ones(self.n_params, dtype=bool)
+        free[:N_KIN] = self.is_dh[:N_KIN]
         if cfg.dh_free is not None:
-            free[:N_DH] = np.asarray(cfg.dh_free, dtype=bool)
+            mask = np.asarray(cfg.dh_free, dtype=bool)
+            if mask.shape not in ((N_DH,), (N_KIN,)):
+                raise ValueError(f"dh_free: expected {N_DH} or {N_KIN} values, got {mask.size}")
+            free[:N_KIN] = False
+            free[:mask.size] = mask
         if not cfg.use_plane:
             free[self.i_plane: self.i_drift] = False
         self.free: BoolArray = free
         lower = np.full(self.n_params, -np.inf)
         upper = np.full(self.n_params, np.inf)
-        bound = np.where(np.array([u == "deg" for u in DH_UNITS]), cfg.bound_ang_deg, cfg.bound_len_mm)
-        lower[:N_DH] = robot.params - bound
-        upper[:N_DH] = robot.params + bound
+        bound = np.where(np.array([u == "deg" for u in KIN_UNITS]), cfg.bound_ang_deg, cfg.bound_len_mm)
+        lower[:N_KIN] = robot.kin_params - bound
+        upper[:N_KIN] = robot.kin_params + bound
         self.lower: FloatArray = lower
         self.upper: FloatArray = upper
-        self.prior_mult: FloatArray = np.ones(N_DH)  # prior variance multiples (a parameter absorbing a fixed twin)
-        self.prior_sigma = np.where(np.array([u == "deg" for u in DH_UNITS]), cfg.prior_ang_deg, cfg.prior_len_mm)
+        self.prior_mult: FloatArray = np.ones(N_KIN)  # prior variance multiples (a parameter absorbing a fixed twin)
+        self.prior_sigma = np.where(np.array([u == "deg" for u in KIN_UNITS]), cfg.prior_ang_deg, cfg.prior_len_mm)
 
         # row layout
         n = self.n_samples
-        n_prior = int(free[:N_DH].sum())
+        n_prior = int(free[:N_KIN].sum())
         n_dp = npl * K
         self.blocks: dict[str, slice] = {"cable": slice(0, n)}
         off = n
@@ -403,18 +419,18 @@ class CalibrationProblem:
         other = CalibrationProblem.__new__(CalibrationProblem)
         other.__dict__.update(self.__dict__)
         other.config = replace(self.config, prior_len_mm=float(prior_len_mm), prior_ang_deg=float(prior_ang_deg))
-        base = np.where(np.array([u == "deg" for u in DH_UNITS]), float(prior_ang_deg), float(prior_len_mm))
+        base = np.where(np.array([u == "deg" for u in KIN_UNITS]), float(prior_ang_deg), float(prior_len_mm))
         other.prior_sigma = base * np.sqrt(self.prior_mult)
         return other
 
     def with_prior_multiples(self, mult: FloatArray) -> CalibrationProblem:
-        """Same problem with the prior variance of each DH parameter multiplied by ``mult`` (24,): a parameter that
+        """Same problem with the prior variance of each DH parameter multiplied by ``mult`` (30,): a parameter that
         absorbs the error of an exactly dependent one held at nominal (d2 for d3 on parallel joints) carries the
         spread of both."""
         other = CalibrationProblem.__new__(CalibrationProblem)
         other.__dict__.update(self.__dict__)
         other.prior_mult = np.asarray(mult, dtype=float).copy()
-        base = np.where(np.array([u == "deg" for u in DH_UNITS]), self.config.prior_ang_deg, self.config.prior_len_mm)
+        base = np.where(np.array([u == "deg" for u in KIN_UNITS]), self.config.prior_ang_deg, self.config.prior_len_mm)
         other.prior_sigma = base * np.sqrt(other.prior_mult)
         return other
 
@@ -471,12 +487,12 @@ class CalibrationProblem:
     # ----------------------------------------------------------------- helpers
     def with_free(self, free: BoolArray) -> CalibrationProblem:
         """Same problem with another free mask (the prior block follows the free DH parameters)."""
-        cfg = replace(self.config, dh_free=tuple(bool(b) for b in free[:N_DH]))
+        cfg = replace(self.config, dh_free=tuple(bool(b) for b in free[:N_KIN]))
         other = CalibrationProblem.__new__(CalibrationProblem)
         other.__dict__.update(self.__dict__)
         other.config = cfg
         other.free = np.asarray(free, dtype=bool).copy()
-        n_prior = int(other.free[:N_DH].sum())
+        n_prior = int(other.free[:N_KIN].sum())
         start = self.blocks["prior"].start
         npl, K = len(self.plane_labels), cfg.drift_order
         other.blocks = dict(self.blocks)
@@ -499,7 +515,7 @@ class CalibrationProblem:
         other.n_samples = int(idx.size)
         for name in ("plane_index", "group_index", "s", "drift_basis", "gain_c", "gain_p", "cross"):
             setattr(other, name, getattr(self, name)[idx])
-        n, n_prior, n_dp = other.n_samples, int(self.free[:N_DH].sum()), len(self.plane_labels) * self.config.drift_order
+        n, n_prior, n_dp = other.n_samples, int(self.free[:N_KIN].sum()), len(self.plane_labels) * self.config.drift_order
         other.blocks = {"cable": slice(0, n)}
         off = n
         if self.config.use_plane:
@@ -530,7 +546,7 @@ class CalibrationProblem:
         return other
 
     def robot_of(self, x: FloatArray) -> RobotModel:
-        return self.robot.with_params(x[:N_DH], name=self.robot.name)
+        return self.robot.with_params(x[:N_KIN], name=self.robot.name)
 
     def _normals(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Plane normals (P,3), offsets (P,), and dn/dt1, dn/dt2 (P,3) per degree."""
@@ -628,7 +644,7 @@ class CalibrationProblem:
     def transfer(self, x: FloatArray, other: CalibrationProblem) -> FloatArray:
         """Map a solution onto ``other`` (same config, possibly a subset of planes/groups)."""
         y = other.x0.copy()
-        y[:N_DH] = x[:N_DH]
+        y[:N_KIN] = x[:N_KIN]
         K = self.config.drift_order
         for gi, g in enumerate(other.group_names):
             src = self.group_names.index(g) if g in self.group_names else None
@@ -656,7 +672,8 @@ class CalibrationProblem:
             return np.stack([self.residual(xi) for xi in X])
         cfg, d = self.config, self.data
         m, npl, K = X.shape[0], len(self.plane_labels), cfg.drift_order
-        p, z = fk_batch(X[:, :N_DH], d.q_deg, self.tool_T)  # (M, N, 3)
+        p, z = fk_batch(X[:, :N_KIN], d.q_deg, self.tool_T,
+                        self.robot.base_transform() if self.robot.has_base else None)  # (M, N, 3)
         ia = self.i_anchor + 4 * self.group_index
         a = X[:, ia[:, None] + np.arange(3)]  # (M, N, 3)
         dist = np.linalg.norm(p - a, axis=2)
@@ -673,8 +690,8 @@ class CalibrationProblem:
             parts.append(np.einsum("mnj,mnj->mn", nrm[:, j], contact) - t[:, j, 2])
             parts[0] = parts[0] - self.cross * parts[1]
         parts = [np.concatenate(parts, axis=1) * (np.sqrt(self.effective_weight) / sig)]
-        free_dh = self.free[:N_DH]
-        parts.append((X[:, :N_DH] - self.x_nominal_dh)[:, free_dh] / self.prior_sigma[free_dh])
+        free_dh = self.free[:N_KIN]
+        parts.append((X[:, :N_KIN] - self.x_nominal_dh)[:, free_dh] / self.prior_sigma[free_dh])
         parts.append(X[:, self.i_drift:self.i_drift + K * npl] / cfg.sigma_drift_mm)
         return np.concatenate(parts, axis=1)
 
@@ -743,8 +760,8 @@ class CalibrationProblem:
         nj = nrm[j]
         contact = p - d.D_mm[:, None] * z
         r_plane = np.einsum("ij,ij->i", nj, contact) - c[j]
-        free_dh = self.free[:N_DH]
-        r_prior = (x[:N_DH] - self.x_nominal_dh)[free_dh]
+        free_dh = self.free[:N_KIN]
+        r_prior = (x[:N_KIN] - self.x_nominal_dh)[free_dh]
         r_dp = x[self.i_drift:self.i_drift + K * len(self.plane_labels)]
         parts = [r_cable] + ([r_plane] if cfg.use_plane else [])
         if self.n_points:
@@ -760,9 +777,9 @@ class CalibrationProblem:
         J = np.zeros((self.n_rows, P))
         rows = np.arange(n)
         # cable block
-        # fk_jacobian's arrays are (N, 3, 24) views of (24, 3, N) blocks: contract in that order (3x faster)
+        # fk_jacobian's arrays are (N, 3, 30) views of (30, 3, N) blocks: contract in that order (3x faster)
         Jpb, Jzb = Jp.transpose(2, 1, 0), Jz.transpose(2, 1, 0)
-        J[rows, :N_DH] = np.einsum("kin,in->nk", Jpb, np.ascontiguousarray(u.T))
+        J[rows, :N_KIN] = np.einsum("kin,in->nk", Jpb, np.ascontiguousarray(u.T))
         J[rows[:, None], ia[:, None] + np.arange(3)] = -u
         J[rows, ia + 3] = -1.0
         if K:
@@ -771,7 +788,7 @@ class CalibrationProblem:
         if cfg.use_plane:
             pr = n + rows
             njT = np.ascontiguousarray(nj.T)
-            J[pr, :N_DH] = np.einsum("kin,in->nk", Jpb, njT) - d.D_mm[:, None] * np.einsum("kin,in->nk", Jzb, njT)
+            J[pr, :N_KIN] = np.einsum("kin,in->nk", Jpb, njT) - d.D_mm[:, None] * np.einsum("kin,in->nk", Jzb, njT)
             ip = self.i_plane + 3 * j
             J[pr, ip] = np.einsum("ij,ij->i", dn1[j], contact)
             J[pr, ip + 1] = np.einsum("ij,ij->i", dn2[j], contact)
@@ -780,7 +797,7 @@ class CalibrationProblem:
             sp = self.blocks["point"]
             pp = p[self.point_idx]
             Jpt = np.zeros((self.n_points, 3, P))
-            Jpt[:, :, :N_DH] = np.einsum("ij,njk->nik", R, Jp[self.point_idx])
+            Jpt[:, :, :N_KIN] = np.einsum("ij,njk->nik", R, Jp[self.point_idx])
             for k in range(3):
                 Jpt[:, :, self.i_base + k] = pp @ dR[k].T
             Jpt[:, :, self.i_base + 3: self.i_base + 6] = np.eye(3)
@@ -808,8 +825,8 @@ class CalibrationProblem:
         if cached is not None and all(a is b for a, b in zip(cached[0], key, strict=True)):
             return cached[1]  # type: ignore[no-any-return]
         m = self.data_rows
-        scale = np.concatenate([np.sqrt(self.effective_weight) / self.row_sigma, 1.0 / self.prior_sigma[self.free[:N_DH]],
-                                np.full(self.n_rows - m - int(self.free[:N_DH].sum()), 1.0 / self.config.sigma_drift_mm)])
+        scale = np.concatenate([np.sqrt(self.effective_weight) / self.row_sigma, 1.0 / self.prior_sigma[self.free[:N_KIN]],
+                                np.full(self.n_rows - m - int(self.free[:N_KIN].sum()), 1.0 / self.config.sigma_drift_mm)])
         scale.setflags(write=False)
         self.__dict__["_scale_cache"] = (key, scale)
         return scale

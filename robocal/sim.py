@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from .data import Dataset
 from .geometry import tangent_basis
-from .kinematics import DEFAULT_ROBOT, DEG, PRESETS, RobotModel, fk_batch, fk_jacobian, perturbed
+from .kinematics import DEFAULT_ROBOT, DEG, PRESETS, RobotModel, fk_jacobian, fk_points, perturbed
 
 FloatArray = NDArray[np.float64]
 
@@ -81,14 +81,13 @@ def work_zone(model: RobotModel, samples: int = 20000) -> WorkZone:
     """
     if model.work_zone is not None:
         seed = np.asarray(model.work_zone["seed_q_deg"], dtype=float)
-        p0, _ = fk_batch(model.params[None], seed[None], model.tool_transform())
-        reach = float(np.percentile(np.linalg.norm(fk_batch(model.params[None], model.home_deg + np.random.default_rng(
-            20240615).uniform(-120.0, 120.0, (2000, 6)), model.tool_transform())[0][0], axis=1), 99))
-        return WorkZone(seed, np.asarray(p0[0, 0], dtype=float), reach)
+        p0, _ = fk_points(model, seed[None])
+        reach = float(np.percentile(np.linalg.norm(fk_points(model, model.home_deg + np.random.default_rng(
+            20240615).uniform(-120.0, 120.0, (2000, 6)))[0], axis=1), 99))
+        return WorkZone(seed, np.asarray(p0[0], dtype=float), reach)
     rng = np.random.default_rng(20240615)
     q = model.home_deg + rng.uniform(-120.0, 120.0, (samples, 6))
-    p, z = fk_batch(model.params[None], q, model.tool_transform())
-    p, z = p[0], z[0]
+    p, z = fk_points(model, q)
     radial = np.linalg.norm(p[:, :2], axis=1)
     reach = float(np.percentile(np.linalg.norm(p, axis=1), 99))
     ok = ((z[:, 2] < -np.cos(35 * DEG)) & (radial > 0.35 * reach) & (radial < 0.8 * reach)
@@ -107,7 +106,7 @@ def work_zone(model: RobotModel, samples: int = 20000) -> WorkZone:
         raise RuntimeError(f"robot {model.name}: no tool-down pose found in its workspace (reach {reach:.0f} mm)")
     cand_q = qr[good]
     seed_q = cand_q[int(np.argmax(_manipulability(model, cand_q)))]
-    tcp = fk_batch(model.params[None], seed_q[None], model.tool_transform())[0][0, 0]
+    tcp = fk_points(model, seed_q[None])[0][0]
     return WorkZone(np.asarray(seed_q, dtype=float), np.asarray(tcp, dtype=float), reach)
 
 
@@ -351,9 +350,9 @@ def plane_seed(model: RobotModel, plane: SimPlane, samples: int = 20000, near: F
     target = plane.centre_mm + 6.0 * zdir
     ref = _zone(model).seed_q if near is None else np.asarray(near, dtype=float)
     q = ref + rng.uniform(-60.0, 60.0, (samples, 6))
-    p, z = fk_batch(model.params[None], q, model.tool_transform())
-    reach = max(float(np.max(np.linalg.norm(p[0], axis=1))), 1.0)
-    cost = (np.linalg.norm(p[0] - target, axis=1) / reach + 2.0 * (1.0 - z[0] @ zdir)
+    p, z = fk_points(model, q)
+    reach = max(float(np.max(np.linalg.norm(p, axis=1))), 1.0)
+    cost = (np.linalg.norm(p - target, axis=1) / reach + 2.0 * (1.0 - z @ zdir)
             + 0.1 * np.linalg.norm((q - ref) / 60.0, axis=1))
     best = np.argsort(cost)[:40]
     qr, ok = ik_position_z(model, np.tile(target, (best.size, 1)), np.tile(zdir, (best.size, 1)), q[best, 5],

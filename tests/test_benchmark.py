@@ -167,12 +167,14 @@ def test_before_row_is_nominal_kinematics_with_fitted_setup(sim_xlsx: Path, sim_
     from robocal.calibrate import CalibrationOptions, calibrate, choose_model, split_indices
     from robocal.io import load_dataset
     from robocal.kinematics import get_robot
+    from robocal.problem import ProblemConfig
 
     _, out = sim_run
     full = load_dataset(sim_xlsx, exclude_outliers=True)
     ds = full.plane_subset(full.planes[:1])
     robot = get_robot("HSR-JR680")
-    opts = CalibrationOptions(per_plane=PER_PLANE, test_fraction=0.2, seed=1)
+    # the benchmark's model: the paper's standard DH
+    opts = CalibrationOptions(per_plane=PER_PLANE, test_fraction=0.2, seed=1, config=ProblemConfig(tilts=False))
     tr, _ = split_indices(ds, 0.2, 1, PER_PLANE)
     choice = choose_model(ds.subset(tr), robot, opts)
     res = calibrate(ds, robot, opts, choice=replace(choice, kinematics="nominal"))

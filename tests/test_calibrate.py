@@ -56,7 +56,9 @@ def test_result_schema(rig_and_data) -> None:
     rig, ds = rig_and_data
     res = calibrate(ds, rig.nominal, CalibrationOptions(seed=1, kinematics="identifiable"))
     json.dumps(res)  # serialisable as is
-    assert len(res["dh"]) == 6 and set(res["dh"][0]) == {"alpha_deg", "a_mm", "d_mm", "theta_offset_deg"}
+    # the DH four, and the Hayati tilt: the HSR-JR680's J2 ∥ J3 pair has one the fit estimates
+    assert len(res["dh"]) == 6 and set(res["dh"][0]) == {"alpha_deg", "a_mm", "d_mm", "theta_offset_deg", "beta_deg"}
+    assert res["dh"][1]["beta_deg"] != 0.0 and all(r["beta_deg"] == 0.0 for i, r in enumerate(res["dh"]) if i != 1)
     assert {"planes", "position_mm", "cable_offset_mm"} <= set(res["anchors"][0])
     assert [p["label"] for p in res["planes"]] == ["P1", "P2", "P3"]
     for key in ("before", "train", "test"):

@@ -49,7 +49,7 @@ def test_exported_kinematics_carry_no_drift_but_predict_does() -> None:
     rig = make_rig(seed=15, drift_mm=0.8, clean=True)
     ds, _ = rig.dataset(60, seed=2)
     res = calibrate(ds, rig.nominal, CalibrationOptions(seed=0, drift="poly:1", test_fraction=0.0, config=CFG))
-    assert set(res["dh"][0]) == {"alpha_deg", "a_mm", "d_mm", "theta_offset_deg"}
+    assert set(res["dh"][0]) == {"alpha_deg", "a_mm", "d_mm", "theta_offset_deg", "beta_deg"}
     L_pred, _ = predict_arrays(res, ds)
     with_drift = rms(L_pred - ds.L_mm)
     res_nodrift = dict(res, drift={"order": 0})

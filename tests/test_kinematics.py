@@ -7,7 +7,20 @@ import json
 import numpy as np
 import pytest
 
-from robocal.kinematics import DH_NAMES, PRESETS, RobotModel, fk, fk_jacobian, get_robot, load_robot, save_robot
+from robocal.kinematics import (
+    KIN_NAMES,
+    PRESETS,
+    RobotModel,
+    fk,
+    fk_batch,
+    fk_jacobian,
+    fk_points,
+    frames,
+    get_robot,
+    load_robot,
+    perturbed,
+    save_robot,
+)
 
 GOOD = {"alpha_deg": 0, "a_mm": 0, "d_mm": 0, "theta_offset_deg": 0}
 
@@ -44,21 +57,30 @@ def test_hsr_jr680_table1_and_home_pose() -> None:
     np.testing.assert_allclose(T[:3, 2], [0, 0, -1], atol=1e-12)
 
 
+def _tilted(m: RobotModel) -> RobotModel:
+    """The preset with tilts on every link, a tool and a base frame: every part of the chain non-trivial."""
+    rng = np.random.default_rng(5)
+    return RobotModel(name=m.name, alpha_deg=m.alpha_deg, a_mm=m.a_mm, d_mm=m.d_mm, theta_offset_deg=m.theta_offset_deg,
+                      home_deg=m.home_deg, beta_deg=rng.normal(0, 0.5, 6), tool_xyz_mm=[5.0, -3.0, 120.0],
+                      tool_rpy_deg=[2.0, -1.0, 30.0], base_xyz_mm=[100.0, -50.0, 300.0], base_rpy_deg=[1.0, -2.0, 45.0])
+
+
 @pytest.mark.parametrize("name", list(PRESETS))
-def test_analytic_jacobian_matches_finite_differences(name: str) -> None:
-    m = PRESETS[name]
+@pytest.mark.parametrize("tilted", [False, True])
+def test_analytic_jacobian_matches_finite_differences(name: str, tilted: bool) -> None:
+    m = _tilted(PRESETS[name]) if tilted else PRESETS[name]
     rng = np.random.default_rng(2)
     q = rng.uniform(-150, 150, (9, 6))
     p, z, Jp, Jz = fk_jacobian(m, q)
-    assert Jp.shape == (9, 3, 24) and Jz.shape == (9, 3, 24)
-    x, h = m.params, 1e-5
-    for k in range(24):
-        e = np.zeros(24)
+    assert Jp.shape == (9, 3, 30) and Jz.shape == (9, 3, 30)
+    x, h = m.kin_params, 1e-5
+    for k in range(30):
+        e = np.zeros(30)
         e[k] = h
         p1, z1, _, _ = fk_jacobian(m.with_params(x + e), q)
         p0, z0, _, _ = fk_jacobian(m.with_params(x - e), q)
-        np.testing.assert_allclose(Jp[:, :, k], (p1 - p0) / (2 * h), atol=1e-5, err_msg=DH_NAMES[k])
-        np.testing.assert_allclose(Jz[:, :, k], (z1 - z0) / (2 * h), atol=1e-8, err_msg=DH_NAMES[k])
+        np.testing.assert_allclose(Jp[:, :, k], (p1 - p0) / (2 * h), atol=1e-5, err_msg=KIN_NAMES[k])
+        np.testing.assert_allclose(Jz[:, :, k], (z1 - z0) / (2 * h), atol=1e-8, err_msg=KIN_NAMES[k])
 
 
 def test_batch_shapes_and_validation() -> None:
@@ -131,3 +153,69 @@ def test_model_is_frozen() -> None:
         m.name = "x"  # type: ignore[misc]
     with pytest.raises(ValueError):
         m.a_mm[0] = 1.0
+
+
+def _matrix_fk(m: RobotModel, q: np.ndarray) -> np.ndarray:
+    """Base·Π RotZ(θ)·TransZ(d)·TransX(a)·RotX(α)·RotY(β)·Tool as explicit 4×4 products, one pose."""
+    def rot(axis: int, deg: float) -> np.ndarray:
+        c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+        i, j = [(1, 2), (2, 0), (0, 1)][axis]
+        R = np.eye(4)
+        R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+        return R
+
+    def trans(x: float, y: float, z: float) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, 3] = [x, y, z]
+        return T
+
+    T = m.base_transform()
+    for i in range(6):
+        T = T @ rot(2, q[i] + m.theta_offset_deg[i]) @ trans(0, 0, m.d_mm[i]) @ trans(m.a_mm[i], 0, 0) \
+            @ rot(0, m.alpha_deg[i]) @ rot(1, m.beta_deg[i])
+    return T @ m.tool_transform()
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_tilt_base_and_tool_match_the_explicit_matrix_product(name: str) -> None:
+    m = _tilted(PRESETS[name])
+    q = np.random.default_rng(4).uniform(-170, 170, (5, 6))
+    T = fk(m, q)
+    for k in range(5):
+        np.testing.assert_allclose(T[k], _matrix_fk(m, q[k]), atol=1e-9)
+    p, z, _, _ = fk_jacobian(m, q)
+    pb, zb = fk_points(m, q)
+    np.testing.assert_allclose(p, T[:, :3, 3], atol=1e-9)
+    np.testing.assert_allclose(z, T[:, :3, 2], atol=1e-12)
+    np.testing.assert_allclose(pb, p, atol=1e-9)
+    np.testing.assert_allclose(zb, z, atol=1e-12)
+    np.testing.assert_allclose(frames(m, q)[:, -1] @ m.tool_transform(), T, atol=1e-9)
+    # a population of models: each row its own tilt
+    X = np.stack([m.kin_params, perturbed(m, np.r_[np.zeros(24), 0.3 * np.ones(6)]).kin_params])
+    P, _ = fk_batch(X, q, m.tool_transform(), m.base_transform())
+    np.testing.assert_allclose(P[1], fk_jacobian(m.with_params(X[1]), q)[0], atol=1e-9)
+
+
+def test_a_tilt_at_zero_is_standard_dh_and_round_trips_through_json(tmp_path) -> None:
+    m = PRESETS["UR5"]
+    assert not m.has_tilt and "beta_deg" not in json.dumps(m.to_dict())  # standard DH files stay as they were
+    assert m.parallel_links() == (1, 2)  # J2 ∥ J3 ∥ J4
+    assert PRESETS["HSR-JR680"].parallel_links() == (1,)
+    t = _tilted(m)
+    save_robot(t, tmp_path / "t.json")
+    back = load_robot(tmp_path / "t.json")
+    np.testing.assert_array_equal(back.kin_params, t.kin_params)
+    np.testing.assert_array_equal(back.base_transform(), t.base_transform())
+    np.testing.assert_allclose(fk(back, m.home_deg), fk(t, m.home_deg), atol=1e-12)
+    assert back.with_params(m.params).beta_deg.tolist() == t.beta_deg.tolist()  # a 24-vector keeps the tilts
+    bad = t.to_dict()
+    bad["dh"][2]["beta_deg"] = 120.0
+    with pytest.raises(ValueError, match=r"dh\[2\]\.beta_deg = 120.0 is out of range"):
+        RobotModel.from_dict(bad, where="r.json")
+    bad["dh"][2]["beta_deg"] = "x"
+    with pytest.raises(ValueError, match=r"r.json: dh\[2\]\.beta_deg must be a finite number"):
+        RobotModel.from_dict(bad, where="r.json")
+    bad = t.to_dict()
+    bad["base"] = {"xyz_mm": [1, 2]}
+    with pytest.raises(ValueError, match="'base.xyz_mm' must be a list of 3"):
+        RobotModel.from_dict(bad, where="r.json")

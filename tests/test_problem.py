@@ -52,7 +52,12 @@ def test_parameter_names_and_layout(sim_data) -> None:
     assert pb.names[:2] == ("alpha1", "alpha2") and pb.names[23] == "theta6"
     assert "anchor[P2].z" in pb.names and "cable_offset[P3]" in pb.names
     assert "plane[P1].t1" in pb.names and "drift[P3].1" in pb.names
-    assert pb.n_params == 24 + 3 * 4 + 3 * 3 + 3
+    assert pb.names[24:30] == tuple(f"beta{i}" for i in range(1, 7))
+    assert pb.n_params == 30 + 3 * 4 + 3 * 3 + 3
+    # the HSR-JR680's one parallel pair (J2 ∥ J3): its tilt is free, the other five are not part of the model
+    assert [n for n, f in zip(pb.names[24:30], pb.free[24:30], strict=True) if f] == ["beta2"]
+    std = CalibrationProblem(ds, rig.nominal, ProblemConfig(tilts=False))
+    assert not std.free[24:30].any()
     assert set(pb.blocks) == {"cable", "plane", "prior", "drift_prior"}
 
 
@@ -62,7 +67,7 @@ def test_true_parameters_give_noise_level_residuals() -> None:
     pb = CalibrationProblem(ds, rig.true, ProblemConfig(anchor="shared"))
     x = pb.x0.copy()
     a = rig.anchors["P1"]
-    x[24:28] = [*a, rig.cable_offset_mm]
+    x[pb.i_anchor:pb.i_anchor + 4] = [*a, rig.cable_offset_mm]
     for j, pl in enumerate(rig.planes):
         # express the true plane in the problem's tangent parametrisation
         v = pl.normal / (pl.normal @ pb.n0[j])

@@ -348,7 +348,9 @@ def test_simulated_rig_selections_are_those_before_the_speed_up() -> None:
     rig = make_rig(seed=7, glitch_rate=0.02)
     ds, _ = rig.dataset(100, seed=2)
     ks = [2, 4, 8, 12, 18, 24]
-    s = select(ds, rig.nominal, ProblemConfig(sigma_L_mm=0.02, sigma_D_mm=0.005), "identifiable", 12, curve_k=ks)
+    # the reference was recorded on the standard DH model (no Hayati tilt)
+    s = select(ds, rig.nominal, ProblemConfig(sigma_L_mm=0.02, sigma_D_mm=0.005, tilts=False), "identifiable", 12,
+               curve_k=ks)
     assert s.J.shape == (293, 2, 41) and s.glitches.tolist() == SIM_GLITCHES
     assert s.indices.tolist() == SIM_STORED["app_indices"]
     assert s.result.value == pytest.approx(SIM_STORED["app_value"], rel=1e-9)

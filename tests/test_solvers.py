@@ -40,7 +40,10 @@ from robocal.solvers.common import ScaledView
 METHODS = available()
 GRADIENT = ("lm", "ls", "ekf", "ukf", "ampc")
 STOCHASTIC = ("pso", "sa", "pf")
-CFG = ProblemConfig(anchor="shared", sigma_L_mm=0.02, sigma_D_mm=0.005, auto_weights=False, sigma_q_deg=0.0)
+# the paper's model (its 24 DH parameters, no Hayati tilt): M1–M8 are the paper's methods, compared on it; the tilt
+# is tested in tests/test_kinematics.py and tests/test_tilt.py
+CFG = ProblemConfig(anchor="shared", sigma_L_mm=0.02, sigma_D_mm=0.005, auto_weights=False, sigma_q_deg=0.0,
+                    tilts=False)
 COMMON = ("f_scale", "loss", "max_iter", "seed", "block_rms")
 # the options each solver takes (user-facing: solver_options of the CLI / RESULT.json)
 OPTIONS: dict[str, tuple[str, ...]] = {

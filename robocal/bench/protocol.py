@@ -106,12 +106,14 @@ class BenchmarkOptions:
         """The calibration options of one fit of ``spec`` in ``repeat`` (seed = repeat, also the solver's seed
         for the stochastic solvers)."""
         from ..calibrate import CalibrationOptions
+        from ..problem import ProblemConfig
         from ..solvers import SOLVERS
 
         seed = {"seed": repeat} if "seed" in SOLVERS[spec.solver].options.names() else {}
         return CalibrationOptions(method=spec.solver, anchor=self.anchor, drift=self.drift, kinematics=self.kinematics,
                                   test_fraction=1.0 - self.train_fraction, seed=repeat, per_plane=self.per_plane,
-                                  select_k=spec.select_k, solver_options=seed, refit_all=False)
+                                  select_k=spec.select_k, solver_options=seed, refit_all=False,
+                                  config=ProblemConfig(tilts=False))  # the paper's model: its 24 DH parameters
 
     def sorted_datasets(self) -> list[str]:
         """The datasets, smallest first (H1, H2, H3)."""
