@@ -2,6 +2,7 @@
 
     robocal export RESULT.json --format urdf|joint-offsets|dh-csv [--out FILE] [--robot ROBOT] [--gate K]
     robocal compensate RESULT.json TARGETS.csv [--out CORRECTED.csv] [--robot ROBOT] [--gate K]
+                       [--base-frame nominal|calibrated] [--max-correction DEG]
 
 Output goes to stdout without ``--out``; with it, the file is written atomically (never partially, and not at
 all on an error). Bad input (a RESULT.json without calibrated kinematics, a malformed TARGETS.csv, an unwritable
@@ -30,16 +31,17 @@ def add_subparsers(subparsers: Any) -> None:
 
     e = subparsers.add_parser(
         "export", help="calibrated robot as URDF, joint zero-offset corrections or DH table (CSV)",
-        description="Export the calibrated kinematics of a RESULT.json. Changes that are not significant "
-                    "(|delta| <= K sigma, from the covariance or the dh_table std) are exported at nominal; the file "
-                    "says which.")
+        description="Export the calibrated kinematics of a RESULT.json: by default the calibrated model as it is "
+                    "(every change). With --gate K, changes that are not significant (|delta| <= K sigma, from the "
+                    "covariance or the dh_table std) are exported at nominal; the file says which.")
     e.add_argument("result", metavar="RESULT.json")
     e.add_argument("--format", required=True, choices=FORMATS)
     e.add_argument("--out", metavar="FILE", help="output file (default: stdout)")
     e.add_argument("--robot", metavar="ROBOT", help="robot JSON file (tool, limits_deg) or preset the calibration "
                    "used; its nominal DH must match RESULT.json")
-    e.add_argument("--gate", type=float, default=2.0, metavar="K",
-                   help="significance gate: export a change only if |delta| > K sigma (default 2; 0 = export all)")
+    e.add_argument("--gate", type=float, default=0.0, metavar="K",
+                   help="significance gate: export a change only if |delta| > K sigma (default 0: the calibrated "
+                        "model, every change; the gate costs accuracy, docs/benchmarks-compensate.md)")
     e.set_defaults(export_command="export")
 
     c = subparsers.add_parser(
@@ -55,6 +57,11 @@ def add_subparsers(subparsers: Any) -> None:
     c.add_argument("--gate", type=float, default=0.0, metavar="K",
                    help="compensate with the significance-gated model of `export --gate K` (default 0: the "
                         "calibrated model as it is)")
+    c.add_argument("--base-frame", choices=("nominal", "calibrated"), default="nominal",
+                   help="nominal (default): correct only the non-rigid part of the calibration, in the base frame "
+                        "closest to the nominal one over the measured poses (a cable-and-dial rig cannot observe a "
+                        "rigid offset of the base; it is printed, to register on the controller if needed); "
+                        "calibrated: keep the calibrated model's own base frame")
     c.add_argument("--max-correction", type=float, default=5.0, metavar="DEG",
                    help="a target needing a larger joint change is reported as near a singularity (default 5)")
     c.set_defaults(export_command="compensate")
@@ -138,7 +145,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_compensate(args: argparse.Namespace) -> int:
-    from robocal.compensate import IKOptions, compensate, corrected_csv
+    from robocal.compensate import IKOptions, compensate, corrected_csv, predicted_sigma_mm, summary
     from robocal.export import gate
     from robocal.targets_io import check_writable, read_targets
 
@@ -151,7 +158,8 @@ def cmd_compensate(args: argparse.Namespace) -> int:
     kin = load_kinematics(args.result, args.robot)
     targets = read_targets(args.targets)
     model = gate(kin, args.gate).model(kin) if args.gate > 0 else kin.calibrated
-    comp = compensate(kin, targets, model, IKOptions(max_correction_deg=args.max_correction))
+    comp = compensate(kin, targets, model, IKOptions(max_correction_deg=args.max_correction),
+                      base=getattr(args, "base_frame", "nominal"))
     fails = comp.failures()
     if fails:
         shown = fails[:MAX_FAILURES_SHOWN]
@@ -162,5 +170,8 @@ def cmd_compensate(args: argparse.Namespace) -> int:
     note = "" if comp.limits_checked else "; joint limits not checked (no limits_deg in the robot file)"
     msg = (f"compensated {len(comp.ok)} targets: largest joint change {abs(comp.dq).max():.4f} deg, "
            f"largest residual {comp.residual_mm.max():.2g} mm / {comp.residual_deg.max():.2g} deg{note}")
-    print(msg, file=sys.stderr if not args.out else sys.stdout)
+    stream = sys.stderr if not args.out else sys.stdout
+    print(msg, file=stream)
+    for line in summary(comp, predicted_sigma_mm(kin, comp.q))[1:]:
+        print(line, file=stream)
     return 0

@@ -11,7 +11,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from robocal.compensate import Compensation, Targets, compensate, corrected_csv
+from robocal.compensate import Compensation, Targets, compensate, corrected_csv, predicted_sigma_mm, summary
 from robocal.export import CalibratedKinematics, export_text, parse_result, with_robot
 from robocal.targets_io import parse_targets
 
@@ -35,7 +35,8 @@ def kinematics(result: Mapping[str, Any], robot: Mapping[str, Any] | None, run: 
 
 
 def export_file(result: Mapping[str, Any], robot: Mapping[str, Any] | None, run: str, fmt: str) -> bytes:
-    """The export of ``fmt`` (URDF, joint offsets, DH CSV), significance-gated at 2σ as ``robocal export``."""
+    """The export of ``fmt`` (URDF, joint offsets, DH CSV): the calibrated model as it is, as ``robocal export``
+    (no significance gate: the same robot the compensated program uses)."""
     return export_text(kinematics(result, robot, run), fmt).encode("utf-8")
 
 
@@ -48,12 +49,14 @@ class CompensatedProgram:
     comp: Compensation
     corrected: bytes | None
     failures: tuple[str, ...]
+    summary: tuple[str, ...] = ()  # what it gives, in sentences (robocal.compensate.summary)
 
 
 def compensate_upload(result: Mapping[str, Any], robot: Mapping[str, Any] | None, run: str, data: bytes,
                       filename: str) -> CompensatedProgram:
     """Corrected joints for an uploaded TARGETS.csv (joint targets q1..q6, or Cartesian x_mm..rz_deg) on the run's
-    calibrated model; ValueError naming file, row and column for a bad file."""
+    calibrated model in the base frame closest to the nominal one (as ``robocal compensate``); ValueError naming
+    file, row and column for a bad file."""
     if len(data) > MAX_TARGETS_BYTES:
         raise ValueError(f"{filename}: {len(data) / 1e6:.1f} MB is larger than the {MAX_TARGETS_BYTES // 1_000_000} "
                          "MB limit for a program")
@@ -62,4 +65,5 @@ def compensate_upload(result: Mapping[str, Any], robot: Mapping[str, Any] | None
     comp = compensate(kin, targets)
     failures = tuple(f"{filename}: {line}" for line in comp.failures())
     text = corrected_csv(comp, targets) if not failures else None
-    return CompensatedProgram(targets, comp, None if text is None else text.encode("utf-8"), failures)
+    return CompensatedProgram(targets, comp, None if text is None else text.encode("utf-8"), failures,
+                              tuple(summary(comp, predicted_sigma_mm(kin, comp.q))))

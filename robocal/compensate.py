@@ -6,9 +6,19 @@ robot base frame, R = Rz(rz)·Ry(ry)·Rx(rx): fixed-axis X-Y-Z, the same matrix 
 and Fanuc W/P/R = rx/ry/rz); the joints the nominal controller would use are its nominal IK solution, seeded by the
 row's q1..q6 when given (they choose the configuration), else by the robot's home pose.
 
-The corrected joints solve FK_calibrated(q)·tool = T* (position and orientation) by damped least squares on the
-6×6 geometric Jacobian, vectorised over all targets (batch axis first), started at the taught joints. The pose
-error is weighted as [Δp (mm), L·Δφ (rad)] with L = ``length_mm`` (1000 mm: 1 mrad counts as 1 mm).
+Base frame (what the data cannot see stays at nominal): a cable-and-dial rig cannot observe where the robot base
+is (the anchor and the planes move with it), so the calibrated model is determined only up to a rigid motion of
+the whole work zone. Compensation therefore works in the base frame closest to the nominal one over the work zone:
+G (4, 4), the rigid transform with G·FK_model(q)·tool ≈ FK_nominal(q)·tool in the least-squares sense over the TCP
+positions of the calibration's measured poses (RESULT.json ``accuracy.gauge``: the rigid part of the calibrated
+change over those poses, to first order), or over the targets when the result has no gauge (Kabsch). The corrected
+joints solve G·FK_model(q)·tool = T*, so only the non-rigid part of the calibrated change is corrected; the rigid
+part, G⁻¹, is reported as the base frame offset (:class:`BaseFrame`: mm and deg) to register on the controller if
+needed. ``base="calibrated"`` keeps the calibrated model's own base frame instead (G = identity).
+
+The corrected joints are found by damped least squares on the 6×6 geometric Jacobian, vectorised over all
+targets (batch axis first), started at the taught joints. The pose error is weighted as [Δp (mm), L·Δφ (rad)]
+with L = ``length_mm`` (1000 mm: 1 mrad counts as 1 mm).
 
 A target is not compensated (``ok`` False, with the reason) when
 - the IK does not converge to ``tol_mm`` / ``tol_deg`` within ``max_iter`` iterations (unreachable target);
@@ -28,13 +38,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .export.result import CalibratedKinematics, rpy_matrix
-from .kinematics import DEG, N_JOINTS, RobotModel, frames
+from .export.urdf import rpy_of
+from .kinematics import DEG, DH_NAMES, N_JOINTS, RobotModel, frames
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
 
 JOINT_COLUMNS = tuple(f"q{i + 1}" for i in range(N_JOINTS))
+BASE_FRAMES = ("nominal", "calibrated")
 POSE_COLUMNS = ("x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg")
 
 
@@ -111,13 +123,66 @@ class IKResult:
 
 
 @dataclass(frozen=True)
+class BaseFrame:
+    """The base frame compensation works in: ``G`` (4, 4), mm, with G·FK_model(q)·tool ≈ FK_nominal(q)·tool over
+    the work zone (least squares over TCP positions); identity when the model's own base frame is kept.
+
+    ``offset`` = G⁻¹ is the base frame offset of the calibrated model against the nominal one (FK_model ≈
+    offset·FK_nominal there): the rigid part of the calibrated change, which a cable-and-dial rig cannot observe
+    and compensation therefore leaves out. ``centre_mm`` (3,) is the centre of the work zone; ``over`` says which
+    poses the work zone is (``"none"`` when G is the identity by choice or for want of poses).
+    """
+
+    G: FloatArray
+    centre_mm: FloatArray
+    over: str
+
+    @property
+    def offset(self) -> FloatArray:
+        """G⁻¹ (4, 4), mm."""
+        return np.asarray(np.linalg.inv(self.G), dtype=float)
+
+    @property
+    def shift_mm(self) -> float:
+        """How far the offset moves the centre of the work zone (mm)."""
+        H = self.offset
+        return float(np.linalg.norm(H[:3, :3] @ self.centre_mm + H[:3, 3] - self.centre_mm))
+
+    @property
+    def rotation_deg(self) -> float:
+        """Rotation angle of the offset (deg)."""
+        return float(np.linalg.norm(rotation_log(self.G[None, :3, :3])[0]) / DEG)
+
+    @property
+    def xyz_mm(self) -> FloatArray:
+        """Translation of the offset at the base origin (3,), mm."""
+        return np.asarray(self.offset[:3, 3], dtype=float)
+
+    @property
+    def rpy_deg(self) -> FloatArray:
+        """Rotation of the offset as URDF roll, pitch, yaw (3,), deg: R = Rz(yaw)·Ry(pitch)·Rx(roll)."""
+        return np.asarray(np.degrees(rpy_of(self.offset[:3, :3])), dtype=float)
+
+    def describe(self) -> str:
+        """One sentence: the base frame offset left out, or that none was."""
+        if self.over == "none":
+            return "Base frame: the calibrated model's own (no base frame offset left out)."
+        x, y, z = self.xyz_mm
+        r, p, w = self.rpy_deg
+        return (f"Base frame offset (not compensated: a cable-and-dial rig cannot observe it): {self.shift_mm:.3f} mm "
+                f"at the work-zone centre and {self.rotation_deg:.4f} deg rotation (over {self.over}; as a base "
+                f"transform xyz = {x:.3f}, {y:.3f}, {z:.3f} mm, rpy = {r:.4f}, {p:.4f}, {w:.4f} deg); register the "
+                "base frame on the controller if needed.")
+
+
+@dataclass(frozen=True)
 class Compensation:
     """Per target (N rows): taught and corrected joints (deg), residual and uncorrected pose errors, status.
 
     ``q_taught`` are the nominal controller's joints (the row's q, or the nominal IK solution of a Cartesian
-    target); ``uncorrected_mm``/``_deg``: pose error of the calibrated model at ``q_taught`` against the intended
-    pose (what the correction removes, as far as the calibration knows); ``residual_mm``/``_deg``: the same at
-    the corrected joints. ``reason[i]`` is empty when ``ok[i]``.
+    target); ``uncorrected_mm``/``_deg``: pose error of the calibrated model (in the base frame ``base``) at
+    ``q_taught`` against the intended pose (what the correction removes, as far as the calibration knows);
+    ``residual_mm``/``_deg``: the same at the corrected joints. ``reason[i]`` is empty when ``ok[i]``.
     """
 
     rows: IntArray
@@ -132,6 +197,7 @@ class Compensation:
     reason: tuple[str, ...]
     limits_checked: bool
     iterations: int
+    base: BaseFrame
 
     @property
     def dq(self) -> FloatArray:
@@ -174,6 +240,16 @@ def rotation_log(R: FloatArray) -> FloatArray:
         axis = col / np.linalg.norm(col, axis=1, keepdims=True)
         out[near_pi] = axis * ang[near_pi, None]
     return np.asarray(out, dtype=float)
+
+
+def rotation_exp(w: FloatArray) -> FloatArray:
+    """Rotation matrix (3, 3) of the rotation vector w (3,), rad (Rodrigues)."""
+    ang = float(np.linalg.norm(w))
+    if ang < 1e-15:
+        return np.eye(3)
+    k = w / ang
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.asarray(np.eye(3) + np.sin(ang) * K + (1.0 - np.cos(ang)) * (K @ K), dtype=float)
 
 
 def pose_error(T: FloatArray, T_target: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -231,6 +307,62 @@ def solve_ik(model: RobotModel, tool: FloatArray, T_target: FloatArray, q0_deg: 
     return IKResult(q, res_mm, res_deg, ratio, np.asarray(conv), it)
 
 
+# --------------------------------------------------------------------------- base frame
+def rigid_fit(P: FloatArray, Q: FloatArray) -> FloatArray:
+    """The rigid transform M (4, 4) minimising Σ‖R·p + t − q‖² over points P, Q (N, 3), mm (Kabsch, no reflection)."""
+    pc, qc = P.mean(axis=0), Q.mean(axis=0)
+    U, _, Vt = np.linalg.svd((P - pc).T @ (Q - qc))
+    D = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(Vt.T @ U.T)))])
+    M = np.eye(4)
+    M[:3, :3] = Vt.T @ D @ U.T
+    M[:3, 3] = qc - M[:3, :3] @ pc
+    return M
+
+
+def gauge_base_frame(kin: CalibratedKinematics, model: RobotModel) -> BaseFrame | None:
+    """G from RESULT.json ``accuracy.gauge`` (None without one): the rigid motion ρ = C·Δθ (t mm, ω rad about the
+    centre c) that best absorbs the change ``model`` − nominal over the calibration's measured poses, to first
+    order; offset = Trans(c + t)·Rot(ω)·Trans(−c), G = offset⁻¹."""
+    g = (kin.accuracy or {}).get("gauge")
+    if not g:
+        return None
+    names = [str(n) for n in g["dh_names"]]
+    C = np.asarray(g["rigid_from_params"], dtype=float).reshape(6, len(names))
+    c = np.asarray(g["centre_mm"], dtype=float)
+    d = np.asarray(model.params - kin.nominal.params, dtype=float)[[DH_NAMES.index(n) for n in names]]
+    rho = C @ d
+    H = np.eye(4)
+    H[:3, :3] = rotation_exp(rho[3:])
+    H[:3, 3] = c + rho[:3] - H[:3, :3] @ c
+    poses = (kin.accuracy or {}).get("over", {}).get("poses")
+    over = f"the calibration's {poses} measured poses" if poses else "the calibration's measured poses"
+    return BaseFrame(np.asarray(np.linalg.inv(H), dtype=float), c, over)
+
+
+def base_frame(kin: CalibratedKinematics, model: RobotModel | None = None, q_zone: FloatArray | None = None,
+               base: str = "nominal") -> BaseFrame:
+    """The base frame compensation with ``model`` (default: the calibrated one) works in (see the module docstring).
+
+    ``base="nominal"``: the frame closest to the nominal one over the calibration's measured poses (RESULT.json
+    ``accuracy.gauge``), else over the TCP positions of ``q_zone`` (N, 6) deg (Kabsch; needs ≥ 3 poses spread in two
+    directions); with neither, the model's own frame (``over`` = "none"). ``base="calibrated"``: the model's own.
+    """
+    if base not in BASE_FRAMES:
+        raise ValueError(f"base must be one of {', '.join(BASE_FRAMES)}, got {base!r}")
+    model = model or kin.calibrated
+    if base == "nominal":
+        g = gauge_base_frame(kin, model)
+        if g is not None:
+            return g
+        if q_zone is not None and q_zone.shape[0] >= 3:
+            p_nom = tcp_pose(kin.nominal, kin.tool, q_zone)[:, :3, 3]
+            sv = np.linalg.svd(p_nom - p_nom.mean(axis=0), compute_uv=False)
+            if sv[1] / np.sqrt(q_zone.shape[0]) >= 1.0:  # ≥ 1 mm RMS spread in a second direction
+                G = rigid_fit(tcp_pose(model, kin.tool, q_zone)[:, :3, 3], p_nom)
+                return BaseFrame(G, p_nom.mean(axis=0), f"the {q_zone.shape[0]} targets")
+    return BaseFrame(np.eye(4), np.zeros(3), "none")
+
+
 # --------------------------------------------------------------------------- compensation
 def intended_poses(kin: CalibratedKinematics, targets: Targets,
                    opts: IKOptions | None = None) -> tuple[FloatArray, FloatArray, list[str]]:
@@ -260,14 +392,17 @@ def intended_poses(kin: CalibratedKinematics, targets: Targets,
 
 
 def compensate(kin: CalibratedKinematics, targets: Targets, model: RobotModel | None = None,
-               opts: IKOptions | None = None) -> Compensation:
-    """Corrected joints for every target on ``model`` (default: the calibrated model of ``kin``)."""
+               opts: IKOptions | None = None, base: str = "nominal") -> Compensation:
+    """Corrected joints for every target on ``model`` (default: the calibrated model of ``kin``) in the base frame
+    of :func:`base_frame` (``base``): G·FK_model(q)·tool = T*."""
     o = opts or IKOptions()
     model = model or kin.calibrated
     T_star, q_taught, reasons = intended_poses(kin, targets, o)
+    frame = base_frame(kin, model, q_taught[[not r for r in reasons]], base)
+    T_goal = np.linalg.inv(frame.G) @ T_star  # FK_model(q)·tool = G⁻¹·T*
     T0 = tcp_pose(model, kin.tool, q_taught)
-    dp0, dphi0 = pose_error(T0, T_star)
-    ik = solve_ik(model, kin.tool, T_star, q_taught, o)
+    dp0, dphi0 = pose_error(T0, T_goal)
+    ik = solve_ik(model, kin.tool, T_goal, q_taught, o)
     dq = ik.q_deg - q_taught
     lim = kin.limits_deg
     for i in range(len(targets)):  # building messages only; the numerics above are batched
@@ -298,8 +433,55 @@ def compensate(kin: CalibratedKinematics, targets: Targets, model: RobotModel | 
         rows=targets.rows, cartesian=targets.is_cartesian, q_taught=q_taught, q=ik.q_deg,
         residual_mm=ik.residual_mm, residual_deg=ik.residual_deg, uncorrected_mm=np.linalg.norm(dp0, axis=1),
         uncorrected_deg=np.linalg.norm(dphi0, axis=1) / DEG, ok=ok, reason=tuple(reasons),
-        limits_checked=lim is not None, iterations=ik.iterations,
+        limits_checked=lim is not None, iterations=ik.iterations, base=frame,
     )
+
+
+def predicted_sigma_mm(kin: CalibratedKinematics, q_deg: FloatArray) -> FloatArray | None:
+    """Predicted 1σ TCP position error (N,) mm of the calibrated model at joints q (N, 6) deg: the parameter
+    covariance through the TCP Jacobian, base-frame offset removed (RESULT.json ``accuracy.gauge``, as
+    ``accuracy.tcp_rms_mm``); None when the result has no covariance or no gauge."""
+    from .accuracy import pose_covariance
+
+    g = (kin.accuracy or {}).get("gauge")
+    if not g or kin.cov is None or kin.cov_names is None or q_deg.shape[0] == 0:
+        return None
+    names = [str(n) for n in g["dh_names"]]
+    C = np.asarray(g["rigid_from_params"], dtype=float).reshape(6, len(names))
+    keep = [i for i, n in enumerate(names) if n in kin.cov_names]
+    if not keep:
+        return None
+    ci = [kin.cov_names.index(names[i]) for i in keep]
+    _, S = pose_covariance(kin.calibrated, q_deg, [DH_NAMES.index(names[i]) for i in keep],
+                           kin.cov[np.ix_(ci, ci)], C[:, keep], np.asarray(g["centre_mm"], dtype=float))
+    return np.asarray(np.sqrt(np.maximum(np.einsum("nii->n", S), 0.0)), dtype=float)
+
+
+def summary(comp: Compensation, predicted_mm: FloatArray | None) -> list[str]:
+    """What a compensated program gives, in sentences (the CLI and the Results page): the joint changes, what the
+    calibration sees the taught joints miss by (the non-rigid part, in the base frame of ``comp.base``), what it
+    predicts for the real robot at the corrected targets (``predicted_mm`` (N,) 1σ, :func:`predicted_sigma_mm`),
+    and the base frame offset left out."""
+    ok = comp.ok
+    n = int(np.sum(ok))
+    if n == 0:
+        return [comp.base.describe()]
+    unc = comp.uncorrected_mm[ok]
+    part = "the non-rigid part of the calibrated change" if comp.base.over != "none" else "the calibrated change"
+    out = [f"{n} targets corrected: largest joint change {float(np.abs(comp.dq[ok]).max()):.4f} deg.",
+           f"Taught joints: the calibration sees them miss the intended tool point by up to {float(unc.max()):.3f} "
+           f"mm (RMS {float(np.sqrt(np.mean(unc**2))):.3f} mm; {part}); the corrected joints remove it (left on the "
+           f"model: {float(comp.residual_mm[ok].max()):.2g} mm)."]
+    if predicted_mm is not None:
+        pm = predicted_mm[ok]
+        out.append(f"On the real robot the calibration predicts the corrected targets within "
+                   f"{float(np.sqrt(np.mean(pm**2))):.3f} mm (1 sigma RMS over the targets; up to {float(pm.max()):.3f} "
+                   "mm), base frame offset aside.")
+    else:
+        out.append("RESULT.json has no parameter covariance and gauge: no accuracy can be predicted for the real "
+                   "robot.")
+    out.append(comp.base.describe())
+    return out
 
 
 def corrected_columns(comp: Compensation) -> dict[str, FloatArray]:

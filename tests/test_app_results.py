@@ -83,6 +83,14 @@ def test_exports_of_a_corrected_run(corrected: tuple[dict[str, Any], WizardState
     lines = out.corrected.decode().splitlines()
     assert lines[0].startswith("row,name,q1") and len(lines) == 13
     assert float(out.comp.uncorrected_mm.max()) > 0.1 and float(out.comp.residual_mm.max()) < 1e-3
+    # one robot (issue 21.3): every download is the ungated calibrated model the program was compensated on
+    for text in (urdf, offsets, "\n".join(dh)):
+        assert "gate off" in text
+    cal = [float(ln.split(",")[4]) for ln in dh[1:]]
+    assert np.allclose([float(ln.split(",")[8]) for ln in dh[1:]], cal, rtol=0, atol=0)  # exported == calibrated
+    # the claim is what the calibration predicts for the real robot, the base frame offset named
+    assert "predicts the corrected targets within" in out.summary[2]
+    assert out.summary[-1].startswith("Base frame offset (not compensated")
     with pytest.raises(ValueError, match=r"^bad\.csv: .*row 2"):
         export_service.compensate_upload(res, st.robot, "lm", b"q1,q2,q3,q4,q5,q6\n1,2,3,4,5,6\n1,2,x,4,5,6\n",
                                          "bad.csv")

@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 from procutil import run_module
 
+from robocal.calibrate import CalibrationOptions, calibrate
 from robocal.compensate import (
     IKOptions,
     Targets,
@@ -22,13 +23,16 @@ from robocal.compensate import (
     corrected_csv,
     pose_error,
     pose_matrix,
+    predicted_sigma_mm,
+    rigid_fit,
     rotation_log,
     solve_ik,
+    summary,
     tcp_pose,
 )
 from robocal.export import parse_result, rpy_matrix, tool_matrix
-from robocal.kinematics import PRESETS
-from robocal.sim import HSRP_SEED_Q
+from robocal.kinematics import DH_NAMES, PRESETS
+from robocal.sim import HSRP_SEED_Q, make_rig
 from robocal.targets_io import TargetsError, parse_targets, write_atomic
 
 REPO = Path(__file__).resolve().parents[1]
@@ -85,15 +89,74 @@ def test_corrected_joints_reach_the_intended_pose_on_the_calibrated_model(kin: A
     q = working_zone(300)
     comp = compensate(kin, Targets.from_joints(q))
     assert comp.ok.all(), comp.failures()[:3]
-    T_int = tcp_pose(kin.nominal, kin.tool, q)
+    # in the base frame closest to the nominal one: G·FK_calibrated(q)·tool = the intended pose
+    assert comp.base.over == "the calibration's 120 measured poses"
+    T_int = np.linalg.inv(comp.base.G) @ tcp_pose(kin.nominal, kin.tool, q)
     dp, dphi = pose_error(tcp_pose(kin.calibrated, kin.tool, comp.q), T_int)  # independent check of the claim
     assert np.max(np.linalg.norm(dp, axis=1)) < 1e-5 and np.max(np.linalg.norm(dphi, axis=1)) < 1e-9
     assert np.allclose(comp.residual_mm, np.linalg.norm(dp, axis=1), atol=1e-12)
     # the correction is what moves the calibrated robot back: before it, it misses by the calibration's change
     dp0, _ = pose_error(tcp_pose(kin.calibrated, kin.tool, q), T_int)
     assert np.allclose(comp.uncorrected_mm, np.linalg.norm(dp0, axis=1)) and comp.uncorrected_mm.min() > 0.1
+    # that is the non-rigid part of the change: the full change (the calibrated model's own base frame) is larger
+    own = compensate(kin, Targets.from_joints(q), base="calibrated")
+    assert own.base.over == "none" and np.array_equal(own.base.G, np.eye(4))
+    full, _ = pose_error(tcp_pose(kin.calibrated, kin.tool, q), tcp_pose(kin.nominal, kin.tool, q))
+    assert np.allclose(own.uncorrected_mm, np.linalg.norm(full, axis=1))
+    assert np.sqrt(np.mean(comp.uncorrected_mm**2)) < 0.5 * np.sqrt(np.mean(own.uncorrected_mm**2))
     assert np.array_equal(comp.dq, comp.q - q) and 0 < np.abs(comp.dq).max() < 2.0
     assert not comp.limits_checked
+
+
+def test_a_rigid_change_of_the_base_is_not_compensated_but_reported(kin: Any) -> None:
+    """θ1 and d1 move the whole arm rigidly: a cable-and-dial rig cannot see that, so compensation leaves it out
+    (here without a gauge in RESULT.json: the base frame is fitted over the targets) and names it."""
+    rigid = kin.nominal.params.copy()
+    rigid[DH_NAMES.index("theta1")] += 0.2
+    rigid[DH_NAMES.index("d1")] += 3.0
+    k = replace(kin, calibrated=kin.nominal.with_params(rigid), accuracy=None)
+    q = working_zone(40, seed=5)
+    comp = compensate(k, Targets.from_joints(q))
+    assert comp.ok.all() and comp.base.over == "the 40 targets"
+    assert np.abs(comp.dq).max() < 1e-7 and comp.uncorrected_mm.max() < 1e-6
+    assert comp.base.rotation_deg == pytest.approx(0.2, abs=1e-9)
+    assert np.allclose(comp.base.xyz_mm, [0.0, 0.0, 3.0], atol=1e-9)
+    assert comp.base.rpy_deg == pytest.approx([0.0, 0.0, 0.2], abs=1e-9)
+    assert "Base frame offset (not compensated" in comp.base.describe()
+    own = compensate(k, Targets.from_joints(q), base="calibrated")  # the calibrated frame: the full change
+    assert own.ok.all() and np.allclose(own.dq[:, 0], -0.2, atol=1e-6) and own.uncorrected_mm.min() > 3.0
+
+
+def test_compensation_never_moves_the_true_robot_further_from_its_targets() -> None:
+    """Issue 21.3: the simulated rig, its truth known, calibrated with the defaults. Seed 8: in the calibrated
+    model's own base frame the true tool went further from the targets (2.2 → 3.1 mm RMS); in the base frame
+    closest to the nominal one it does not, and the part the rig measures (after the best rigid fit) falls > 5×."""
+    rig = make_rig(seed=8)
+    ds, _ = rig.dataset(80, seed=9)
+    res = json.loads(json.dumps(calibrate(ds, rig.nominal, CalibrationOptions(seed=8)),
+                                default=lambda v: v.tolist() if hasattr(v, "tolist") else list(v)))
+    k = parse_result(res)
+    rng = np.random.default_rng(10_008)
+    q = ds.q_deg[rng.integers(0, len(ds), 200)] + rng.normal(0.0, 2.0, (200, 6))
+    comp = compensate(k, Targets.from_joints(q))
+    ok = comp.ok
+    assert ok.sum() >= 190
+    goal = tcp_pose(k.nominal, k.tool, q[ok])[:, :3, 3]
+    before = tcp_pose(rig.true, k.tool, q[ok])[:, :3, 3]
+    after = tcp_pose(rig.true, k.tool, comp.q[ok])[:, :3, 3]
+
+    def rms(p: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum((p - goal) ** 2, axis=1))))
+
+    def nonrigid(p: np.ndarray) -> float:
+        M = rigid_fit(p, goal)
+        return rms(p @ M[:3, :3].T + M[:3, 3])
+
+    assert rms(after) <= rms(before)
+    assert nonrigid(after) * 5 <= nonrigid(before)
+    lines = summary(comp, predicted_sigma_mm(k, comp.q))
+    assert lines[0].startswith(f"{ok.sum()} targets corrected") and "predicts the corrected targets within" in lines[2]
+    assert lines[-1] == comp.base.describe() and comp.base.shift_mm > 0.5
 
 
 def test_a_nominal_model_needs_no_correction(kin: Any) -> None:
@@ -108,7 +171,7 @@ def test_tool_offset_is_applied(kin: Any) -> None:
     q = working_zone(50, seed=2)
     comp = compensate(k, Targets.from_joints(q))
     assert comp.ok.all()
-    dp, dphi = pose_error(tcp_pose(k.calibrated, tool, comp.q), tcp_pose(k.nominal, tool, q))
+    dp, dphi = pose_error(tcp_pose(k.calibrated, tool, comp.q), np.linalg.inv(comp.base.G) @ tcp_pose(k.nominal, tool, q))
     assert np.max(np.linalg.norm(dp, axis=1)) < 1e-5
     flange = compensate(kin, Targets.from_joints(q))
     # a full pose match does not depend on the tool (FK·tool = FK*·tool ⇔ FK = FK*), the TCP error before it does
@@ -264,6 +327,17 @@ def test_cli_compensate_writes_the_corrected_file(result: dict[str, Any], kin: A
     # the gated model gives a slightly different correction
     p = robocal("compensate", str(rp), str(tp), "--gate", "2")
     assert p.returncode == 0 and p.stdout != out.read_text()
+    # what it gives: the prediction for the real robot and the base frame offset left out, named
+    p = robocal("compensate", str(rp), str(tp), "--out", str(out))
+    said = p.stdout.splitlines()
+    assert said[2].startswith("On the real robot the calibration predicts the corrected targets within ")
+    assert said[3].startswith("Base frame offset (not compensated: a cable-and-dial rig cannot observe it): ")
+    # --base-frame calibrated keeps the calibrated model's own base frame: the full change is corrected
+    p = robocal("compensate", str(rp), str(tp), "--base-frame", "calibrated")
+    own = compensate(kin, Targets.from_joints(q), base="calibrated")
+    assert p.returncode == 0 and np.allclose(pd.read_csv(io.StringIO(p.stdout))[[f"q{i}" for i in range(1, 7)]]
+                                             .to_numpy(), own.q, atol=1e-9)
+    assert "Base frame: the calibrated model's own" in p.stderr
 
 
 def test_cli_compensate_failed_targets_exit_2_and_no_file(result: dict[str, Any], tmp_path: Path) -> None:

@@ -22,6 +22,7 @@ from robocal.export import (
     SIGNIFICANT,
     NoCalibratedKinematics,
     ResultError,
+    base_frame_note,
     dh_csv,
     export_text,
     gate,
@@ -202,6 +203,22 @@ def test_urdf_is_the_gated_model_and_says_so(result: dict[str, Any], tmp_path: P
     assert 'type="continuous"' in text and "No joint limits" in text
 
 
+def test_default_export_is_the_calibrated_model_and_names_its_base_frame(result: dict[str, Any],
+                                                                         tmp_path: Path) -> None:
+    """Issue 21.3: by default every export carries the calibrated model (no significance gate)."""
+    kin = parse_result(result)
+    assert gate(kin, 2.0).at_nominal, "the fixture has changes a 2-sigma gate would reset"
+    text = export_text(kin, "urdf")
+    q = np.random.default_rng(2).uniform(-120.0, 120.0, (50, 6))
+    assert np.allclose(_urdf_fk(text, q, tmp_path)[:, :3, 3] * 1000.0, fk(kin.calibrated, q)[:, :3, 3], atol=1e-6)
+    offsets = pd.read_csv(io.StringIO(export_text(kin, "joint-offsets")), comment="#")
+    assert np.array_equal(offsets.correction_deg.to_numpy(), kin.delta[18:24])
+    for fmt in ("urdf", "joint-offsets", "dh-csv"):
+        t = export_text(kin, fmt)
+        assert "Significance gate off" in t and "Base frame: this model is the calibration in its own base frame" in t
+        assert "register the base frame on the controller if needed" in t
+
+
 def test_urdf_with_limits_has_revolute_joints(result: dict[str, Any], tmp_path: Path) -> None:
     kin = replace(parse_result(result), limits_deg=np.array([[-170.0, 170.0]] * 6))
     text = urdf_text(kin, gate(kin))
@@ -259,10 +276,17 @@ def test_cli_export_formats(result: dict[str, Any], tmp_path: Path) -> None:
     result = {k: v for k, v in result.items() if k != "covariance"}  # the fallback path: std columns only
     rp = tmp_path / "RESULT.json"
     rp.write_text(json.dumps(result))
-    p = robocal("export", str(rp), "--format", "dh-csv")
+    p = robocal("export", str(rp), "--format", "dh-csv")  # default: the calibrated model, every change (issue 21.3)
+    assert p.returncode == 0 and p.stderr == "", p.stderr
+    kin = parse_result(result, where=str(rp))
+    assert p.stdout == export_text(kin, "dh-csv") == export_text(kin, "dh-csv", 0.0)
+    assert "Significance gate off" in p.stdout
+    df = pd.read_csv(io.StringIO(p.stdout), comment="#")
+    assert np.array_equal(df.exported.to_numpy(), kin.calibrated.params)
+    p = robocal("export", str(rp), "--format", "dh-csv", "--gate", "2")  # the gate stays an option
     assert p.returncode == 0, p.stderr
     assert p.stderr.startswith(f"robocal export: warning: {rp} has no covariance: ")
-    assert p.stdout == dh_csv(parse_result(result, where=str(rp)), gate(parse_result(result)))
+    assert p.stdout == dh_csv(kin, gate(kin, 2.0), (base_frame_note(kin, gate(kin, 2.0)),))
     out = tmp_path / "robot.urdf"
     p = robocal("export", str(rp), "--format", "urdf", "--out", str(out))
     assert p.returncode == 0 and p.stdout == "" and out.read_text().startswith("<?xml")

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import streamlit as st
 
 import sessions as store
@@ -233,8 +232,10 @@ elif not typed.corrected:
     st.info("Nothing to export: this run kept the nominal kinematics, so the controller needs no change — its DH "
             "table, zero offsets and programs stay as they are.", icon=":material/block:")
 else:
-    st.caption("Changes the data do not determine significantly (within 2σ of their uncertainty) are exported at "
-               "nominal; each file says which.")
+    st.caption("One robot: the URDF, the joint zero offsets, the DH table and the compensated program all carry the "
+               "calibrated model as it is (`robocal export --gate K` exports only the significant changes, at a "
+               "cost in accuracy). A rigid offset of the whole base frame, which a cable-and-dial rig cannot "
+               "observe, is left out of the compensated program and named in every file.")
     e = st.columns(len(export_service.EXPORTS))
     for col, (fmt_name, (label, suffix, mime, what)) in zip(e, export_service.EXPORTS.items(), strict=True):
         try:
@@ -247,7 +248,8 @@ else:
         st.markdown("Upload the program's targets as a CSV: joint targets **q1..q6** (deg, as taught on the "
                     "controller), or Cartesian targets **x_mm, y_mm, z_mm, rx_deg, ry_deg, rz_deg** in the robot "
                     "base frame. The corrected file has, per target, the joints for which the calibrated robot "
-                    "reaches the intended pose, the change per joint and what is left (mm, deg).")
+                    "reaches the intended pose, the change per joint and what is left (mm, deg). Only what the "
+                    "calibration measured is corrected: a rigid offset of the whole base frame stays at nominal.")
         up = st.file_uploader("Program targets (CSV)", type=["csv", "txt", "tsv"], key="results.targets")
         if up is not None:
             try:
@@ -261,12 +263,9 @@ else:
                              "corrected file is offered:\n\n" + "\n".join(f"- {md_escape(f)}"
                                                                            for f in prog.failures[:20]))
                 else:
-                    left = float(comp.residual_mm.max())
-                    st.success(f"{len(prog.targets)} targets corrected: the largest joint change is "
-                               f"{np.abs(comp.dq).max():.4f}°; the tool-point miss of the intended poses drops from up "
-                               f"to {comp.uncorrected_mm.max():.3f} mm to "
-                               + (f"{left:.3f} mm." if left >= 0.001 else "below 0.001 mm."),
-                               icon=":material/check_circle:")
+                    st.success(" ".join(prog.summary[:-1]), icon=":material/check_circle:")
+                    if prog.summary:
+                        st.info(prog.summary[-1], icon=":material/my_location:")
                     assert prog.corrected is not None
                     st.download_button("Download the corrected program (CSV)", prog.corrected,
                                        file_name=f"{up.name.rsplit('.', 1)[0]}-corrected.csv", mime="text/csv",

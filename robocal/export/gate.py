@@ -1,7 +1,9 @@
 """Significance gate: which calibrated DH changes are exported, and which stay at nominal.
 
-Rule: a DH change Δ = calibrated − nominal is *significant* when |Δ| > k·σ (k = ``n_sigma``, default 2, about a
-95 % two-sided test), σ its 1σ uncertainty: the square root of the covariance diagonal when RESULT.json has a
+Off by default (``n_sigma = 0``: every export carries the calibrated model; with a prior the fitted value is already
+the best estimate, and zeroing changes costs accuracy). When asked for (``--gate K``, K = 2 is about a 95 %
+two-sided test): a DH change Δ = calibrated − nominal is *significant* when |Δ| > k·σ (k = ``n_sigma``), σ its 1σ
+uncertainty: the square root of the covariance diagonal when RESULT.json has a
 ``covariance``, else the ``std_*`` column of ``dh_table``. Parameters the calibration held at nominal
 (``fixed_parameters``) and parameters without an uncertainty are not significant. ``n_sigma = 0`` turns the gate
 off (every estimated change is exported as calibrated).
@@ -75,8 +77,8 @@ class Gate:
         return txt
 
 
-def gate(kin: CalibratedKinematics, n_sigma: float = 2.0) -> Gate:
-    """Apply the significance rule of this module to a calibration result."""
+def gate(kin: CalibratedKinematics, n_sigma: float = 0.0) -> Gate:
+    """Apply the significance rule of this module to a calibration result (default 0: off, every change kept)."""
     if not (np.isfinite(n_sigma) and n_sigma >= 0):
         raise ValueError(f"n_sigma must be a non-negative number, got {n_sigma!r}")
     delta = kin.delta

@@ -41,10 +41,11 @@ def provenance(kin: CalibratedKinematics) -> list[str]:
     return [f"robocal calibration of {kin.robot} from {kin.source}; kinematics: {kin.kinematics}; tool: {tool}"]
 
 
-def dh_csv(kin: CalibratedKinematics, g: Gate) -> str:
-    """One row per DH parameter: nominal, calibrated, delta, 1σ, status, exported value and exported delta."""
+def dh_csv(kin: CalibratedKinematics, g: Gate, notes: tuple[str, ...] = ()) -> str:
+    """One row per DH parameter: nominal, calibrated, delta, 1σ, status, exported value and exported delta;
+    ``notes``: more header lines."""
     buf = io.StringIO()
-    buf.write(_header([*provenance(kin), g.describe(),
+    buf.write(_header([*provenance(kin), g.describe(), *notes,
                        "Columns: exported is the value to use (nominal + exported_delta); std is 1 sigma (empty: "
                        "not estimated); status says why a parameter is exported at nominal."]))
     w = csv.writer(buf, lineterminator="\n")
@@ -61,15 +62,17 @@ def dh_csv(kin: CalibratedKinematics, g: Gate) -> str:
     return buf.getvalue()
 
 
-def joint_offsets_csv(kin: CalibratedKinematics, g: Gate) -> str:
-    """Per joint: the zero-offset correction (deg, significance-gated), the calibrated Δθ, its 1σ and status."""
+def joint_offsets_csv(kin: CalibratedKinematics, g: Gate, notes: tuple[str, ...] = ()) -> str:
+    """Per joint: the zero-offset correction (deg; the calibrated Δθ unless gated), the calibrated Δθ, its 1σ and
+    status; ``notes``: more header lines."""
     buf = io.StringIO()
     theta = [6 * 3 + i for i in range(N_JOINTS)]
     other = [n for k, n in enumerate(DH_NAMES) if not n.startswith("theta") and g.significant[k]
              and g.exported_delta[k] != 0.0]
-    lines = [*provenance(kin), SIGN_CONVENTION, g.describe()]
+    lines = [*provenance(kin), SIGN_CONVENTION, g.describe(), *notes]
     if other:
-        lines.append("Joint offsets carry only the theta changes. Also significant, and not representable as joint "
+        kind = "significant" if g.n_sigma > 0 else "changed by the calibration"
+        lines.append(f"Joint offsets carry only the theta changes. Also {kind}, and not representable as joint "
                      f"offsets: {', '.join(other)}; use the URDF export or robocal compensate for the full correction.")
     buf.write(_header(lines))
     w = csv.writer(buf, lineterminator="\n")

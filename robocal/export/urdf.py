@@ -34,7 +34,7 @@ def _comment(text: str) -> str:
     return "<!-- " + text.replace("--", "- -") + " -->"
 
 
-def _rpy_of(R: FloatArray) -> tuple[float, float, float]:
+def rpy_of(R: FloatArray) -> tuple[float, float, float]:
     """URDF rpy (rad) with R = Rz(y)·Ry(p)·Rx(r); for the tool only (the DH origins are exact by construction)."""
     sp = -float(R[2, 0])
     p = math.atan2(sp, math.hypot(float(R[0, 0]), float(R[1, 0])))
@@ -82,7 +82,7 @@ def to_urdf(model: RobotModel, tool: FloatArray | None = None, limits_deg: Float
     out.append(f'  <joint name="flange" type="fixed">\n    <parent link="link6"/>\n    <child link="flange"/>\n'
                f'    {origin(N_JOINTS - 1)}\n  </joint>')
     T = np.eye(4) if tool is None else np.asarray(tool, dtype=float)
-    r, p, y = _rpy_of(T[:3, :3])
+    r, p, y = rpy_of(T[:3, :3])
     t = T[:3, 3] / 1000.0
     out.append(f'  <joint name="tool" type="fixed">\n    <parent link="flange"/>\n    <child link="tcp"/>\n'
                f'    <origin xyz="{_f(t[0])} {_f(t[1])} {_f(t[2])}" rpy="{_f(r)} {_f(p)} {_f(y)}"/>\n  </joint>')
