@@ -319,16 +319,28 @@ def rigid_fit(P: FloatArray, Q: FloatArray) -> FloatArray:
     return M
 
 
-def gauge_base_frame(kin: CalibratedKinematics, model: RobotModel) -> BaseFrame | None:
-    """G from RESULT.json ``accuracy.gauge`` (None without one): the rigid motion ρ = C·Δθ (t mm, ω rad about the
-    centre c) that best absorbs the change ``model`` − nominal over the calibration's measured poses, to first
-    order; offset = Trans(c + t)·Rot(ω)·Trans(−c), G = offset⁻¹."""
+def _gauge(kin: CalibratedKinematics) -> tuple[list[str], FloatArray, FloatArray] | None:
+    """RESULT.json ``accuracy.gauge`` checked: its DH names, C (6, k) and centre (3,) mm; None without one."""
     g = (kin.accuracy or {}).get("gauge")
     if not g:
         return None
     names = [str(n) for n in g["dh_names"]]
-    C = np.asarray(g["rigid_from_params"], dtype=float).reshape(6, len(names))
-    c = np.asarray(g["centre_mm"], dtype=float)
+    bad = [n for n in names if n not in DH_NAMES]
+    C = np.asarray(g["rigid_from_params"], dtype=float)
+    if bad or C.shape != (6, len(names)):
+        raise ValueError(f"{kin.source}: accuracy.gauge: " + (f"unknown DH parameter {bad[0]!r}" if bad else
+                         f"rigid_from_params must be 6 rows of {len(names)} numbers, got shape {C.shape}"))
+    return names, C, np.asarray(g["centre_mm"], dtype=float)
+
+
+def gauge_base_frame(kin: CalibratedKinematics, model: RobotModel) -> BaseFrame | None:
+    """G from RESULT.json ``accuracy.gauge`` (None without one): the rigid motion ρ = C·Δθ (t mm, ω rad about the
+    centre c) that best absorbs the change ``model`` − nominal over the calibration's measured poses, to first
+    order; offset = Trans(c + t)·Rot(ω)·Trans(−c), G = offset⁻¹."""
+    gauge = _gauge(kin)
+    if gauge is None:
+        return None
+    names, C, c = gauge
     d = np.asarray(model.params - kin.nominal.params, dtype=float)[[DH_NAMES.index(n) for n in names]]
     rho = C @ d
     H = np.eye(4)
@@ -443,17 +455,16 @@ def predicted_sigma_mm(kin: CalibratedKinematics, q_deg: FloatArray) -> FloatArr
     ``accuracy.tcp_rms_mm``); None when the result has no covariance or no gauge."""
     from .accuracy import pose_covariance
 
-    g = (kin.accuracy or {}).get("gauge")
-    if not g or kin.cov is None or kin.cov_names is None or q_deg.shape[0] == 0:
+    gauge = _gauge(kin)
+    if gauge is None or kin.cov is None or kin.cov_names is None or q_deg.shape[0] == 0:
         return None
-    names = [str(n) for n in g["dh_names"]]
-    C = np.asarray(g["rigid_from_params"], dtype=float).reshape(6, len(names))
+    names, C, centre = gauge
     keep = [i for i, n in enumerate(names) if n in kin.cov_names]
     if not keep:
         return None
     ci = [kin.cov_names.index(names[i]) for i in keep]
     _, S = pose_covariance(kin.calibrated, q_deg, [DH_NAMES.index(names[i]) for i in keep],
-                           kin.cov[np.ix_(ci, ci)], C[:, keep], np.asarray(g["centre_mm"], dtype=float))
+                           kin.cov[np.ix_(ci, ci)], C[:, keep], centre)
     return np.asarray(np.sqrt(np.maximum(np.einsum("nii->n", S), 0.0)), dtype=float)
 
 

@@ -326,3 +326,12 @@ def test_cli_export_bad_input_exit_2_and_no_file(result: dict[str, Any], tmp_pat
     p = robocal("export", str(tmp_path / "missing.json"), "--format", "urdf")
     assert p.returncode == 2 and "missing.json: file not found" in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
+    broken = copy.deepcopy(result)  # a gauge whose matrix does not match its names: one line, exit 2
+    broken["accuracy"]["gauge"]["rigid_from_params"] = broken["accuracy"]["gauge"]["rigid_from_params"][:5]
+    bp = tmp_path / "BROKEN.json"
+    bp.write_text(json.dumps(broken))
+    p = robocal("export", str(bp), "--format", "urdf", "--out", str(out))
+    assert p.returncode == 2 and not out.exists(), p.stderr
+    assert p.stderr.strip().splitlines() == [f"robocal export: error: {bp}: accuracy.gauge: rigid_from_params must "
+                                             f"be 6 rows of {len(broken['accuracy']['gauge']['dh_names'])} numbers, "
+                                             "got shape (5, " + f"{len(broken['accuracy']['gauge']['dh_names'])})"]
