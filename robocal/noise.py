@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .kinematics import N_KIN
+from .kinematics import N_DH, N_KIN
 from .metrics import within_robust
 from .problem import CalibrationProblem
 
@@ -192,8 +192,9 @@ def component_step(problem: CalibrationProblem, raw_r: FloatArray, raw_J: FloatA
         sl_p = problem.blocks["prior"]
         rp, hp = r[sl_p], hdiag[sl_p]
         is_len = np.array([problem.units[i] == "mm" for i in dh], dtype=bool)
+        is_ang = ~is_len & (dh < N_DH)  # the tilts keep their own prior (ProblemConfig.prior_tilt_deg)
         cur = [float(problem.config.prior_len_mm), float(problem.config.prior_ang_deg)]  # the base spreads
-        for g, (name, sel) in enumerate((("prior_length", is_len), ("prior_angle", ~is_len))):
+        for g, (name, sel) in enumerate((("prior_length", is_len), ("prior_angle", is_ang))):
             if not sel.any():
                 continue
             red = float(np.sum(1.0 - hp[sel]))

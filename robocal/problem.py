@@ -123,11 +123,15 @@ class ProblemConfig:
     dh_free: tuple[bool, ...] | None = None
     auto_weights: bool = True  # variance components (σ_L, σ_D, σ_q scale) estimated on the final fit
     tilts: bool = True  # Hayati's β at the parallel joint pairs (False: the paper's standard DH, 24 parameters)
+    # prior σ of a tilt (deg): its own, not the DH angles' (the empirical-Bayes spread of the DH deviations says
+    # nothing about how far a real pair is from parallel, and shrank a true 0.2° tilt by a quarter)
+    prior_tilt_deg: float = 0.5
 
     def __post_init__(self) -> None:
         if self.anchor not in ("shared", "per-plane"):
             raise ValueError(f"anchor must be 'shared' or 'per-plane', got {self.anchor!r}")
-        for name in ("sigma_L_mm", "sigma_D_mm", "prior_len_mm", "prior_ang_deg", "bound_len_mm", "bound_ang_deg"):
+        for name in ("sigma_L_mm", "sigma_D_mm", "prior_len_mm", "prior_ang_deg", "bound_len_mm", "bound_ang_deg",
+                     "prior_tilt_deg"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
@@ -316,7 +320,7 @@ class CalibrationProblem:
         self.lower: FloatArray = lower
         self.upper: FloatArray = upper
         self.prior_mult: FloatArray = np.ones(N_KIN)  # prior variance multiples (a parameter absorbing a fixed twin)
-        self.prior_sigma = np.where(np.array([u == "deg" for u in KIN_UNITS]), cfg.prior_ang_deg, cfg.prior_len_mm)
+        self.prior_sigma = self._prior_base(cfg.prior_len_mm, cfg.prior_ang_deg)
 
         # row layout
         n = self.n_samples
@@ -419,8 +423,7 @@ class CalibrationProblem:
         other = CalibrationProblem.__new__(CalibrationProblem)
         other.__dict__.update(self.__dict__)
         other.config = replace(self.config, prior_len_mm=float(prior_len_mm), prior_ang_deg=float(prior_ang_deg))
-        base = np.where(np.array([u == "deg" for u in KIN_UNITS]), float(prior_ang_deg), float(prior_len_mm))
-        other.prior_sigma = base * np.sqrt(self.prior_mult)
+        other.prior_sigma = other._prior_base(float(prior_len_mm), float(prior_ang_deg)) * np.sqrt(self.prior_mult)
         return other
 
     def with_prior_multiples(self, mult: FloatArray) -> CalibrationProblem:
@@ -430,9 +433,16 @@ class CalibrationProblem:
         other = CalibrationProblem.__new__(CalibrationProblem)
         other.__dict__.update(self.__dict__)
         other.prior_mult = np.asarray(mult, dtype=float).copy()
-        base = np.where(np.array([u == "deg" for u in KIN_UNITS]), self.config.prior_ang_deg, self.config.prior_len_mm)
+        base = self._prior_base(self.config.prior_len_mm, self.config.prior_ang_deg)
         other.prior_sigma = base * np.sqrt(other.prior_mult)
         return other
+
+    def _prior_base(self, len_mm: float, ang_deg: float) -> FloatArray:
+        """Prior σ per kinematic parameter (30,): ``len_mm`` on the DH lengths, ``ang_deg`` on the DH angles, the
+        configuration's prior_tilt_deg on the tilts."""
+        base = np.where(np.array([u == "deg" for u in KIN_UNITS]), float(ang_deg), float(len_mm))
+        base[N_DH:N_KIN] = self.config.prior_tilt_deg
+        return base
 
     def decorrelated(self) -> CalibrationProblem:
         """Same problem with each cable and plane row weighted by its own marginal σ (the L–D correlation of the

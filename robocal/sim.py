@@ -18,6 +18,7 @@ All lengths mm, angles degrees.
 from __future__ import annotations
 
 import math
+from typing import Any
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -416,6 +417,7 @@ def make_rig(
     sigma_q_deg: float | None = None,
     glitch_mm: float = 5.0,
     clean: bool = False,
+    tilt_deg: float | tuple[float, float] | None = None,
 ) -> SimRig:
     """A realistic rig with random true DH errors (lengths ~N(0, dh_error_mm), angles ~N(0, dh_error_deg)), seeded.
 
@@ -423,6 +425,12 @@ def make_rig(
     (alternating sign), 1 % gross glitches of 5–20 mm. The planes, patches and anchor come from the robot's own
     work zone (:func:`work_zone`), scaled by its reach. ``clean=True`` turns the repeatability, drift and glitches
     not given explicitly off (the sensor noise stays), for tests of one mechanism at a time.
+
+    ``tilt_deg``: Hayati's tilt β of every nominally parallel joint pair of the true robot (the axis of joint i+1
+    turned about link i's y axis, a model error standard DH cannot express): a magnitude in deg, or a (lo, hi)
+    range drawn uniformly per pair, with a random sign; default 0 (REALISTIC["tilt_deg"] is what
+    ``benchmarks/bench_accuracy.py``'s tilted rig uses). Drawn from a generator of its own, so the other draws of a
+    seed do not change with it.
     """
     sigma_q_deg = (0.0 if clean else REALISTIC["sigma_q_deg"]) if sigma_q_deg is None else sigma_q_deg
     drift_mm = (0.0 if clean else REALISTIC["drift_mm"]) if drift_mm is None else drift_mm
@@ -433,6 +441,13 @@ def make_rig(
         [rng.normal(0, dh_error_deg, 6), rng.normal(0, dh_error_mm, 12), rng.normal(0, dh_error_deg, 6)]
     )
     true = perturbed(nominal, delta, name=f"{nominal.name} (simulated true)")
+    if tilt_deg is not None:
+        lo, hi = (float(tilt_deg), float(tilt_deg)) if isinstance(tilt_deg, (int, float)) else map(float, tilt_deg)
+        trng = np.random.default_rng([seed, 7_133])
+        beta = np.zeros(6)
+        for i in nominal.parallel_links():
+            beta[i] = trng.uniform(lo, hi) * trng.choice([-1.0, 1.0])
+        true = perturbed(true, np.r_[np.zeros(24), beta], name=true.name)
     zone = _zone(nominal)
     spec = nominal.work_zone or {}
     scale = zone.reach_mm / 2800.0  # the HSR-JR680 (reach ≈ 2.8 m) is the reference size
@@ -471,7 +486,7 @@ def make_rig(
 
 
 # what a real rig has (make_rig's defaults): repeatability per joint, cable drift per recording, glitch share
-REALISTIC = {"sigma_q_deg": 0.002, "drift_mm": 0.1, "glitch_rate": 0.01}
+REALISTIC: dict[str, Any] = {"sigma_q_deg": 0.002, "drift_mm": 0.1, "glitch_rate": 0.01, "tilt_deg": (0.2, 0.4)}
 
 _ZONES: dict[bytes, WorkZone] = {}
 _SEEDS: dict[bytes, dict[str, FloatArray]] = {}
