@@ -49,6 +49,7 @@ __all__ = [
     "INDEX_NAMES",
     "all_indices",
     "check_index_name",
+    "check_v",
     "from_singular_values",
     "index",
     "o1",
@@ -70,7 +71,8 @@ def check_index_name(name: str) -> str:
     return name
 
 
-def _check_v(V: float) -> float:
+def check_v(V: float) -> float:
+    """O6's power ``V`` as a float if it is positive and finite, else ValueError."""
     if not (math.isfinite(V) and V > 0):
         raise ValueError(f"V must be a positive finite number, got {V}")
     return float(V)
@@ -161,7 +163,7 @@ def o6(s: ArrayLike, V: float = 2.0) -> FloatArray:
     The paper's N0 is ambiguous (configurations vs singular values); see the module docstring.
     """
     a = _as_sv(s)
-    v = _check_v(V)
+    v = check_v(V)
     smin, _ = _smin_smax(a)
     pos = smin > 0
     safe_min = np.where(pos, smin, 1.0)
@@ -193,14 +195,14 @@ def index(J2d: ArrayLike, name: str, n_configs: int, V: float = 2.0) -> float:
     """
     check_index_name(name)
     _check_n_configs(n_configs)
-    _check_v(V)
+    check_v(V)
     return float(from_singular_values(singular_values(J2d), name, n_configs, V))
 
 
 def all_indices(J2d: ArrayLike, n_configs: int, V: float = 2.0) -> dict[str, float]:
     """All six indices {"O1": …, …, "O6": …} of J2d (m, p), from one SVD."""
     _check_n_configs(n_configs)
-    _check_v(V)
+    check_v(V)
     s = singular_values(J2d)
     return {name: float(from_singular_values(s, name, n_configs, V)) for name in INDEX_NAMES}
 
