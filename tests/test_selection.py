@@ -313,7 +313,7 @@ def test_validation_messages() -> None:
 
 @pytest.mark.parametrize("single_threaded", [False, True])
 def test_blocked_gemm_matches_matmul(single_threaded: bool, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(sel, "_SINGLE_THREADED", single_threaded)  # the tests run on one BLAS thread: split too
+    monkeypatch.setattr(sel.algebra, "_SINGLE_THREADED", single_threaded)  # the tests run on one BLAS thread: split too
     rng = np.random.default_rng(17)
     for m, q, n in [(3, 4, 5), (160, 160, 900), (900, 30, 30), (200, 30, 120)]:
         a, b = rng.normal(size=(m, q)), rng.normal(size=(q, n))

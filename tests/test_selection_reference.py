@@ -1,7 +1,7 @@
 """The fast selection (robocal.selection, robocal.mcs.select) against a straightforward reference and stored results.
 
 The production code scores additions and swaps by rank-r Woodbury updates on the entries of small matrices (see
-robocal/selection.py); the reference below implements the same algorithm definition the plain way — B = (M + εI)⁻¹
+robocal/selection/); the reference below implements the same algorithm definition the plain way — B = (M + εI)⁻¹
 from an eigendecomposition of M afresh at every step, the textbook gain formula per candidate, swap gains as
 differences of directly inverted information matrices — so the two share no update algebra. They must choose the
 same configurations in the same order. The stored selections were computed by the code before the speed-up
