@@ -36,6 +36,7 @@ from .kinematics import DH_NAMES, N_DH, N_KIN, RobotModel
 from .metrics import GLITCH_SIGMA, cable_metrics, robust_sigma, within_robust
 from .modelchoice import ModelChoice, band95, better, kfold, significant  # noqa: F401 - re-exported
 from .modelchoice import choose_model as _choose_model
+from .modelform import model_section, nearest_standard_dh
 from .noise import VCE_METHODS, levels_of
 from .problem import CalibrationProblem, ProblemConfig
 from .result import SCHEMA_VERSION
@@ -355,6 +356,13 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     elif choice.kinematics == "strong":
         fixed += [{"name": v.name, "reason": v.reason + "; fixed: CV preferred the model without it"} for v in f.report.weak]
     setup = prob.setup_of(x)
+    standard: dict[str, Any] | None = None
+    if model.has_tilt:  # what a DH-only format gets: the nearest standard DH, and what leaving the tilts out costs
+        nearest, cost = nearest_standard_dh(model, ds.q_deg)
+        standard = {"dh": nearest.to_dict()["dh"], **cost,
+                    "meaning": "the standard DH table (no tilt) closest to the calibrated model over the samples it "
+                               "was fitted on; tcp_rms_mm / tcp_max_mm: the TCP position difference that remains "
+                               "there, what a DH-only export loses"}
     if exclusion is not None:
         exclusion["test_rows_excluded"] = int(np.sum(test_glitch)) if opts.exclude_outliers else 0
     ms_evidence = dict(choice.evidence)
@@ -365,6 +373,8 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         "method": opts.method,
         "dh": model.to_dict()["dh"],
         "dh_table": dh_table(model, robot, std[:N_KIN]),
+        "model": model_section(model, std[:N_KIN], prob.free[:N_KIN]),
+        **({"standard_dh": standard} if standard is not None else {}),
         "anchors": list(setup.anchors),
         "planes": list(setup.planes),
         "drift": {"order": cfg.drift_order, "coefficients_mm": setup.drift,

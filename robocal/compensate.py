@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from .export.result import CalibratedKinematics, rpy_matrix
 from .export.urdf import rpy_of
-from .kinematics import DEG, DH_NAMES, N_JOINTS, RobotModel, frames
+from .kinematics import DEG, KIN_NAMES, N_JOINTS, RobotModel, frames
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -325,7 +325,7 @@ def _gauge(kin: CalibratedKinematics) -> tuple[list[str], FloatArray, FloatArray
     if not g:
         return None
     names = [str(n) for n in g["dh_names"]]
-    bad = [n for n in names if n not in DH_NAMES]
+    bad = [n for n in names if n not in KIN_NAMES]
     C = np.asarray(g["rigid_from_params"], dtype=float)
     if bad or C.shape != (6, len(names)):
         raise ValueError(f"{kin.source}: accuracy.gauge: " + (f"unknown DH parameter {bad[0]!r}" if bad else
@@ -341,7 +341,7 @@ def gauge_base_frame(kin: CalibratedKinematics, model: RobotModel) -> BaseFrame 
     if gauge is None:
         return None
     names, C, c = gauge
-    d = np.asarray(model.params - kin.nominal.params, dtype=float)[[DH_NAMES.index(n) for n in names]]
+    d = np.asarray(model.kin_params - kin.nominal.kin_params, dtype=float)[[KIN_NAMES.index(n) for n in names]]
     rho = C @ d
     H = np.eye(4)
     H[:3, :3] = rotation_exp(rho[3:])
@@ -463,7 +463,7 @@ def predicted_sigma_mm(kin: CalibratedKinematics, q_deg: FloatArray) -> FloatArr
     if not keep:
         return None
     ci = [kin.cov_names.index(names[i]) for i in keep]
-    _, S = pose_covariance(kin.calibrated, q_deg, [DH_NAMES.index(names[i]) for i in keep],
+    _, S = pose_covariance(kin.calibrated, q_deg, [KIN_NAMES.index(names[i]) for i in keep],
                            kin.cov[np.ix_(ci, ci)], C[:, keep], centre)
     return np.asarray(np.sqrt(np.maximum(np.einsum("nii->n", S), 0.0)), dtype=float)
 

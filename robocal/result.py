@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .jsonrecord import FrozenDict, KeyPath, Record, RecordError, key, shown
-from .kinematics import DH_KINDS, DH_NAMES, N_JOINTS, RobotModel
+from .kinematics import DH_KINDS, KIN_NAMES, N_JOINTS, RobotModel
 
 FloatArray = NDArray[np.float64]
 
@@ -56,12 +56,14 @@ __all__ = [
 # ------------------------------------------------------------------------------------------ kinematics
 @dataclass(frozen=True, kw_only=True)
 class DHJoint(Record):
-    """One joint of the calibrated model (robot JSON ``dh`` entry)."""
+    """One joint of the calibrated model (robot JSON ``dh`` entry); ``beta_deg``: Hayati's tilt, where the model
+    has one (absent: 0, a standard DH joint)."""
 
     alpha_deg: float
     a_mm: float
     d_mm: float
     theta_offset_deg: float
+    beta_deg: float | None = key(absent="omit")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -81,6 +83,9 @@ class DHTableRow(Record):
     theta_offset_deg: float
     delta_theta_offset_deg: float
     std_theta_offset_deg: float | None = key(absent="default")
+    beta_deg: float | None = key(absent="omit")  # Hayati's tilt, where the model has one
+    delta_beta_deg: float | None = key(absent="omit")
+    std_beta_deg: float | None = key(absent="omit")
 
     def value(self, kind: str) -> float:
         """Calibrated value of DH kind ``alpha`` / ``a`` / ``d`` / ``theta`` (deg or mm)."""
@@ -358,8 +363,8 @@ class Covariance(Record):
         return np.asarray(self.matrix, dtype=float).reshape(len(self.names), len(self.names))
 
     def dh_block(self) -> tuple[tuple[str, ...], FloatArray]:
-        """The DH parameters among ``names`` and their block of the matrix."""
-        idx = [i for i, nm in enumerate(self.names) if nm in DH_NAMES]
+        """The kinematic parameters (DH and tilts) among ``names`` and their block of the matrix."""
+        idx = [i for i, nm in enumerate(self.names) if nm in KIN_NAMES]
         return tuple(self.names[i] for i in idx), np.asarray(self.array()[np.ix_(idx, idx)], dtype=float)
 
 
@@ -647,6 +652,12 @@ class CalibrationResult(Record):
     def nominal_params(self) -> FloatArray:
         """Nominal DH (calibrated − delta) packed (24,) in DH_NAMES order."""
         return np.array([r.value(k) - r.delta(k) for k in DH_KINDS for r in self.dh_table], dtype=float)
+
+    def nominal_kin_params(self) -> FloatArray:
+        """Nominal kinematic vector (30,) in KIN_NAMES order: the nominal DH and the nominal tilts (calibrated − delta
+        where ``dh_table`` has them, else 0)."""
+        beta = [(j.beta_deg or 0.0) - (r.delta_beta_deg or 0.0) for j, r in zip(self.dh, self.dh_table, strict=True)]
+        return np.concatenate([self.nominal_params(), np.asarray(beta, dtype=float)])
 
     def std_params(self) -> FloatArray:
         """1σ per DH parameter (24,), NaN where not estimated."""

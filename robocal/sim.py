@@ -18,15 +18,15 @@ All lengths mm, angles degrees.
 from __future__ import annotations
 
 import math
-from typing import Any
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .data import Dataset
 from .geometry import tangent_basis
-from .kinematics import DEFAULT_ROBOT, DEG, PRESETS, RobotModel, fk_jacobian, fk_points, perturbed
+from .kinematics import DEFAULT_ROBOT, DEG, N_DH, PRESETS, RobotModel, fk_jacobian, fk_points, perturbed
 
 FloatArray = NDArray[np.float64]
 
@@ -447,7 +447,7 @@ def make_rig(
         beta = np.zeros(6)
         for i in nominal.parallel_links():
             beta[i] = trng.uniform(lo, hi) * trng.choice([-1.0, 1.0])
-        true = perturbed(true, np.r_[np.zeros(24), beta], name=true.name)
+        true = perturbed(true, np.r_[np.zeros(N_DH), beta], name=true.name)
     zone = _zone(nominal)
     spec = nominal.work_zone or {}
     scale = zone.reach_mm / 2800.0  # the HSR-JR680 (reach ≈ 2.8 m) is the reference size

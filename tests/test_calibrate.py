@@ -10,7 +10,7 @@ import pytest
 from robocal.calibrate import CalibrationOptions, calibrate, fit, split_indices
 from robocal.kinematics import DH_NAMES, RobotModel
 from robocal.problem import ProblemConfig
-from robocal.sim import make_rig, tcp_distance_error
+from robocal.sim import SimRig, make_rig, tcp_distance_error
 
 
 def rms(v: np.ndarray) -> float:
@@ -81,18 +81,32 @@ def test_anchor_auto_detects_moved_sensor() -> None:
     ds2, _ = fixed_sensor.dataset(40, seed=1)
     res2 = calibrate(ds2, fixed_sensor.nominal, CalibrationOptions(seed=0))
     assert res2["model_selection"]["anchor"] == "shared"
+    assert _anchor_check(fixed_sensor, res2) < 16.27  # χ²(3) at 99.9 %: within its own covariance
+    # on the standard DH model (no tilt, which these 40 poses a plane with one tool orientation barely separate
+    # from the anchor) the anchor is also within 2 mm of the truth
+    res2 = calibrate(ds2, fixed_sensor.nominal, CalibrationOptions(seed=0, config=ProblemConfig(tilts=False)))
+    assert _anchor_check(fixed_sensor, res2) < 16.27
     assert len(res2["anchors"]) == 1 and res2["anchors"][0]["planes"] == ["P1", "P2", "P3"]
+    np.testing.assert_allclose(_anchor_err(fixed_sensor, res2), 0.0, atol=2.0)
+
+
+def _anchor_err(rig: SimRig, res: dict) -> np.ndarray:
+    """The shared anchor's error (3,) mm against the truth in the calibration's gauge."""
     # d1 and θ1 are held at nominal (a gauge of the base frame with the anchor): the anchor absorbs their true errors
-    dd = fixed_sensor.true.params - fixed_sensor.nominal.params
+    dd = rig.true.params - rig.nominal.params
     th = np.radians(-dd[DH_NAMES.index("theta1")])
     rz = np.array([[np.cos(th), -np.sin(th), 0.0], [np.sin(th), np.cos(th), 0.0], [0.0, 0.0, 1.0]])
-    expected = rz @ (np.asarray(fixed_sensor.anchors["P1"]) - [0.0, 0.0, dd[DH_NAMES.index("d1")]])
-    err = np.asarray(res2["anchors"][0]["position_mm"]) - expected
-    names = res2["covariance"]["names"]
+    expected = rz @ (np.asarray(rig.anchors["P1"]) - [0.0, 0.0, dd[DH_NAMES.index("d1")]])
+    return np.asarray(res["anchors"][0]["position_mm"]) - expected
+
+
+def _anchor_check(rig: SimRig, res: dict) -> float:
+    """χ² of the shared anchor's error with its own covariance (3 degrees of freedom)."""
+    err = _anchor_err(rig, res)
+    names = res["covariance"]["names"]
     idx = [names.index(f"anchor[shared].{c}") for c in "xyz"]
-    cov = np.asarray(res2["covariance"]["matrix"])[np.ix_(idx, idx)]
-    assert float(err @ np.linalg.solve(cov, err)) < 16.27  # χ²(3) at 99.9 %: within its own covariance
-    np.testing.assert_allclose(err, 0.0, atol=2.0)
+    cov = np.asarray(res["covariance"]["matrix"])[np.ix_(idx, idx)]
+    return float(err @ np.linalg.solve(cov, err))
 
 
 def test_never_worse_than_nominal_when_robot_is_nominal() -> None:

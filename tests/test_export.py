@@ -60,9 +60,12 @@ def test_parse_reads_calibrated_and_nominal(result: dict[str, Any]) -> None:
     assert set(kin.fixed) == {d["name"] for d in result["fixed_parameters"]}
     assert np.all(np.isnan(kin.std[[DH_NAMES.index(n) for n in kin.fixed]]))
     assert kin.cov is not None and not kin.tool_given and np.array_equal(kin.tool, np.eye(4)) and kin.limits_deg is None
-    # the covariance's DH block lines up with the std columns of dh_table
+    # the covariance's DH block lines up with the std columns of dh_table; it holds the tilt the fit estimated too
     free = [k for k, n in enumerate(DH_NAMES) if n not in kin.fixed]
-    assert np.allclose(np.sort(np.sqrt(np.diag(kin.cov))), np.sort(kin.std[free]), rtol=1e-9)
+    assert kin.cov_names is not None and "beta2" in kin.cov_names
+    dh = [i for i, n in enumerate(kin.cov_names) if n in DH_NAMES]
+    assert np.allclose(np.sort(np.sqrt(np.diag(kin.cov))[dh]), np.sort(kin.std[free]), rtol=1e-9)
+    assert kin.calibrated.beta_deg[1] == result["dh"][1]["beta_deg"] != 0.0 and kin.nominal.beta_deg[1] == 0.0
     assert parse_result({k: v for k, v in result.items() if k != "covariance"}).cov is None
 
 
@@ -254,7 +257,11 @@ def test_dh_csv_round_trips_and_marks_status(result: dict[str, Any]) -> None:
     kin = parse_result(result)
     g = gate(kin, 2.0)
     df = pd.read_csv(io.StringIO(dh_csv(kin, g)), comment="#", keep_default_na=False)
-    assert list(df.parameter) == list(DH_NAMES)
+    # the 24 DH rows, then the tilt the calibration estimated (J2 ∥ J3 of the HSR-JR680), exported as calibrated
+    assert list(df.parameter) == [*DH_NAMES, "beta2"]
+    tilt = df.iloc[24]
+    assert tilt.nominal == 0.0 and tilt.calibrated == tilt.exported == kin.calibrated.beta_deg[1] != 0.0
+    df = df.iloc[:24]
     assert np.array_equal(df.nominal.to_numpy(), kin.nominal.params)
     assert np.array_equal(df.calibrated.to_numpy(), kin.calibrated.params)
     assert np.array_equal(df.delta.to_numpy(), kin.delta)
@@ -282,7 +289,7 @@ def test_cli_export_formats(result: dict[str, Any], tmp_path: Path) -> None:
     assert p.stdout == export_text(kin, "dh-csv") == export_text(kin, "dh-csv", 0.0)
     assert "Significance gate off" in p.stdout
     df = pd.read_csv(io.StringIO(p.stdout), comment="#")
-    assert np.array_equal(df.exported.to_numpy(), kin.calibrated.params)
+    assert np.array_equal(df.exported.to_numpy(), np.r_[kin.calibrated.params, kin.calibrated.beta_deg[1]])
     p = robocal("export", str(rp), "--format", "dh-csv", "--gate", "2")  # the gate stays an option
     assert p.returncode == 0, p.stderr
     assert p.stderr.startswith(f"robocal export: warning: {rp} has no covariance: ")

@@ -58,8 +58,10 @@ class Gate:
                      if s not in (SIGNIFICANT, UNGATED) and d != 0.0)
 
     def model(self, kin: CalibratedKinematics) -> RobotModel:
-        """The exported robot: nominal + exported Δ."""
-        return kin.nominal.with_params(kin.nominal.params + self.exported_delta, name=f"{kin.robot} (calibrated)")
+        """The exported robot: nominal + exported Δ, with the calibrated tilts (not gated: a DH gate has no say on
+        them, and a tilt left out costs what RESULT.json ``standard_dh`` says)."""
+        return kin.nominal.with_params(np.r_[kin.nominal.params + self.exported_delta, kin.calibrated.beta_deg],
+                                       name=f"{kin.robot} (calibrated)")
 
     def describe(self) -> str:
         """One paragraph for file headers: the rule and what it did."""
@@ -88,7 +90,8 @@ def gate(kin: CalibratedKinematics, n_sigma: float = 0.0) -> Gate:
         cov_idx = {n: i for i, n in enumerate(kin.cov_names)}
         diag = np.sqrt(np.maximum(np.diag(kin.cov), 0.0))
         for n, i in cov_idx.items():
-            sigma[DH_NAMES.index(n)] = diag[i]
+            if n in DH_NAMES:  # the covariance also holds the tilts, which the gate does not judge
+                sigma[DH_NAMES.index(n)] = diag[i]
     status: list[str] = []
     for k, name in enumerate(DH_NAMES):
         if name in kin.fixed and delta[k] == 0.0:

@@ -66,6 +66,8 @@ class CalibratedKinematics:
     limits_deg: FloatArray | None
     accuracy: dict[str, Any] | None
     source: str
+    # RESULT.json ``standard_dh`` (the nearest standard DH of a tilted model and what it costs), or None
+    standard_dh: dict[str, Any] | None = None
 
     @property
     def delta(self) -> FloatArray:
@@ -176,7 +178,7 @@ def parse_result(obj: Any, where: str = "RESULT.json") -> CalibratedKinematics:
         calibrated = typed.calibrated_robot(f"{name_v} (calibrated)")
     except ValueError as exc:
         raise ResultError(f"{where}: {exc}") from None
-    nominal = calibrated.with_params(typed.nominal_params(), name=name_v)
+    nominal = calibrated.with_params(typed.nominal_kin_params(), name=name_v)
     cov_names, cov = typed.covariance.dh_block() if typed.covariance is not None else (None, None)
     tool, limits = robot_extras(extras_src, where)
     return CalibratedKinematics(
@@ -184,6 +186,7 @@ def parse_result(obj: Any, where: str = "RESULT.json") -> CalibratedKinematics:
         fixed={p.name: p.reason for p in typed.fixed_parameters}, std=typed.std_params(), cov_names=cov_names,
         cov=cov, tool=np.eye(4) if tool is None else tool, tool_given=tool is not None, limits_deg=limits,
         accuracy=typed.accuracy.to_json() if typed.accuracy is not None else None, source=where,
+        standard_dh=res.get("standard_dh") if isinstance(res.get("standard_dh"), dict) else None,
     )
 
 

@@ -16,7 +16,7 @@ import io
 import math
 
 from ..kinematics import DH_NAMES, DH_UNITS, N_JOINTS
-from .gate import FIXED, Gate
+from .gate import FIXED, UNGATED, Gate
 from .result import CalibratedKinematics
 
 SIGN_CONVENTION = (
@@ -41,11 +41,30 @@ def provenance(kin: CalibratedKinematics) -> list[str]:
     return [f"robocal calibration of {kin.robot} from {kin.source}; kinematics: {kin.kinematics}; tool: {tool}"]
 
 
+def tilt_note(kin: CalibratedKinematics) -> str | None:
+    """What a DH-only format leaves out of a tilted model, and what that costs on the measured poses (RESULT.json
+    ``standard_dh``, computed at calibration); None for a standard DH model."""
+    m = kin.calibrated
+    if not m.has_tilt:
+        return None
+    tilts = ", ".join(f"beta{i + 1} = {m.beta_deg[i]:+.4f} deg" for i in range(N_JOINTS) if m.beta_deg[i] != 0.0)
+    sd = kin.standard_dh or {}
+    if isinstance(sd.get("tcp_rms_mm"), (int, float)) and isinstance(sd.get("tcp_max_mm"), (int, float)):
+        cost = (f"a standard DH table cannot hold them: its nearest standard DH (RESULT.json standard_dh) misses the "
+                f"calibrated TCP by {sd['tcp_rms_mm']:.4f} mm RMS, {sd['tcp_max_mm']:.4f} mm at most, on the "
+                f"{sd.get('poses', '?')} measured poses")
+    else:
+        cost = "a standard DH table cannot hold them (RESULT.json has no standard_dh to say what that costs)"
+    return (f"The calibrated model has Hayati tilts of nearly parallel joint axes ({tilts}); {cost}. The URDF export "
+            "and robocal compensate carry them exactly.")
+
+
 def dh_csv(kin: CalibratedKinematics, g: Gate, notes: tuple[str, ...] = ()) -> str:
     """One row per DH parameter: nominal, calibrated, delta, 1σ, status, exported value and exported delta;
     ``notes``: more header lines."""
     buf = io.StringIO()
-    buf.write(_header([*provenance(kin), g.describe(), *notes,
+    tilt = tilt_note(kin)
+    buf.write(_header([*provenance(kin), g.describe(), *notes, *((tilt,) if tilt else ()),
                        "Columns: exported is the value to use (nominal + exported_delta); std is 1 sigma (empty: "
                        "not estimated); status says why a parameter is exported at nominal."]))
     w = csv.writer(buf, lineterminator="\n")
@@ -59,6 +78,13 @@ def dh_csv(kin: CalibratedKinematics, g: Gate, notes: tuple[str, ...] = ()) -> s
         w.writerow([name, k % N_JOINTS + 1, DH_UNITS[k], repr(float(nom[k])), repr(float(cal[k])),
                     repr(float(g.delta[k])), _num(g.sigma[k]), g.status[k],
                     repr(float(nom[k] + g.exported_delta[k])), repr(float(g.exported_delta[k])), note])
+    if tilt:  # the tilts as rows of their own (β of T = …·RotX(α)·RotY(β)), not gated
+        for i in range(N_JOINTS):
+            b0, b1 = float(kin.nominal.beta_deg[i]), float(kin.calibrated.beta_deg[i])
+            if b0 == b1 == 0.0:
+                continue
+            w.writerow([f"beta{i + 1}", i + 1, "deg", repr(b0), repr(b1), repr(b1 - b0), "", UNGATED, repr(b1),
+                        repr(b1 - b0), "Hayati tilt: A_i = RotZ(theta)·TransZ(d)·TransX(a)·RotX(alpha)·RotY(beta)"])
     return buf.getvalue()
 
 
@@ -69,7 +95,8 @@ def joint_offsets_csv(kin: CalibratedKinematics, g: Gate, notes: tuple[str, ...]
     theta = [6 * 3 + i for i in range(N_JOINTS)]
     other = [n for k, n in enumerate(DH_NAMES) if not n.startswith("theta") and g.significant[k]
              and g.exported_delta[k] != 0.0]
-    lines = [*provenance(kin), SIGN_CONVENTION, g.describe(), *notes]
+    tilt = tilt_note(kin)
+    lines = [*provenance(kin), SIGN_CONVENTION, g.describe(), *notes, *((tilt,) if tilt else ())]
     if other:
         kind = "significant" if g.n_sigma > 0 else "changed by the calibration"
         lines.append(f"Joint offsets carry only the theta changes. Also {kind}, and not representable as joint "

@@ -4,7 +4,9 @@ DH: F_i = F_{i-1}·Rz(q_i + θoff_i)·Tz(d_i)·Tx(a_i)·Rx(α_i). URDF link ``li
 rotates about the z axis of DH frame i−1, and its origin (from ``link<i-1>``, ``base_link`` = F_0 for i = 1) is
 the rest of the previous DH transform, Rz(θoff_{i-1})·Tz(d_{i-1})·Tx(a_{i-1})·Rx(α_{i-1}). Since Rz commutes with
 Tz, that origin is exactly xyz = (a·cos θoff, a·sin θoff, d), rpy = (α, 0, θoff) in URDF's fixed-axis roll-pitch-
-yaw, so no Euler conversion (and no gimbal case) is involved. Fixed joints: ``flange`` (link6 → DH frame 6) and
+yaw, so no Euler conversion (and no gimbal case) is involved. A Hayati tilt β (robocal.kinematics) appends
+Ry(β) to that origin, which is then written through :func:`rpy_of`; a base frame is joint 1's origin (from
+``base_link``). So the URDF is the calibrated model exactly, tilts included. Fixed joints: ``flange`` (link6 → DH frame 6) and
 ``tool`` (flange → ``tcp``, the tool transform; identity when the robot has no tool). Units: m and rad.
 
 Joints are ``revolute`` with the robot file's limits, or ``continuous`` (URDF's revolute joint without limits)
@@ -19,7 +21,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 from numpy.typing import NDArray
 
-from ..kinematics import N_JOINTS, RobotModel
+from ..kinematics import N_JOINTS, RobotModel, rpy_matrix
 
 FloatArray = NDArray[np.float64]
 
@@ -63,14 +65,27 @@ def to_urdf(model: RobotModel, tool: FloatArray | None = None, limits_deg: Float
     out += [f"  <link name={quoteattr(n)}/>" for n in links]
 
     def origin(i: int) -> str:
-        """Rz(θoff_i)·Tz(d_i)·Tx(a_i)·Rx(α_i) of DH joint i (0-based)."""
+        """Rz(θoff_i)·Tz(d_i)·Tx(a_i)·Rx(α_i)·Ry(β_i) of DH joint i (0-based)."""
         xyz = (a[i] * math.cos(off[i]), a[i] * math.sin(off[i]), d[i])
+        if model.beta_deg[i] == 0.0:
+            rpy = (float(al[i]), 0.0, float(off[i]))
+        else:
+            R = rpy_matrix(np.array([model.alpha_deg[i], 0.0, model.theta_offset_deg[i]])) \
+                @ rpy_matrix(np.array([0.0, model.beta_deg[i], 0.0]))
+            rpy = rpy_of(R)
         return (f'<origin xyz="{_f(xyz[0])} {_f(xyz[1])} {_f(xyz[2])}" '
-                f'rpy="{_f(al[i])} 0 {_f(off[i])}"/>')
+                f'rpy="{_f(rpy[0])} {_f(rpy[1])} {_f(rpy[2])}"/>')
+
+    def base() -> str:
+        if not model.has_base:
+            return '<origin xyz="0 0 0" rpy="0 0 0"/>'
+        t = model.base_xyz_mm / 1000.0
+        r, p, y = np.radians(model.base_rpy_deg)
+        return f'<origin xyz="{_f(t[0])} {_f(t[1])} {_f(t[2])}" rpy="{_f(r)} {_f(p)} {_f(y)}"/>'
 
     for i in range(N_JOINTS):
         parent = links[i]
-        org = '<origin xyz="0 0 0" rpy="0 0 0"/>' if i == 0 else origin(i - 1)
+        org = base() if i == 0 else origin(i - 1)
         if limits_deg is not None:
             lo, hi = np.radians(limits_deg[i])
             kind = "revolute"
