@@ -268,18 +268,22 @@ PRESETS: dict[str, RobotModel] = _load_presets()
 
 
 def get_robot(spec: str | RobotModel) -> RobotModel:
-    """A preset name (case-insensitive) or a path to a robot JSON file."""
+    """A preset name (case-insensitive), a path to a robot JSON file or to a URDF (``.urdf``)."""
     if isinstance(spec, RobotModel):
         return spec
     for key, model in PRESETS.items():
         if key.lower() == str(spec).lower():
             return model
     p = Path(spec)
+    if p.suffix.lower() == ".urdf":  # a URDF's chain as its DH model (robocal.urdf_in)
+        from .urdf_in import load_urdf
+
+        return load_urdf(p).model
     if p.suffix.lower() == ".json" or p.exists():
         if not p.exists():
             raise ValueError(f"robot file not found: {p}")
         return load_robot(p)
-    raise ValueError(f"unknown robot preset {spec!r}; choose one of {', '.join(PRESETS)} or a robot JSON file")
+    raise ValueError(f"unknown robot preset {spec!r}; choose one of {', '.join(PRESETS)} or a robot JSON or URDF file")
 
 
 def _check_q(q_deg: Any) -> FloatArray:
