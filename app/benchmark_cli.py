@@ -41,7 +41,7 @@ def add_subparsers(subparsers: Any) -> None:
     b.add_argument("--anchor", default="auto", choices=["shared", "per-plane", "auto"])
     b.add_argument("--per-plane", type=int, default=200, help="samples drawn per plane (default 200)")
     b.add_argument("--select-k", type=int, default=100, help="M9: configurations selected per plane (default 100)")
-    b.add_argument("--robot", default=DEFAULT_ROBOT, help="preset name or robot JSON file")
+    b.add_argument("--robot", default=DEFAULT_ROBOT, help="preset name, robot JSON or URDF file")
     b.add_argument("--keep-outliers", action="store_true", help="do not exclude the gross outliers import finds")
     b.add_argument("--no-figures", action="store_true", help="skip Figs. 2–5")
     b.add_argument("--quiet", action="store_true", help="no progress bar, no summary")

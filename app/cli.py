@@ -314,7 +314,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
     c = sub.add_parser("calibrate", help="calibrate from a CSV/XLSX recording")
     c.add_argument("data")
-    c.add_argument("--robot", default=DEFAULT_ROBOT, help="preset name or robot JSON file")
+    c.add_argument("--robot", default=DEFAULT_ROBOT, help="preset name, robot JSON or URDF file (.urdf)")
     c.add_argument("--method", default="lm", help="lm, ampc, pso, ekf, sa, ukf, ls, pf or M1..M9")
     c.add_argument("--test-fraction", type=float, default=0.2)
     c.add_argument("--seed", type=int, default=0)
@@ -353,7 +353,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     s.add_argument("candidates")
     s.add_argument("--k", type=int, required=True)
     s.add_argument("--index", default="O6")
-    s.add_argument("--robot", default=DEFAULT_ROBOT, help="preset name or robot JSON file")
+    s.add_argument("--robot", default=DEFAULT_ROBOT, help="preset name, robot JSON or URDF file (.urdf)")
     s.add_argument("--selector", default="exchange", choices=["exchange", "de"])
     s.add_argument("--pooled", action="store_true", help="select K in total instead of K per plane")
     s.add_argument("--seed", type=int, default=0)

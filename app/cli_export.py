@@ -36,7 +36,7 @@ def add_subparsers(subparsers: Any) -> None:
     e.add_argument("result", metavar="RESULT.json")
     e.add_argument("--format", required=True, choices=FORMATS)
     e.add_argument("--out", metavar="FILE", help="output file (default: stdout)")
-    e.add_argument("--robot", metavar="ROBOT", help="robot JSON file (tool, limits_deg) or preset the calibration "
+    e.add_argument("--robot", metavar="ROBOT", help="robot JSON or URDF file (tool, limits_deg) or preset the calibration "
                    "used; its nominal DH must match RESULT.json")
     e.add_argument("--gate", type=float, default=2.0, metavar="K",
                    help="significance gate: export a change only if |delta| > K sigma (default 2; 0 = export all)")
@@ -50,7 +50,7 @@ def add_subparsers(subparsers: Any) -> None:
     c.add_argument("result", metavar="RESULT.json")
     c.add_argument("targets", metavar="TARGETS.csv")
     c.add_argument("--out", metavar="CORRECTED.csv", help="output file (default: stdout)")
-    c.add_argument("--robot", metavar="ROBOT", help="robot JSON file (tool, limits_deg) or preset the calibration "
+    c.add_argument("--robot", metavar="ROBOT", help="robot JSON or URDF file (tool, limits_deg) or preset the calibration "
                    "used; its nominal DH must match RESULT.json")
     c.add_argument("--gate", type=float, default=0.0, metavar="K",
                    help="compensate with the significance-gated model of `export --gate K` (default 0: the "
@@ -97,7 +97,14 @@ def load_kinematics(result_path: str, robot: str | None) -> Any:
                 if not rp.exists():
                     raise ExportError(f"{rp}: robot file not found (and not a preset: {', '.join(PRESETS)})")
                 try:
-                    robj = parse_json(read_input(rp, "robot JSON file", max_bytes=1_000_000), str(rp))
+                    if rp.suffix.lower() == ".urdf":  # its DH model, tool and joint limits (robocal.urdf_dh)
+                        from robocal.kinematics import RobotModel
+                        from robocal.urdf_dh import load_urdf
+
+                        u = load_urdf(rp)
+                        robj = {**RobotModel(**u.model_fields()).to_dict(), **u.limits_json()}
+                    else:
+                        robj = parse_json(read_input(rp, "robot JSON file", max_bytes=1_000_000), str(rp))
                 except ValueError as exc:
                     raise ExportError(str(exc)) from None
                 if not isinstance(robj, dict):

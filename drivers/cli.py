@@ -48,7 +48,7 @@ def add_subparsers(subparsers: Any) -> None:
     p.add_argument("--repeatability", type=float, default=None, metavar="DEG",
                    help="the simulated robot's repeatability per joint (deg; default 0.002, 0: exact)")
     p.add_argument("--robot", default=DEFAULT_ROBOT,
-                   help=f"nominal robot of the simulated rig: preset name or robot JSON file (default {DEFAULT_ROBOT}); "
+                   help=f"nominal robot of the simulated rig: preset name, robot JSON or URDF file (default {DEFAULT_ROBOT}); "
                    "its planes, anchor and start pose come from its work zone")
     p.set_defaults(drivers_command="rig simulate")
     p = rsub.add_parser("poses", help="plan N reachable poses over the rig's planes")

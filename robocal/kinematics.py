@@ -275,10 +275,10 @@ def get_robot(spec: str | RobotModel) -> RobotModel:
         if key.lower() == str(spec).lower():
             return model
     p = Path(spec)
-    if p.suffix.lower() == ".urdf":  # a URDF's chain as its DH model (robocal.urdf_in)
-        from .urdf_in import load_urdf
+    if p.suffix.lower() == ".urdf":  # a URDF's chain as its DH model (robocal.urdf_dh)
+        from .urdf_dh import load_urdf
 
-        return load_urdf(p).model
+        return RobotModel(**load_urdf(p).model_fields())
     if p.suffix.lower() == ".json" or p.exists():
         if not p.exists():
             raise ValueError(f"robot file not found: {p}")

@@ -88,6 +88,8 @@ from .session import (  # noqa: F401
     load_state,
     preset_robot,
     robot_from_json_bytes,
+    robot_from_upload,
+    robot_from_urdf_bytes,
     save_fields,
     session_choices,
 )

@@ -26,7 +26,9 @@ def create_wizard_session(state: WizardState, root: str | Path | None = None) ->
     """Create a session folder from the wizard's session step; returns it and its state."""
     if not state.operator.strip():
         raise ValueError("operator: enter the name of the person calibrating")
-    robot = state.robot_model()
+    robot: RobotModel | dict[str, Any] = state.robot_model()
+    if state.robot is not None:  # the dict as chosen: keeps a URDF's limits_deg (the session's exports use them)
+        robot = state.robot
     session = store.create_session(
         root, operator=state.operator.strip(), robot=robot, planes=[p.to_dict() for p in state.planes]
     )
@@ -78,6 +80,26 @@ def robot_from_json_bytes(data: bytes, filename: str) -> dict[str, Any]:
     except json.JSONDecodeError as exc:
         raise ValueError(f"{name}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
     return RobotModel.from_dict(obj, where=name).to_dict()
+
+
+def robot_from_urdf_bytes(data: bytes, filename: str) -> dict[str, Any]:
+    """Parse an uploaded URDF (robocal.urdf_dh: its chain as a DH model, tool and joint limits); returns the robot
+    dict (RobotModel.to_dict, with ``limits_deg`` when every joint is limited). One ValueError line per problem."""
+    from robocal.urdf_dh import chain_to_dh
+    from robocal.urdf_in import MAX_URDF_BYTES, parse_urdf
+
+    name = Path(filename).name or "robot.urdf"
+    if len(data) > MAX_URDF_BYTES:
+        raise ValueError(f"{name}: larger than {MAX_URDF_BYTES // 1_000_000} MB; a URDF is a few hundred kB")
+    u = chain_to_dh(parse_urdf(data, name), name)
+    return {**RobotModel(**u.model_fields()).to_dict(), **u.limits_json()}
+
+
+def robot_from_upload(data: bytes, filename: str) -> dict[str, Any]:
+    """An uploaded robot description: a URDF (``.urdf``) or else a robot JSON."""
+    if Path(filename).suffix.lower() == ".urdf":
+        return robot_from_urdf_bytes(data, filename)
+    return robot_from_json_bytes(data, filename)
 
 
 def preset_robot(name: str) -> dict[str, Any]:

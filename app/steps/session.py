@@ -1,4 +1,4 @@
-"""Step 1 · Session: new or resume; operator; robot preset or uploaded robot JSON."""
+"""Step 1 · Session: new or resume; operator; robot preset or uploaded robot JSON or URDF."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ ui.page_header("session")
 
 ROBOT_JSON_HELP = ("A JSON file {\"name\": …, \"dh\": [6 × {\"alpha_deg\", \"a_mm\", \"d_mm\", "
                    "\"theta_offset_deg\"}]} with the robot's nominal standard Denavit–Hartenberg parameters "
-                   "(optional: \"tool\", \"limits_deg\").")
+                   "(optional: \"tool\", \"limits_deg\"); or the robot's URDF (.urdf: the chain of its 6 revolute "
+                   "joints from the root link, read as DH with the base and tool frames and the joint limits).")
 
 
 def robot_choice(prefix: str) -> tuple[str, object, object]:
@@ -23,7 +24,7 @@ def robot_choice(prefix: str) -> tuple[str, object, object]:
     a, b = st.columns(2)
     preset = a.selectbox("Known robot (nominal kinematics)", list(PRESETS), key=f"{prefix}.preset",
                          index=list(PRESETS).index(DEFAULT_ROBOT) if DEFAULT_ROBOT in PRESETS else 0)
-    up = b.file_uploader("Robot description (JSON), used with 'my robot's file'", type=["json"],
+    up = b.file_uploader("Robot description (JSON or URDF), used with 'my robot's file'", type=["json", "urdf"],
                          key=f"{prefix}.robot_json", help=ROBOT_JSON_HELP)
     return kind, preset, up
 
@@ -33,7 +34,7 @@ def robot_from(kind: str, preset: object, up: object) -> tuple[dict, str]:
         return services.preset_robot(str(preset)), f"preset:{preset}"
     if up is None:
         raise ValueError("robot: choose a robot JSON file, or pick a preset")
-    return services.robot_from_json_bytes(up.getvalue(), up.name), f"upload:{services.safe_filename(up.name)}"  # type: ignore[attr-defined]
+    return services.robot_from_upload(up.getvalue(), up.name), f"upload:{services.safe_filename(up.name)}"  # type: ignore[attr-defined]
 
 
 if c.session is not None:

@@ -40,10 +40,10 @@ def trans(x: float, y: float, z: float) -> np.ndarray:
     return T
 
 
-def dh(model: RobotModel, i: int) -> np.ndarray:
-    """A_i at q = 0 (0-based i): Rz(θoff)·Tz(d)·Tx(a)·Rx(α)."""
+def dh(model: RobotModel, i: int, beta_deg: float = 0.0) -> np.ndarray:
+    """A_i at q = 0 (0-based i): Rz(θoff)·Tz(d)·Tx(a)·Rx(α)·Ry(β)."""
     return (rot("z", model.theta_offset_deg[i]) @ trans(0, 0, model.d_mm[i]) @ trans(model.a_mm[i], 0, 0)
-            @ rot("x", model.alpha_deg[i]))
+            @ rot("x", model.alpha_deg[i]) @ rot("y", beta_deg))
 
 
 # the written axis → a rotation taking it onto z (C_i's R_i)
@@ -70,9 +70,14 @@ def joint(name: str, kind: str, parent: str, child: str, T: np.ndarray, axis: st
     return out + "  </joint>"
 
 
-def ros_urdf(model: RobotModel, names: list[str], axes: list[str], spins_deg: list[float], shifts_mm: list[float]) -> str:
+ROOT_IN_F0 = trans(0, 0, -20.0) @ rot("z", 180.0)  # base_link in DH frame 0: 20 mm below it, turned 180°
+
+
+def ros_urdf(model: RobotModel, names: list[str], axes: list[str], spins_deg: list[float], shifts_mm: list[float],
+             root_in_f0: np.ndarray = ROOT_IN_F0, beta_deg: list[float] | None = None) -> str:
+    """The URDF text; ``beta_deg`` (6,) adds Hayati tilts Ry(β_i) to the DH transforms (the test of tilted axes)."""
+    beta = [0.0] * 6 if beta_deg is None else beta_deg
     C = [trans(0, 0, s) @ rot("z", phi) @ ONTO_Z[ax] for ax, phi, s in zip(axes, spins_deg, shifts_mm, strict=True)]
-    root_in_f0 = trans(0, 0, -20.0) @ rot("z", 180.0)  # base_link in DH frame 0
     inertia_in_root = rot("z", 180.0)
     out = ['<?xml version="1.0"?>', f"<!-- ROS-Industrial-style description of the {model.name} preset, written by "
            "tests/data/make_ros_urdf.py -->", f'<robot name="{model.name}">']
@@ -83,26 +88,32 @@ def ros_urdf(model: RobotModel, names: list[str], axes: list[str], spins_deg: li
     parent = "base_link_inertia"
     f0_in_parent = np.linalg.inv(root_in_f0 @ inertia_in_root)
     for i in range(6):
-        O = f0_in_parent @ C[0] if i == 0 else np.linalg.inv(C[i - 1]) @ dh(model, i - 1) @ C[i]
+        O = f0_in_parent @ C[0] if i == 0 else np.linalg.inv(C[i - 1]) @ dh(model, i - 1, beta[i - 1]) @ C[i]
         out.append(joint(f"{names[i]}_joint", "revolute", parent, names[i], O, axes[i]))
         parent = names[i]
     flange_in_f6 = rot("y", -90.0)  # x out of the flange
-    out.append(joint(f"{names[5]}-flange", "fixed", names[5], "flange", np.linalg.inv(C[5]) @ dh(model, 5) @ flange_in_f6))
+    out.append(joint(f"{names[5]}-flange", "fixed", names[5], "flange", np.linalg.inv(C[5]) @ dh(model, 5, beta[5]) @ flange_in_f6))
     out.append(joint("flange-tool0", "fixed", "flange", "tool0", np.linalg.inv(flange_in_f6)))  # z out, = DH frame 6
     out.append("</robot>")
     return "\n".join(out) + "\n"
 
 
-def main() -> None:
-    ur = ros_urdf(PRESETS["UR5"], ["shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link",
+def ur5() -> str:
+    return ros_urdf(PRESETS["UR5"], ["shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link",
                                    "wrist_3_link"],
                   axes=["0 0 1", "0 1 0", "0 1 0", "0 -1 0", "1 0 0", "0 1 0"], spins_deg=[0.0, 90.0, 0.0, 180.0, -90.0, 0.0],
                   shifts_mm=[0.0, 135.85, -119.7, 0.0, 0.0, 0.0])
-    (HERE / "UR5.urdf").write_text(ur)
-    hsr = ros_urdf(PRESETS["HSR-JR680"], [f"link_{i}" for i in range(1, 7)],
+
+
+def hsr() -> str:
+    return ros_urdf(PRESETS["HSR-JR680"], [f"link_{i}" for i in range(1, 7)],
                    axes=["0 0 1", "0 1 0", "0 -1 0", "1 0 0", "0 1 0", "1 0 0"], spins_deg=[90.0, 0.0, 90.0, 0.0, 180.0, -90.0],
                    shifts_mm=[-300.0, 120.0, 0.0, -450.0, 0.0, 60.0])
-    (HERE / "HSR-JR680.urdf").write_text(hsr)
+
+
+def main() -> None:
+    (HERE / "UR5.urdf").write_text(ur5())
+    (HERE / "HSR-JR680.urdf").write_text(hsr())
 
 
 if __name__ == "__main__":
