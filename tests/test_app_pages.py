@@ -115,6 +115,26 @@ def test_session_page_create_and_messages(root: Path) -> None:
     assert any("is open" in t for t in texts(at, "success"))
 
 
+def test_session_page_takes_a_urdf(root: Path) -> None:
+    """A URDF uploaded as the robot's file: the session's robot is its DH model with its joint limits; a broken
+    one gives the reader's line."""
+    urdf = Path(__file__).resolve().parent / "data" / "UR5.urdf"
+    at = app()
+    at.text_input(key="new.operator").set_value("ann")
+    at.radio(key="new.robot_kind").set_value("Robot JSON file")
+    at.file_uploader(key="new.robot_json").set_value(("ur5.urdf", urdf.read_bytes()[:2000], "application/xml"))
+    button(at, "Create session").click()
+    at.run()
+    assert any(t.startswith("ur5.urdf: not well-formed XML (line ") for t in texts(at, "error")), texts(at, "error")
+    at.file_uploader(key="new.robot_json").set_value(("ur5.urdf", urdf.read_bytes(), "application/xml"))
+    button(at, "Create session").click()
+    at.run()
+    ok(at)
+    m = store.read_manifest(store.open_session(at.session_state["robocal.sid"]))
+    assert m["robot"]["name"] == "UR5" and m["robot"]["limits_deg"] == [[-360.0, 360.0]] * 6
+    assert [j["d_mm"] for j in m["robot"]["dh"]] == pytest.approx([109.159, 0, 0, 109.15, 94.65, 82.3], abs=1e-9)
+
+
 def test_planes_page_validates_then_unlocks_capture(root: Path) -> None:
     s, _ = services.create_wizard_session(services.WizardState(operator="x", robot=PRESETS["HSR-JR680"].to_dict()))
     at = app(s.id, "planes")
