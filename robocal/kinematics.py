@@ -275,7 +275,7 @@ def get_robot(spec: str | RobotModel) -> RobotModel:
         if key.lower() == str(spec).lower():
             return model
     p = Path(spec)
-    if p.suffix.lower() == ".urdf":  # a URDF's chain as its DH model (robocal.urdf_dh)
+    if p.suffix.lower() in (".urdf", ".xacro"):  # a URDF's chain as its DH model (robocal.urdf_dh)
         from .urdf_dh import load_urdf
 
         return RobotModel(**load_urdf(p).model_fields())

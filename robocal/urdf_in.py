@@ -251,6 +251,10 @@ def parse_urdf(data: bytes, where: str = "URDF") -> UrdfChain:
     root = _parse_xml(data, where)
     if root.tag != "robot":
         raise ValueError(f"{where}: line {root.line}: the root element is <{root.tag}>, not <robot>: not a URDF")
+    macro = next((el for el in root.children if el.tag.startswith("xacro:")), None)
+    if macro is not None:
+        raise ValueError(f"{where}: line {macro.line}: <{macro.tag}> is a xacro macro; expand it first "
+                         "(xacro robot.urdf.xacro > robot.urdf)")
     name = root.attrib.get("name", "robot") or "robot"
     links: dict[str, int] = {}
     for el in root.children:

@@ -203,6 +203,9 @@ BAD = {
     "doctype": ('<?xml version="1.0"?>\n<!DOCTYPE robot [<!ENTITY pw SYSTEM "file:///etc/passwd">]>\n'
                 '<robot name="x">&pw;</robot>', r"line 2: <!DOCTYPE> declarations are refused"),
     "entity bomb": ('<?xml version="1.0"?><!ENTITY a "aaaaaaaa">' + UR5_TEXT[21:], r"line 1: <!ENTITY> declarations"),
+    "xacro file": (_edit("<link name=", '<xacro:include filename="$(find ur_description)/urdf/ur.xacro"/>\n<link name=')
+                   .replace("<robot ", '<robot xmlns:xacro="http://www.ros.org/wiki/xacro" '),
+                   r"line \d+: <xacro:include> is a xacro macro; expand it first"),
     "not urdf": ('<?xml version="1.0"?>\n<sdf version="1.6"/>', r"line 2: the root element is <sdf>, not <robot>"),
     "xacro": (_edit('rpy="0 1.5707963267948966 0"/>', 'rpy="0 ${pi/2} 0"/>'), r"line \d+: joint 'flange-tool0' <origin rpy=\"0 \$\{pi/2\} 0\">: "
               r"expected 3 finite numbers; expand xacro macros first"),
@@ -227,6 +230,15 @@ def test_bad_urdf_one_line_naming_file_and_element(case: str, tmp_path: Path) ->
     line = str(err.value)
     assert "\n" not in line and line.startswith(f"{path}: ")
     assert __import__("re").search(msg, line), line
+
+
+def test_declaration_in_another_encoding_is_refused(tmp_path: Path) -> None:
+    """The byte scan cannot see a UTF-16 DOCTYPE; the parser's handler refuses it before any entity is defined."""
+    path = tmp_path / "robot.urdf"
+    path.write_bytes(BAD["doctype"][0].replace('<?xml version="1.0"?>', '<?xml version="1.0" encoding="UTF-16"?>')
+                     .encode("utf-16"))
+    with pytest.raises(ValueError, match=r"robot.urdf: line 2: DOCTYPE/ENTITY declarations are refused"):
+        load_urdf(path)
 
 
 def test_bad_urdf_files(tmp_path: Path) -> None:
