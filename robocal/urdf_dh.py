@@ -118,7 +118,8 @@ def dh_of_chain(chain: UrdfChain, where: str = "URDF", parallel_deg: float = PAR
         c = np.cross(z, w)
         s = float(np.linalg.norm(c))
         d0 = p - o
-        t = float(np.cross(d0, w) @ c) / s**2 if s > 1e-12 else math.inf
+        # the foot on axis i (round-off |d0|·eps/s² along z, so below s = 1e-7 the axes count as parallel)
+        t = float(np.cross(d0, w) @ c) / s**2 if s > 1e-7 else math.inf
         normal = s >= sin_par or abs(t) <= FAR_MM
         if normal:  # common normal: feet o + t z and p + r w
             r = float(np.cross(d0, z) @ c) / s**2
