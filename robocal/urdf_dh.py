@@ -165,20 +165,14 @@ class UrdfRobot:
     where: str = "URDF"
 
     def model_fields(self) -> dict[str, Any]:
-        """The keyword arguments of ``robocal.kinematics.RobotModel`` (deg, mm; the tool in DH frame 6).
-
-        ValueError (one line) when the arm needs a Hayati tilt β, which this version's model cannot hold.
-        """
+        """The keyword arguments of ``robocal.kinematics.RobotModel`` (deg, mm): the DH table with the tilts β, the
+        base (DH frame 0 in the root link) and the tool (the end link in DH frame 6), so that its FK is the URDF's."""
         g = self.dh
-        tilted = np.flatnonzero(np.abs(g.beta_deg) > 1e-9)
-        if tilted.size:
-            k, names = int(tilted[0]), self.chain.joint_names
-            raise ValueError(f"{self.where}: the axes of joints {names[k]!r} and {names[k + 1]!r} are nearly but not "
-                             f"exactly parallel (tilt {g.beta_deg[k]:.3g}°): this version's DH model cannot hold the tilt")
         return {
             "name": self.name, "alpha_deg": _clean(_wrap(g.alpha_deg)), "a_mm": _clean(g.a_mm), "d_mm": _clean(g.d_mm),
-            "theta_offset_deg": _clean(_wrap(g.theta_offset_deg)), "tool_xyz_mm": _clean(g.tool[:3, 3]),
-            "tool_rpy_deg": _clean(rpy_of(g.tool[:3, :3])),
+            "theta_offset_deg": _clean(_wrap(g.theta_offset_deg)), "beta_deg": _clean(g.beta_deg),
+            "tool_xyz_mm": _clean(g.tool[:3, 3]), "tool_rpy_deg": _clean(rpy_of(g.tool[:3, :3])),
+            "base_xyz_mm": _clean(g.base[:3, 3]), "base_rpy_deg": _clean(rpy_of(g.base[:3, :3])),
         }
 
     def limits_json(self) -> dict[str, Any]:

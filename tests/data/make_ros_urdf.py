@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robocal.export.urdf import _f, _rpy_of
+from robocal.export.urdf import _f, rpy_of
 from robocal.kinematics import PRESETS, RobotModel
 
 HERE = Path(__file__).resolve().parent
@@ -51,7 +51,7 @@ ONTO_Z = {"0 1 0": rot("x", 90.0), "0 -1 0": rot("x", -90.0), "1 0 0": rot("y", 
 
 
 def origin(T: np.ndarray) -> str:
-    r, p, y = _rpy_of(T[:3, :3])
+    r, p, y = rpy_of(T[:3, :3])
     t = T[:3, 3] / 1000.0
     return f'<origin xyz="{_f(t[0])} {_f(t[1])} {_f(t[2])}" rpy="{_f(r)} {_f(p)} {_f(y)}"/>'
 
