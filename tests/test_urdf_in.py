@@ -265,16 +265,22 @@ def ur5_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_calibrate_with_urdf_matches_dh_table(ur5_csv: Path, tmp_path: Path) -> None:
     """The target: the same simulated data calibrated with --robot UR5.urdf and --robot UR5 give held-out RMSE
     within 10 % (the URDF's DH is the preset's in another frame 0, a gauge the planes and anchor absorb)."""
+    tilted = tmp_path / "UR5-tilted-base.urdf"  # the root link turned 30°/−50°/20° and moved: a general base frame
+    tilted.write_text(gen.ros_urdf(PRESETS["UR5"], [f"l{i}" for i in range(6)], ["0 0 1", "0 1 0", "0 1 0", "0 -1 0",
+                                   "1 0 0", "0 1 0"], [0, 90, 0, 180, -90, 0], [0, 135.85, -119.7, 0, 0, 0],
+                                   root_in_f0=gen.rot("x", 30.0) @ gen.rot("y", -50.0) @ gen.rot("z", 20.0)
+                                   @ gen.trans(300.0, -200.0, 150.0)))
+    assert get_robot(str(tilted)).has_base
     rmse = {}
-    for robot in ("UR5", str(ROS_FILES["UR5"])):
+    for robot in ("UR5", str(ROS_FILES["UR5"]), str(tilted)):
         out = tmp_path / f"{Path(robot).stem}.json"
         p = run_module("app.cli", "calibrate", str(ur5_csv), "--robot", robot, "--quiet", "--out", str(out), cwd=REPO)
         assert p.returncode == 0, p.stderr
         res = json.loads(out.read_text())
         rmse[robot] = res["metrics"]["test"]["rmse_mm"]
         assert res["metrics"]["test"]["rmse_mm"] < 0.5 * res["metrics"]["before"]["rmse_mm"]
-    a, b = rmse.values()
-    assert abs(b - a) <= 0.1 * a, rmse
+    a, *others = rmse.values()
+    assert all(abs(b - a) <= 0.1 * a for b in others), rmse
     # export with the URDF as --robot: its limits make revolute joints. (accuracy.gauge left out: main's export
     # refuses the tilt names in it, "unknown DH parameter 'beta2'", on every new RESULT.json — not this feature)
     res = json.loads((tmp_path / "UR5.json").read_text())
