@@ -133,6 +133,18 @@ def test_session_page_takes_a_urdf(root: Path) -> None:
     m = store.read_manifest(store.open_session(at.session_state["robocal.sid"]))
     assert m["robot"]["name"] == "UR5" and m["robot"]["limits_deg"] == [[-360.0, 360.0]] * 6
     assert [j["d_mm"] for j in m["robot"]["dh"]] == pytest.approx([109.159, 0, 0, 109.15, 94.65, 82.3], abs=1e-9)
+    assert not any(t.startswith("DH frame 0") for t in texts(at, "caption"))
+    # a URDF whose root link is not DH frame 0 (joint 1 moved 100 mm along x, 500 up: d1 takes the height)
+    text = urdf.read_text().replace('<joint name="base_link-base_link_inertia" type="fixed">\n    <parent link="base_link"/>\n'
+                                    '    <child link="base_link_inertia"/>\n    <origin xyz="0 0 0"',
+                                    '<joint name="base_link-base_link_inertia" type="fixed">\n    <parent link="base_link"/>\n'
+                                    '    <child link="base_link_inertia"/>\n    <origin xyz="0.1 0 0.5"')
+    rd = services.robot_from_upload(text.encode(), "moved.urdf")
+    s, _ = services.create_wizard_session(services.WizardState(operator="x", robot=rd))
+    at = app(s.id)
+    ok(at)
+    assert any(t.startswith("DH frame 0 in the robot's base frame: xyz 100.000, 0.000, 0.000 mm")  # z is d1
+               for t in texts(at, "caption")), texts(at, "caption")
 
 
 def test_planes_page_validates_then_unlocks_capture(root: Path) -> None:

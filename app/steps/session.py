@@ -52,11 +52,15 @@ if c.session is not None:
             ui.open_session(None)
             st.rerun()
     with st.expander("Robot (nominal DH)"):
-        st.dataframe(
-            {"joint": list(range(1, 7)), "alpha (deg)": robot.alpha_deg.tolist(), "a (mm)": robot.a_mm.tolist(),
-             "d (mm)": robot.d_mm.tolist(), "theta offset (deg)": robot.theta_offset_deg.tolist()},
-            hide_index=True, width="stretch",
-        )
+        table = {"joint": list(range(1, 7)), "alpha (deg)": robot.alpha_deg.tolist(), "a (mm)": robot.a_mm.tolist(),
+                 "d (mm)": robot.d_mm.tolist(), "theta offset (deg)": robot.theta_offset_deg.tolist()}
+        if robot.has_tilt:  # a URDF whose consecutive axes are nearly, not exactly, parallel
+            table["tilt beta (deg)"] = robot.beta_deg.tolist()
+        st.dataframe(table, hide_index=True, width="stretch")
+        if robot.has_base:
+            st.caption("DH frame 0 in the robot's base frame: xyz "
+                       f"{', '.join(f'{v:.3f}' for v in robot.base_xyz_mm)} mm, rpy "
+                       f"{', '.join(f'{v:.3f}' for v in robot.base_rpy_deg)}°")
         if c.progress.n_runs == 0 and not c.readonly:
             with st.form("change_robot"):
                 kind, preset, up = robot_choice("edit")
