@@ -165,6 +165,16 @@ def test_tilted_parallel_axes_are_hayati_beta() -> None:
     assert m.parallel_links() == (1,) and m.beta_deg[1] == pytest.approx(0.3, abs=1e-12)
 
 
+def test_continuous_joint_has_no_limits(tmp_path: Path) -> None:
+    """A continuous joint reads as ±inf; the robot JSON then carries no limits_deg (it needs all six)."""
+    path = tmp_path / "c.urdf"
+    path.write_text(ROS_FILES["UR5"].read_text().replace('<joint name="wrist_3_link_joint" type="revolute">',
+                                                         '<joint name="wrist_3_link_joint" type="continuous">'))
+    r = load_urdf(path)
+    assert np.array_equal(r.limits_deg[5], [-np.inf, np.inf]) and np.all(np.isfinite(r.limits_deg[:5]))
+    assert r.limits_json() == {} and load_urdf(ROS_FILES["UR5"]).limits_json()["limits_deg"][0] == [-360.0, 360.0]
+
+
 # ------------------------------------------------------------------------------------------------- bad input
 
 UR5_TEXT = ROS_FILES["UR5"].read_text() if ROS_FILES["UR5"].exists() else ""
