@@ -159,8 +159,10 @@ def predict_tcp(result: dict[str, Any], q_deg: FloatArray, where: str = "RESULT.
     (N, 3) mm from the result's covariance in the result's gauge (None when no kinematic parameter was
     estimated). Uses RESULT.json ``dh`` (and the robot's tool), ``covariance`` and ``accuracy.gauge``."""
     q = np.asarray(q_deg, dtype=float)
+    tool = result.get("tool", result.get("robot_tool"))
     robot = RobotModel.from_dict({"name": str(result.get("robot", "robot")), "dh": result["dh"],
-                                  **({"tool": result["tool"]} if "tool" in result else {})}, where=where)
+                                  **({"tool": tool} if tool is not None else {}),
+                                  **({"base": result["robot_base"]} if "robot_base" in result else {})}, where=where)
     acc = result.get("accuracy") or {}
     gauge = acc.get("gauge")
     cov = result.get("covariance")

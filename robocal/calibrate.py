@@ -374,6 +374,9 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         "dh": model.to_dict()["dh"],
         "dh_table": dh_table(model, robot, std[:N_KIN]),
         "model": model_section(model, std[:N_KIN], prob.free[:N_KIN]),
+        # the robot's fixed frames the calibration used (a URDF's base link below joint 1; a tool), where it has them
+        **({"robot_base": model.to_dict()["base"]} if model.has_base else {}),
+        **({"robot_tool": model.to_dict()["tool"]} if model.has_tool else {}),
         **({"standard_dh": standard} if standard is not None else {}),
         "anchors": list(setup.anchors),
         "planes": list(setup.planes),

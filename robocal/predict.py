@@ -35,8 +35,7 @@ def check_result(result: Any, where: str = "RESULT.json") -> _Setup:
     """Validate the parts of a RESULT.json that prediction uses (``dh``, ``anchors``, ``planes`` and ``drift``,
     read as :class:`robocal.result.FittedSetup`: the same records and messages as the whole result)."""
     fs = FittedSetup.from_json(result, where)
-    robot = RobotModel.from_dict({"name": str(result.get("robot", "robot")), "dh": [j.to_json() for j in fs.dh]},
-                                 where=where)
+    robot = fs.robot_model(str(result.get("robot", "robot")))
     plane_of: dict[str, tuple[FloatArray, float]] = {}
     for pl in fs.planes:
         normal = np.asarray(pl.normal, dtype=float)

@@ -185,6 +185,15 @@ class BaseTransform(Record):
     meaning: str | None = key(absent="omit")
 
 
+@dataclass(frozen=True, kw_only=True)
+class RobotFrame(Record):
+    """A fixed frame of the robot (``robot_base``: DH frame 0 in the robot's base frame; ``robot_tool``: the TCP in
+    the flange frame), translation mm and fixed-axis roll-pitch-yaw deg, as in the robot JSON."""
+
+    xyz_mm: tuple[float, float, float]
+    rpy_deg: tuple[float, float, float]
+
+
 def _check_setup(at: KeyPath, anchors: tuple[Anchor, ...], planes: tuple[Plane, ...]) -> None:
     """Plane labels unique; every anchor names planes that are listed."""
     seen: set[str] = set()
@@ -534,6 +543,12 @@ class FittedSetup(Record):
     anchors: tuple[Anchor, ...] = key(min_length=1, what="a non-empty list of objects")
     planes: tuple[Plane, ...] = key(min_length=1, what="a non-empty list of objects")
     drift: Drift | None = key(absent="default", what="an object or null")
+    robot_base: RobotFrame | None = key(absent="omit")
+    robot_tool: RobotFrame | None = key(absent="omit")
+
+    def robot_model(self, name: str) -> RobotModel:
+        """The calibrated robot the set-up belongs to: ``dh`` with the robot's base and tool frames."""
+        return _robot_of(name, self.dh, self.robot_base, self.robot_tool)
 
     @classmethod
     def from_json(cls, obj: Any, where: str = "RESULT.json") -> Self:
@@ -556,6 +571,8 @@ class CalibrationResult(Record):
     method: str
     dh: tuple[DHJoint, ...] = key(length=N_JOINTS, what=f"a list of {N_JOINTS} joints")
     dh_table: tuple[DHTableRow, ...] = key(length=N_JOINTS, what=f"a list of {N_JOINTS} joints")
+    robot_base: RobotFrame | None = key(absent="omit")
+    robot_tool: RobotFrame | None = key(absent="omit")
     anchors: tuple[Anchor, ...] = key(min_length=1, what="a non-empty list of objects")
     planes: tuple[Plane, ...] = key(min_length=1, what="a non-empty list of objects")
     drift: Drift | None = key(what="an object or null")
@@ -665,10 +682,19 @@ class CalibrationResult(Record):
 
     def calibrated_robot(self, name: str | None = None, home_deg: Any = None) -> RobotModel:
         """The calibrated model as a robot (``name`` default ``"<robot> (calibrated)"``)."""
-        obj: dict[str, Any] = {"name": name or f"{self.robot} (calibrated)", "dh": [j.to_json() for j in self.dh]}
-        if home_deg is not None:
-            obj["home_deg"] = [float(v) for v in home_deg]
-        return RobotModel.from_dict(obj, where="RESULT.json dh")
+        return _robot_of(name or f"{self.robot} (calibrated)", self.dh, self.robot_base, self.robot_tool, home_deg)
+
+
+def _robot_of(name: str, dh: tuple[DHJoint, ...], base: RobotFrame | None, tool: RobotFrame | None,
+              home_deg: Any = None) -> RobotModel:
+    """A robot from RESULT.json ``dh`` and the robot's fixed frames (``robot_base``, ``robot_tool``)."""
+    obj: dict[str, Any] = {"name": name, "dh": [j.to_json() for j in dh]}
+    if home_deg is not None:
+        obj["home_deg"] = [float(v) for v in home_deg]
+    for key_, frame in (("base", base), ("tool", tool)):
+        if frame is not None:
+            obj[key_] = frame.to_json()
+    return RobotModel.from_dict(obj, where="RESULT.json dh")
 
 
 def _finite(v: float | None) -> float | None:

@@ -134,3 +134,27 @@ def test_exports_carry_the_tilt_or_say_what_leaving_it_out_costs(tilted, tmp_pat
     # a standard DH result says nothing of tilts
     plain = replace(kin, calibrated=kin.calibrated.with_params(np.r_[kin.calibrated.params, np.zeros(6)]))
     assert "Hayati" not in export_text(plain, "dh-csv") and "beta" not in export_text(plain, "dh-csv")
+
+
+def test_a_robot_with_base_and_tool_frames_predicts_with_them() -> None:
+    """A URDF robot's base link below joint 1 and its tool: RESULT.json carries both (robot_base, robot_tool), so
+    predict and the calibrated robot are the model the fit used (without them the anchor sits in another frame)."""
+    from robocal.accuracy import predict_tcp
+    from robocal.kinematics import PRESETS
+    from robocal.predict import predict_arrays
+    from robocal.result import CalibrationResult
+
+    d = PRESETS["UR5"].to_dict()
+    d["base"] = {"xyz_mm": [10.0, 20.0, 300.0], "rpy_deg": [0.0, 0.0, 30.0]}
+    d["tool"] = {"xyz_mm": [0.0, 0.0, 80.0], "rpy_deg": [0.0, 0.0, 0.0]}
+    robot = RobotModel.from_dict(d)
+    rig = make_rig(3, robot=robot, glitch_rate=0.0)
+    ds, _ = rig.dataset(40, seed=3)
+    res = json.loads(json.dumps(calibrate(ds, robot, CalibrationOptions()), default=float))
+    assert res["robot_base"] == d["base"] and res["robot_tool"] == d["tool"]
+    L, _ = predict_arrays(res, ds)
+    assert _rms(L - ds.L_mm) < 3 * res["metrics"]["test"]["rmse_mm"]
+    m = CalibrationResult.from_json(res).calibrated_robot()
+    np.testing.assert_array_equal(m.base_transform(), robot.base_transform())
+    p, _ = predict_tcp(res, ds.q_deg[:5])
+    np.testing.assert_allclose(p, fk(m, ds.q_deg[:5])[:, :3, 3], atol=1e-9)
