@@ -195,8 +195,8 @@ def dh_table(model: RobotModel, nominal: RobotModel, std: FloatArray | None = No
             k = N_DH + i  # Hayati's tilt, where the model has one
             row["beta_deg"] = float(model.beta_deg[i])
             row["delta_beta_deg"] = float(model.beta_deg[i] - nominal.beta_deg[i])
-            if std is not None and std.size > k:
-                row["std_beta_deg"] = float(std[k]) if np.isfinite(std[k]) else None
+            if std is not None and std.size > k and np.isfinite(std[k]):  # absent where not estimated
+                row["std_beta_deg"] = float(std[k])
         rows.append(row)
     return rows
 

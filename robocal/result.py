@@ -49,7 +49,8 @@ __all__ = [
     "Evidence", "EvidenceNoise", "Exclusion", "ExpectedChange", "FinalFit", "FittedSetup", "FrozenDict", "Gauge",
     "GlitchCounts", "Identifiability", "Iteration", "KinematicsEvidence", "Metrics", "ModelSelection", "Noise",
     "NoiseLevels", "Observability", "ParameterNote", "ParameterVerdict", "Plane", "PredictedAccuracy", "PriorChoice",
-    "Record", "RecordError", "Residuals", "RowRef", "SelectionCheck", "check_shape", "shown",
+    "Record", "RecordError", "Residuals", "RowRef", "SelectionCheck", "check_shape", "shown", "ChainJoint",
+    "KinematicModel", "ModelParameter", "RobotFrame", "StandardDH",
 ]  # fmt: skip
 
 
@@ -192,6 +193,52 @@ class RobotFrame(Record):
 
     xyz_mm: tuple[float, float, float]
     rpy_deg: tuple[float, float, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelParameter(Record):
+    """One kinematic parameter of RESULT.json ``model`` (deg or mm; ``std`` None where not estimated)."""
+
+    name: str
+    joint: int
+    value: float
+    std: float | None = key(absent="default")
+    unit: str
+    estimated: bool | None = key(absent="default")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ChainJoint(Record):
+    """A joint's frame at q = 0 in the robot's base frame (mm, fixed-axis rpy deg) and its axis (unit vector)."""
+
+    joint: int
+    xyz_mm: tuple[float, float, float]
+    rpy_deg: tuple[float, float, float]
+    axis: tuple[float, float, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class KinematicModel(Record):
+    """RESULT.json ``model``: the calibrated model itself (robocal.modelform.model_section)."""
+
+    kind: str
+    meaning: str | None = key(absent="omit")
+    parameters: tuple[ModelParameter, ...]
+    chain: tuple[ChainJoint, ...] = key(length=N_JOINTS, what=f"a list of {N_JOINTS} joints")
+    flange: RobotFrame
+    tool: RobotFrame
+    base: RobotFrame
+
+
+@dataclass(frozen=True, kw_only=True)
+class StandardDH(Record):
+    """RESULT.json ``standard_dh``: the nearest standard DH of a tilted model and the TCP miss it leaves (mm)."""
+
+    dh: tuple[DHJoint, ...] = key(length=N_JOINTS, what=f"a list of {N_JOINTS} joints")
+    tcp_rms_mm: float
+    tcp_max_mm: float
+    poses: int
+    meaning: str | None = key(absent="omit")
 
 
 def _check_setup(at: KeyPath, anchors: tuple[Anchor, ...], planes: tuple[Plane, ...]) -> None:
@@ -573,6 +620,8 @@ class CalibrationResult(Record):
     dh_table: tuple[DHTableRow, ...] = key(length=N_JOINTS, what=f"a list of {N_JOINTS} joints")
     robot_base: RobotFrame | None = key(absent="omit")
     robot_tool: RobotFrame | None = key(absent="omit")
+    model: KinematicModel | None = key(absent="omit")
+    standard_dh: StandardDH | None = key(absent="omit")
     anchors: tuple[Anchor, ...] = key(min_length=1, what="a non-empty list of objects")
     planes: tuple[Plane, ...] = key(min_length=1, what="a non-empty list of objects")
     drift: Drift | None = key(what="an object or null")

@@ -75,7 +75,9 @@ def test_exports_of_a_corrected_run(corrected: tuple[dict[str, Any], WizardState
     assert "Sign convention" in offsets
     dh = [ln for ln in export_service.export_file(res, st.robot, "lm", "dh-csv").decode().splitlines()
           if ln and not ln.startswith("#")]
-    assert dh[0].startswith("parameter,joint,unit,nominal,calibrated,delta,std,status,exported") and len(dh) == 25
+    # header, 24 DH rows and the HSR-JR680's one tilt (J2 ∥ J3)
+    assert dh[0].startswith("parameter,joint,unit,nominal,calibrated,delta,std,status,exported") and len(dh) == 26
+    assert dh[-1].startswith("beta2,2,deg,")
     program = "q1,q2,q3,q4,q5,q6,name\n" + "".join(",".join(f"{v:.4f}" for v in q) + f",p{i}\n"
                                                      for i, q in enumerate(ds.q_deg[:12]))
     out = export_service.compensate_upload(res, st.robot, "lm", program.encode(), "program.csv")
