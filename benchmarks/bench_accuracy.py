@@ -264,13 +264,93 @@ def ml_vs_forstner(seeds: int) -> list[tuple[int, float, float, float]]:
     return out
 
 
+# ------------------------------------------------------------------ model adequacy (issue 21, item 5)
+GEAR_DEG = 0.06  # the mis-modelled rig's joint-angle-dependent gear error amplitude (deg)
+
+
+def gear_error(q: np.ndarray) -> np.ndarray:
+    """The mis-modelled rig's non-DH effect (N, 6) deg: where joints 2 and 3 really stand minus what they report,
+    0.06°·sin(4·q2) and 0.06°·sin(3·q3 + 20°) — smooth in the pose, and no DH parameter can hold it."""
+    g = np.zeros_like(q)
+    g[:, 1] = GEAR_DEG * np.sin(np.radians(4.0 * q[:, 1]))
+    g[:, 2] = GEAR_DEG * np.sin(np.radians(3.0 * q[:, 2] + 20.0))
+    return g
+
+
+def adequacy_run(seed: int, mis_modelled: bool) -> dict:
+    """One clean-condition run, in-process: the rig of the main table, with the gear error when ``mis_modelled``
+    (the robot stands at the reported joint angles plus :func:`gear_error`); realized = TCP error of the exported
+    model at the held-out poses after the best rigid fit, against the truth (gear error included)."""
+    rig = rig_for(seed, 0.0)
+    rng = np.random.default_rng(1000 + seed)
+    q, lab = rig.plan_poses(N_PER_PLANE, rng, tilt_deg=TILT_DEG)
+    order = np.concatenate([np.arange(N_PER_PLANE, dtype=float) for _ in rig.planes])
+    err = gear_error if mis_modelled else (lambda v: np.zeros_like(v))
+    L, D, _ = rig.measure(q + err(q), lab, rng, order=order)
+    ds = Dataset.from_arrays(q, L, D, lab, order=order, source="simulated rig")
+    q_hold, _ = rig.plan_poses(20, np.random.default_rng(2000 + seed), tilt_deg=TILT_DEG)
+    res = json.loads(json.dumps(calibrate(ds, rig.nominal, CalibrationOptions()), default=float))
+    a = fk(model_of(res, rig.nominal), q_hold)[:, :3, 3]
+    b = fk(rig.true, q_hold + err(q_hold))[:, :3, 3]
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
+    R = Vt.T @ np.diag([1.0, 1.0, float(np.sign(np.linalg.det(Vt.T @ U.T)))]) @ U.T
+    real = float(np.sqrt(np.mean(np.sum(((a - ca) @ R.T + cb - b) ** 2, axis=1))))
+    acc, ad = res["accuracy"], res["adequacy"]
+    return {"seed": seed, "real": real, "pred": acc["tcp_rms_mm"],
+            "cov": (acc.get("covariance_only") or {}).get("tcp_rms_mm", acc["tcp_rms_mm"]),
+            "verdicts": {b["label"]: b["verdict"] for b in ad["blocks"].values()},
+            "p": {b["label"]: b["p_value"] for b in ad["blocks"].values()},
+            "e": {b["label"]: b["model_error_mm"] for b in ad["blocks"].values()}}
+
+
+def adequacy_section(seeds: int) -> str:
+    """Predicted vs realized accuracy with the model check, untilted (correct DH model) and mis-modelled rigs."""
+    runs = {name: [adequacy_run(s, mis) for s in range(seeds)] for name, mis in (("untilted", False),
+                                                                                  ("mis-modelled", True))}
+
+    def pooled(rs: list[dict], key: str) -> float:
+        return float(np.sqrt(np.mean([r["real"] ** 2 for r in rs])) / np.sqrt(np.mean([r[key] ** 2 for r in rs])))
+
+    lines = [
+        "### Model adequacy: every residual block against its noise model, and the widened prediction",
+        "",
+        f"Clean condition, in-process, default flags, seeds 0–{seeds - 1}. Untilted: the rig above (a correct DH "
+        f"model). Mis-modelled: the same rig whose joints 2 and 3 stand at the reported angle plus a gear error "
+        f"{GEAR_DEG}°·sin(4·q2) and {GEAR_DEG}°·sin(3·q3 + 20°) (no DH parameter holds it). RESULT.json "
+        "`adequacy` checks each block (χ² of the training and held-out rows, correlation of residuals at nearby "
+        "poses; level 0.01, Bonferroni over the checks); where a block is not explained `accuracy` is widened "
+        "(robocal.adequacy). Realized = TCP error at the 60 held-out poses after the best rigid fit, against the "
+        "truth; pooled = RMS(realized) / RMS(predicted) over the seeds (target 0.7–1.4).",
+        "",
+        "| rig | blocks not explained (cable, dial) | pooled realized / predicted, covariance alone | "
+        "pooled realized / predicted, widened | per seed realized / widened |",
+        "|---|---|---|---|---|",
+    ]
+    for name, rs in runs.items():
+        nc = sum(r["verdicts"].get("cable") != "explained" for r in rs)
+        nd = sum(r["verdicts"].get("dial") != "explained" for r in rs)
+        lines.append(f"| {name} | {nc} of {len(rs)}, {nd} of {len(rs)} | {pooled(rs, 'cov'):.2f} | "
+                     f"{pooled(rs, 'pred'):.2f} | " + ", ".join(f"{r['real'] / r['pred']:.2f}" for r in rs) + " |")
+    lines += ["", "`.venv/bin/python benchmarks/bench_accuracy.py --adequacy-only`", ""]
+    for name, rs in runs.items():
+        for r in rs:
+            print(f"adequacy {name} seed {r['seed']}: realized {r['real']:.4f} predicted {r['pred']:.4f} (covariance "
+                  f"{r['cov']:.4f}) {r['verdicts']} p {r['p']} e {r['e']}", flush=True)
+    return "\n".join(lines)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--api", action="store_true", help="call robocal.calibrate in-process (no CLI start-up timing)")
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--loss-seeds", type=int, default=30, help="seeds of the in-process default-vs-plain loss rate")
+    ap.add_argument("--adequacy-only", action="store_true", help="only the model-adequacy section (printed)")
     args = ap.parse_args()
+    if args.adequacy_only:
+        print(adequacy_section(args.seeds))
+        return 0
     rows: dict[str, list[dict]] = {name: [] for name, _ in CONDITIONS}
     tmp = Path(tempfile.mkdtemp(prefix="robocal-bench-acc-"))
     for seed in range(args.seeds):
@@ -367,6 +447,7 @@ def main() -> int:
           f"{max(v[i] / v[1] for v in vc):.2f} |" for name, i in (("Förstner", 2), ("ML", 3))],
         "",
     ])
+    md += "\n" + adequacy_section(min(args.seeds, 10)) + "\n"
     print(md)
     if not args.no_write:
         OUT.write_text(md, encoding="utf-8")

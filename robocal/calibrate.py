@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from . import __version__
 from .accuracy import parameter_covariance, predicted_accuracy, with_prior_variance
+from .adequacy import adequacy_dict, check_blocks, widened_accuracy
 from .data import DataIssue, Dataset
 from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, free_mask, refit, setup_only  # noqa: F401
 from .geometry import drift_basis
@@ -294,6 +295,9 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     glitches += glitch_issues(test, z_test / scale, cable_residual(prob, x, test), test_glitch,
                                test_glitch & opts.exclude_outliers, "test")
     validation = f
+    # model adequacy of the fit on the training rows and of its prediction of the held-out rows
+    on_test = f.problem.for_data(scored, x) if len(scored) else (None, None)
+    checks = check_blocks(f.problem, x, *on_test)
     final_info: dict[str, Any] = {"fitted_on": "selected" if opts.select_k is not None else "train",
                                   "n_samples": int(len(fit_data) - excluded.sum())}
     if not opts.refit_all:
@@ -335,7 +339,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     assert f.report is not None
     # parameters the "strong" model holds at nominal although the data see them: their error is the prior's
     held = [v.name for v in f.report.weak] if choice.kinematics == "strong" else []
-    accuracy = predicted_accuracy(prob, x, with_prior_variance(cov, held, prob), ds.q_deg)
+    accuracy = widened_accuracy(predicted_accuracy(prob, x, with_prior_variance(cov, held, prob), ds.q_deg), checks)
     if held:
         accuracy["held_at_nominal"] = held
     fixed = [{"name": v.name, "reason": v.reason} for v in f.report.fixed]
@@ -377,6 +381,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         "summary": summary_text(choice),
         "noise": f.noise.to_dict() if f.noise is not None else None,
         "accuracy": accuracy,
+        "adequacy": adequacy_dict(checks),
         "covariance": cov.to_dict(),
         "metrics": {
             "before": cable_metrics(rc_before),

@@ -66,6 +66,65 @@ def _t_two_sided(theta: float, df: int) -> float:
     return s * total
 
 
+def chi2_sf(x: float, df: float) -> float:
+    """P(χ²_df > x), the upper tail of the χ² distribution with ``df`` > 0 (not necessarily integer) degrees of
+    freedom: the regularised incomplete gamma Q(df/2, x/2), by its series below a+1 and Lentz's continued fraction
+    above (Numerical Recipes 6.2), to ~1e-14 — scipy.special would cost 0.1 s of import for it. NaN for df ≤ 0."""
+    if not df > 0 or x != x:
+        return float("nan")
+    if x <= 0:
+        return 1.0
+    a, y = 0.5 * df, 0.5 * x
+    log_front = a * math.log(y) - y - math.lgamma(a)
+    if y < a + 1.0:  # P by the series, Q = 1 − P
+        term = total = 1.0 / a
+        ap = a
+        for _ in range(10000):
+            ap += 1.0
+            term *= y / ap
+            total += term
+            if abs(term) < abs(total) * 1e-16:
+                break
+        return float(min(max(1.0 - total * math.exp(log_front), 0.0), 1.0))
+    tiny = 1e-300
+    b = y + 1.0 - a
+    c, d = 1.0 / tiny, 1.0 / b
+    h = d
+    for i in range(1, 10000):
+        an = -i * (i - a)
+        b += 2.0
+        d = an * d + b
+        d = tiny if abs(d) < tiny else d
+        c = b + an / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        step = d * c
+        h *= step
+        if abs(step - 1.0) < 1e-16:
+            break
+    return float(min(max(math.exp(log_front) * h, 0.0), 1.0))
+
+
+def chi2_quantile(p: float, df: float) -> float:
+    """The χ² quantile x with P(χ²_df ≤ x) = p, 0 < p < 1, by bisection on :func:`chi2_sf`; NaN for df ≤ 0."""
+    if not df > 0:
+        return float("nan")
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"chi2_quantile: p must be in (0, 1), got {p!r}")
+    lo, hi = 0.0, max(1.0, df)
+    while 1.0 - chi2_sf(hi, df) < p:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        if 1.0 - chi2_sf(mid, df) < p:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
 def robust_sigma(r: NDArray[np.float64]) -> float:
     """Robust standard deviation 1.4826·MAD of a residual vector (N,) — the scale every outlier test uses."""
     r = np.asarray(r, dtype=float)

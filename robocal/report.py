@@ -75,7 +75,7 @@ TONE = {CORRECTED: "good", NOMINAL: "info", SETUP: "bad"}
 
 __all__ = [
     "ANCHOR_MOVED", "CORRECTED", "GLITCH_SHARE", "LABELS", "NOISE_RATIO", "NOMINAL", "SETUP", "Outcome",
-    "acceptance", "accuracy_text", "anchors_table", "dh_table", "document", "facts_table", "glitch_table",
+    "acceptance", "accuracy_text", "adequacy_table", "adequacy_text", "anchors_table", "dh_table", "document", "facts_table", "glitch_table",
     "issues_table", "method_label", "metrics_table", "noise_table", "outcome", "parameter_table", "param_words",
     "planes_table", "render_html", "render_markdown", "render_text", "runs_table", "setup_problems",
     "solver_words",
@@ -498,10 +498,66 @@ def accuracy_text(r: CalibrationResult) -> str:
         return "Predicted tool-point accuracy: not determined — " + param_words(acc.reason or "no reason given") + "."
     out = (f"Predicted tool-point (TCP) accuracy over the measured poses: {acc.tcp_rms_mm:.3f} mm RMS, 95 % of the "
            f"poses within {fmt(acc.tcp_p95_mm)} mm (1σ; the base-frame offset a cable rig cannot see is removed).")
+    if acc.widened is not None and acc.covariance_only:
+        base = acc.covariance_only.get("tcp_rms_mm")
+        out += (f" Widened from {fmt(base)} mm (the parameter covariance alone): the {acc.widened.by_block} readings "
+                "are not explained by their noise model, so the prediction includes the model error their residuals "
+                f"show ({acc.widened.model_error_mm:.3f} mm per reading).")
     if acc.set_by_prior:
         out += (" For " + ", ".join(_dh_word(n) for n in acc.set_by_prior) + " it rests mainly on the assumed spread "
                 "of the nominal values: measuring with more varied tool orientations would tighten it.")
     return out
+
+
+_BLOCK_WORDS = {"cable": "cable-length", "dial": "dial", "tracker": "tracker-point"}
+
+
+def adequacy_text(r: CalibrationResult) -> tuple[str, str] | None:
+    """Whether the model explains every residual block within its noise, in one or two sentences, and a tone
+    (``plain`` / ``warn``); None for results written before the check existed."""
+    ad = r.adequacy
+    if ad is None or not ad.blocks:
+        return None
+    bad = [b for b in ad.blocks.values() if not b.explained]
+    if not bad:
+        words = [_BLOCK_WORDS.get(b.label, b.label) for b in ad.blocks.values()]
+        names = words[0] if len(words) == 1 else ", ".join(words[:-1]) + " and " + words[-1]
+        return (f"Model check: the {names} residuals are explained by their noise model (no structure over the poses "
+                f"and held-out readings as scattered as expected; level {ad.level:g}).", "plain")
+    parts = []
+    for b in bad:
+        t = b.test or b.train
+        parts.append(f"the {_BLOCK_WORDS.get(b.label, b.label)} residuals are not explained by their noise model "
+                     f"(held-out RMS {t.rms_mm:.4f} mm vs {t.expected_rms_mm:.4f} mm expected; residuals at nearby "
+                     f"poses agree, correlation {fmt(t.nearest_pose_correlation, 2)}: a model error of about "
+                     f"{b.model_error_mm:.3f} mm per reading, p = {sig(b.p_value) if b.p_value is not None else NO_VALUE})")
+    widened = r.accuracy is not None and r.accuracy.widened is not None
+    return ("Model check: " + "; ".join(parts) + ". The kinematic model does not describe this robot completely "
+            "(e.g. a tilted axis or a gear error the DH parameters cannot hold)"
+            + (", so the predicted accuracy was widened to include it." if widened else "."), "warn")
+
+
+def adequacy_table(r: CalibrationResult) -> Table | None:
+    """Each residual block against its noise model on the training fit and the held-out rows."""
+    ad = r.adequacy
+    if ad is None or not ad.blocks:
+        return None
+    rows = []
+    for b in ad.blocks.values():
+        for part, c in (("training fit", b.train), ("held-out", b.test)):
+            if c is None:
+                continue
+            rows.append((_BLOCK_WORDS.get(b.label, b.label), part, fmt(c.rms_mm, 4), fmt(c.expected_rms_mm, 4),
+                         f"{c.redundancy:.0f}", f"{c.chi2:.1f}", sig(c.chi2_p), fmt(c.nearest_pose_correlation, 3),
+                         sig(c.nearest_pose_p) if c.nearest_pose_p is not None else NO_VALUE, b.verdict))
+    cols = (Column("residuals"), Column("rows from"), Column("RMS", "mm", numeric=True),
+            Column("expected", "mm", numeric=True, help="what the noise model (estimated noise levels) expects"),
+            Column("redundancy", numeric=True, help="the degrees of freedom the χ² rests on"),
+            Column("χ²", numeric=True), Column("χ² p", numeric=True),
+            Column("nearby-pose correlation", numeric=True, help="a residual against those at its 5 nearest poses: "
+                   "≈ 0 for noise, positive for a model error"),
+            Column("correlation p", numeric=True), Column("verdict"))
+    return Table(cols, tuple(rows))
 
 
 def _selection_text(r: CalibrationResult) -> str | None:
@@ -544,6 +600,12 @@ def document(r: CalibrationResult, *, run: str | None = None, threshold_mm: floa
         verdict.append(Paragraph(sentence, "warn" if ok is None or label == "NOT ACCEPTED" else "good" if ok else "bad"))
     sections = [Section("verdict", "Verdict", tuple(verdict))]
     errors: list[Block] = [metrics_table(r), Paragraph(accuracy_text(r))]
+    adq = adequacy_text(r)
+    if adq is not None:
+        errors.append(Paragraph(adq[0], adq[1]))
+        at = adequacy_table(r)
+        if at is not None and full:
+            errors.append(at)
     sections.append(Section("accuracy", "Cable-length error and predicted accuracy", tuple(errors),
                             notes=("Acceptance and the error figures use the held-out samples: drawn at random per "
                                    "plane before the fit and not used by it.",)))

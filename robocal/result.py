@@ -44,12 +44,12 @@ MAX_DRIFT_ORDER = 8
 TABLE_KEYS: dict[str, str] = {"alpha": "alpha_deg", "a": "a_mm", "d": "d_mm", "theta": "theta_offset_deg"}
 
 __all__ = [
-    "SCHEMA_VERSION", "TABLE_KEYS", "Acceptance", "AccuracyRegion", "Anchor", "AnchorEvidence", "BaseTransform", "CableMetrics",
+    "SCHEMA_VERSION", "TABLE_KEYS", "Acceptance", "AccuracyRegion", "Adequacy", "AdequacyBlock", "AdequacyPart", "Anchor", "AnchorEvidence", "BaseTransform", "CableMetrics",
     "CalibrationResult", "Covariance", "DHJoint", "DHTableRow", "DataIssueRecord", "Drift", "DriftEvidence",
     "Evidence", "EvidenceNoise", "Exclusion", "ExpectedChange", "FinalFit", "FittedSetup", "FrozenDict", "Gauge",
     "GlitchCounts", "Identifiability", "Iteration", "KinematicsEvidence", "Metrics", "ModelSelection", "Noise",
     "NoiseLevels", "Observability", "ParameterNote", "ParameterVerdict", "Plane", "PredictedAccuracy", "PriorChoice",
-    "Record", "RecordError", "Residuals", "RowRef", "SelectionCheck", "check_shape", "shown",
+    "Record", "RecordError", "Residuals", "RowRef", "SelectionCheck", "Widening", "check_shape", "shown",
 ]  # fmt: skip
 
 
@@ -329,6 +329,60 @@ class PredictedAccuracy(Record):
     gauge: Gauge | None = key(absent="omit")
     reason: str | None = key(absent="omit")
     note: str | None = key(absent="omit")
+    covariance_only: Mapping[str, float] | None = key(absent="omit")  # before widening (robocal.adequacy)
+    widened: Widening | None = key(absent="omit")
+
+
+@dataclass(frozen=True, kw_only=True)
+class AdequacyPart(Record):
+    """One residual block on the training fit or the held-out rows (:mod:`robocal.adequacy`)."""
+
+    rows: int
+    rms_mm: float
+    expected_rms_mm: float
+    redundancy: float
+    chi2: float
+    chi2_p: float
+    nearest_pose_correlation: float | None = key(finite=False)
+    nearest_pose_p: float | None = key(finite=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AdequacyBlock(Record):
+    """A residual block (cable, dial, tracker) against its noise model: the checks, p-value and verdict."""
+
+    label: str
+    train: AdequacyPart
+    test: AdequacyPart | None
+    p_value: float | None
+    verdict: str  # explained | not explained
+    model_error_mm: float
+    design_effect: float = key(absent="default", default=1.0)
+
+    @property
+    def explained(self) -> bool:
+        return self.verdict == "explained"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Adequacy(Record):
+    """RESULT.json ``adequacy`` (absent in files written before it: read as None)."""
+
+    blocks: Mapping[str, AdequacyBlock]
+    level: float
+    explained: bool
+    not_explained: tuple[str, ...]
+    meaning: str | None = key(absent="omit")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Widening(Record):
+    """How ``accuracy`` was widened where a block is not explained (the rule in :mod:`robocal.adequacy`)."""
+
+    by_block: str
+    model_error_mm: float
+    covariance_scale: float
+    rule: str | None = key(absent="omit")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -562,6 +616,7 @@ class CalibrationResult(Record):
     summary: str
     noise: Noise | None = key(absent="default")
     accuracy: PredictedAccuracy | None = key(absent="default")
+    adequacy: Adequacy | None = key(absent="omit")
     covariance: Covariance | None = key(absent="default")
     metrics: Metrics
     iterations: int

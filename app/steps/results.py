@@ -144,6 +144,9 @@ cols[3].metric("iterations · time", f"{typed.iterations} · {typed.time_s:.1f} 
                help="iterations of the final solve (as RESULT.json counts them) and the run's time")
 st.dataframe(services.metrics_table(typed), hide_index=True, width="stretch")
 st.caption(rpt.accuracy_text(typed))
+adequacy = rpt.adequacy_text(typed)  # does the model explain every residual block (robocal.adequacy)
+if adequacy is not None:
+    (st.warning if adequacy[1] == "warn" else st.caption)(adequacy[0])
 if acc is not None and acc.tcp_rms_mm is not None and ds is not None and len(ds):
     try:
         p, sig = predict_tcp(res, ds.q_deg)
