@@ -16,6 +16,12 @@ realized: RESULT.json ``accuracy.tcp_rms_mm`` against the realized TCP position 
 the best rigid fit (the base frame the rig cannot observe).
 
     .venv/bin/python benchmarks/bench_accuracy.py [--seeds 10] [--api]   # --api: in-process, no CLI timing
+    .venv/bin/python benchmarks/bench_accuracy.py --adequacy-only [--gear-deg 0.06]   # the model check alone
+
+Model adequacy (issue 21 item 5): the same rig, correct and mis-modelled (a joint-angle-dependent gear error on
+joints 2 and 3 that no DH parameter holds): RESULT.json ``adequacy`` verdicts and the widened ``accuracy`` against
+the realized TCP error. Longer than ~500 lines on purpose: one benchmark, one run — its sections share the rig, the
+data and the scoring.
 """
 
 from __future__ import annotations
@@ -332,7 +338,8 @@ def adequacy_section(seeds: int) -> str:
         nd = sum(r["verdicts"].get("dial") != "explained" for r in rs)
         lines.append(f"| {name} | {nc} of {len(rs)}, {nd} of {len(rs)} | {pooled(rs, 'cov'):.2f} | "
                      f"{pooled(rs, 'pred'):.2f} | " + ", ".join(f"{r['real'] / r['pred']:.2f}" for r in rs) + " |")
-    lines += ["", "`.venv/bin/python benchmarks/bench_accuracy.py --adequacy-only`", ""]
+    lines += ["", f"`.venv/bin/python benchmarks/bench_accuracy.py --adequacy-only --seeds {seeds} --gear-deg {GEAR_DEG}`",
+              ""]
     for name, rs in runs.items():
         for r in rs:
             print(f"adequacy {name} seed {r['seed']}: realized {r['real']:.4f} predicted {r['pred']:.4f} (covariance "
@@ -347,7 +354,10 @@ def main() -> int:
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--loss-seeds", type=int, default=30, help="seeds of the in-process default-vs-plain loss rate")
     ap.add_argument("--adequacy-only", action="store_true", help="only the model-adequacy section (printed)")
+    ap.add_argument("--gear-deg", type=float, default=0.06, help="the mis-modelled rig's gear error amplitude (deg)")
     args = ap.parse_args()
+    global GEAR_DEG
+    GEAR_DEG = args.gear_deg
     if args.adequacy_only:
         print(adequacy_section(args.seeds))
         return 0

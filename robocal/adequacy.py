@@ -10,21 +10,34 @@ counted), two checks, on the training fit and on the held-out rows predicted by 
   fit, so the training χ² is close to r_b by construction wherever a level is above its stated floor: it shows the
   levels settled; the held-out χ² shows they predict new readings.
 - **Structure** (the check a model error fails even when the estimated noise absorbed its size): a model error is
-  a smooth function of the pose, noise is drawn anew at every pose, so a residual is correlated with the residual
-  at the nearest pose (joint space, degrees) only under a model error. Training: S = Σᵢ zᵢ z_nn(i), Var S = Σₑ wₑ²·v²
-  under independence (wₑ = 2 for a mutual pair, else 1; v = mean z²); held-out: each held-out residual against the
-  training residual at its nearest training pose, Var S = n·v_test·v_train. ρ = S / (n v) is the share of the
-  residual variance that nearby poses share (≈ 0 when explained); p-value one-sided, normal.
+  a smooth function of the pose, noise is drawn anew at every pose, so a residual is correlated with the residuals
+  at the nearest poses only under a model error. Poses are compared in joint space with each joint scaled by how
+  far one degree of it moves the TCP (:func:`pose_metric`, mm/deg: q6 without a tool offset does not count).
+  Training: S = Σᵢ Σ_{j ∈ nn(i)} zᵢ zⱼ over the :data:`NEIGHBOURS` nearest poses, Var S = v²·Σ(A∘A + A∘Aᵀ) under
+  independence (A the neighbour matrix, v = mean z²); held-out: each held-out residual against the training
+  residuals at its nearest training poses, Var S = n·k·v_test·v_train. ρ = S / (n k v) is the share of the
+  residual variance nearby poses share (≈ 0 when explained); p-value one-sided, normal. At most
+  :data:`MAX_STRUCTURE_SAMPLES` rows per block (a seeded subsample above).
 
 A block is **not explained** when the smallest of its p-values, Bonferroni-corrected over the checks made, is below
 ``level`` (default :data:`LEVEL`); otherwise explained. With the block's verdict goes the model error it shows,
 e_b = √(max(ρ, 0)) · RMS (mm per reading): the part of the residual that nearby poses share.
 
 **Widening rule** (:func:`widened_accuracy`): where a block is not explained, the predicted TCP accuracy is no
-longer the covariance alone. Every reading sees the TCP error along one direction, so a TCP error of RMS e_tcp
-(3D) shows as e_tcp/√3 in a reading; the held-out model error e_b (the largest over the blocks not explained)
-thus stands for a TCP error √3·e_b that the covariance does not contain, and the predicted 1σ RMS becomes
-√(covariance² + 3·e_b²) (the covariance part scaled by the held-out χ²/n of that block when it is above 1).
+longer the covariance alone, for two reasons, both measured on the residuals:
+
+1. the covariance counts every reading as independent, but readings at nearby poses share the model error: the fit
+   rests on fewer independent readings than it counts. Kish's design effect d = 1 + Σₖ ρₖ (ρₖ the correlation of a
+   training residual with its k-th nearest one, summed over the ranks before it falls to 0; :func:`design_effect`)
+   is that factor, and the covariance part is scaled by d (times the held-out χ²/n where that is above 1);
+2. the model error itself: a reading sees the TCP error along one direction, so a reading-level model error e
+   (mm) stands for a TCP error √3·e (3D) that no parameter holds.
+
+Predicted 1σ RMS = √(d·s·covariance² + 3·e²), with d the largest design effect and e the largest model error of
+the blocks not explained, s = max(1, held-out χ²/n) of that block. The covariance-only figures are kept in
+``accuracy.covariance_only``. Measured (benchmarks/bench_accuracy.py --adequacy-only): a gear error no DH
+parameter holds, 10 seeds: realized / predicted pooled 3.0 with the covariance alone, 1.4 widened.
+
 numpy only.
 """
 
@@ -295,7 +308,7 @@ def widened_accuracy(accuracy: dict[str, Any], checks: tuple[BlockCheck, ...]) -
     if not bad or accuracy.get("tcp_rms_mm") is None:
         return accuracy
     worst = max(bad, key=lambda c: c.model_error_mm)
-    e = worst.model_error_mm
+    e = worst.model_error_mm  # the largest model error; the largest design effect below
     t = worst.test
     chi_scale = max(1.0, t.chi2 / t.redundancy) if t is not None and t.redundancy > 0 else 1.0
     scale = math.sqrt(chi_scale * max(c.design_effect for c in bad))
@@ -309,8 +322,9 @@ def widened_accuracy(accuracy: dict[str, Any], checks: tuple[BlockCheck, ...]) -
     out["widened"] = {
         "by_block": worst.label, "model_error_mm": e, "covariance_scale": scale,
         "rule": "a block is not explained by its noise model: predicted = √((s·covariance)² + 3·e²), e the residual "
-                "part nearby poses share in that block (mm per reading; a reading sees the TCP error along one of "
-                "three directions), s = √(held-out χ²/n) where above 1",
+                "part nearby poses share (mm per reading; a reading sees the TCP error along one of three "
+                "directions), s² = the design effect (readings at nearby poses are not independent) × held-out χ²/n "
+                "where above 1",
     }
     return out
 
