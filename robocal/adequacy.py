@@ -133,55 +133,53 @@ def _nearest(q_from: FloatArray, q_to: FloatArray, k: int, same: bool) -> NDArra
 
 
 def _structure_train(z: FloatArray, q: FloatArray) -> tuple[float, float]:
-    """(ρ, one-sided p) of the correlation of residuals z (n,) with those at the :data:`NEIGHBOURS` nearest poses
-    (rows of q, (n, d) scaled joint angles). S = Σᵢ Σ_{j ∈ nn(i)} zᵢ zⱼ = zᵀAz; under independence with variance v,
-    Var S = v²·Σ (A∘A + A∘Aᵀ) (a mutual pair counts twice)."""
-    n = z.size
+    """(ρ, one-sided p) of the correlation of residuals z (n, c) (c readings per sample: 1, or the tracker's 3
+    coordinates, each compared with the same coordinate) with those at the :data:`NEIGHBOURS` nearest poses (rows of
+    q, (n, d) scaled joint angles). S = Σᵢ Σ_{j ∈ nn(i)} zᵢ·zⱼ; under independence with variance v,
+    Var S = c·v²·Σ (A∘A + A∘Aᵀ) (A the neighbour matrix: a mutual pair counts twice)."""
+    n, c = z.shape
     if n < NEIGHBOURS + 2:
         return float("nan"), float("nan")
     nn = _nearest(q, q, NEIGHBOURS, same=True)
-    S = float(np.sum(z[:, None] * z[nn]))
-    v = float(np.mean(z**2))
     k = nn.shape[1]
-    rows = np.repeat(np.arange(n), k)
-    A = np.zeros((n, n), dtype=bool) if n <= MAX_STRUCTURE_SAMPLES else None
-    if A is None:
-        return float("nan"), float("nan")
-    A[rows, nn.reshape(-1)] = True
+    S = float(np.sum(z[:, None, :] * z[nn]))
+    v = float(np.mean(z**2))
+    A = np.zeros((n, n), dtype=bool)
+    A[np.repeat(np.arange(n), k), nn.reshape(-1)] = True
     w2 = float(n * k + np.sum(A & A.T))
     if v <= 0:
         return float("nan"), float("nan")
-    return S / (n * k * v), _normal_sf(S / (math.sqrt(w2) * v))
+    return S / (n * k * c * v), _normal_sf(S / (math.sqrt(c * w2) * v))
 
 
 def _structure_test(z_test: FloatArray, q_test: FloatArray, z_train: FloatArray,
                     q_train: FloatArray) -> tuple[float, float]:
-    """(ρ, one-sided p) of each held-out residual against the training residuals at its :data:`NEIGHBOURS` nearest
-    training poses: Var S = n·k·v_test·v_train under independence."""
-    n = z_test.size
-    if n < 3 or z_train.size < NEIGHBOURS + 2:
+    """(ρ, one-sided p) of each held-out residual (n, c) against the training residuals at its :data:`NEIGHBOURS`
+    nearest training poses: Var S = n·k·c·v_test·v_train under independence."""
+    n, c = z_test.shape
+    if n < 3 or z_train.shape[0] < NEIGHBOURS + 2:
         return float("nan"), float("nan")
     nn = _nearest(q_test, q_train, NEIGHBOURS, same=False)
     k = nn.shape[1]
-    S = float(np.sum(z_test[:, None] * z_train[nn]))
+    S = float(np.sum(z_test[:, None, :] * z_train[nn]))
     v_t, v_r = float(np.mean(z_test**2)), float(np.mean(z_train**2))
     if v_t <= 0 or v_r <= 0:
         return float("nan"), float("nan")
-    return S / (n * k * math.sqrt(v_t * v_r)), _normal_sf(S / math.sqrt(n * k * v_t * v_r))
+    return S / (n * k * c * math.sqrt(v_t * v_r)), _normal_sf(S / math.sqrt(n * k * c * v_t * v_r))
 
 
 def design_effect(z: FloatArray, q: FloatArray, max_rank: int = MAX_RANK, window: int = 10) -> float:
-    """Kish's design effect of residuals z (n,) correlated over the poses q (n, d): 1 + Σₖ ρₖ, ρₖ the correlation of a
-    residual with its k-th nearest one, summed over the ranks before the correlation (averaged over ``window``
+    """Kish's design effect of residuals z (n, c) correlated over the poses q (n, d): 1 + Σₖ ρₖ, ρₖ the correlation of
+    a residual with the same reading at its k-th nearest pose, summed over the ranks before the correlation (averaged over ``window``
     ranks) first falls to 0 — how many times fewer independent readings the fit rests on than it counts."""
-    n = z.size
+    n = z.shape[0]
     K = min(max_rank, n - 1)
     if K < window:
         return 1.0
     nn = _nearest(q, q, K, same=True)
     d = np.sum((q[:, None, :] - q[nn]) ** 2, axis=2)
     nn = np.take_along_axis(nn, np.argsort(d, axis=1), axis=1)
-    rho = np.mean(z[:, None] * z[nn], axis=0) / float(np.mean(z**2))  # (K,) by rank
+    rho = np.mean(np.sum(z[:, None, :] * z[nn], axis=2), axis=0) / float(np.sum(z**2) / n)  # (K,) by rank
     smooth = np.convolve(rho, np.ones(window) / window, mode="valid")
     stop = int(np.argmax(smooth <= 0.0)) if np.any(smooth <= 0.0) else smooth.size
     return float(max(1.0, 1.0 + np.sum(rho[:stop])))
@@ -205,12 +203,15 @@ def _marginal_sigma(prob: CalibrationProblem, block: str) -> FloatArray:
     return np.asarray(prob.row_sigma[sl], dtype=float)
 
 
-def _row_poses(prob: CalibrationProblem, block: str, scale: FloatArray) -> FloatArray:
-    """Joint angles (rows, 6) of each row of a data block, times ``scale`` (:func:`pose_metric`)."""
+def _samples(prob: CalibrationProblem, block: str, keep: NDArray[np.bool_], scale: FloatArray
+             ) -> tuple[NDArray[np.bool_], FloatArray, int]:
+    """The rows of a data block to count (a tracker sample only with all three coordinates kept), the scaled joint
+    angles (samples, 6) of those samples (:func:`pose_metric`), and the readings per sample (1 or 3)."""
     q = prob.data.q_deg * scale
     if block == "point":
-        return np.asarray(np.repeat(q[prob.point_idx], 3, axis=0), dtype=float)
-    return np.asarray(q, dtype=float)
+        ks = keep.reshape(-1, 3).all(axis=1)
+        return np.repeat(ks, 3), np.asarray(q[prob.point_idx][ks], dtype=float), 3
+    return keep, np.asarray(q[keep], dtype=float), 1
 
 
 def _subsample(n: int, seed: int = 0) -> NDArray[np.int64]:
@@ -246,31 +247,31 @@ def check_blocks(prob: CalibrationProblem, x: FloatArray, held: CalibrationProbl
         sl = prob.blocks.get(block)
         if sl is None or sl.stop <= sl.start:
             continue
-        k = keep[sl]
-        if k.sum() < 3:
+        k, qz, c = _samples(prob, block, keep[sl], scale)
+        if qz.shape[0] < 3:
             continue
         z, e, hb = r[sl][k], raw[sl][k], h[sl][k]
         sig = _marginal_sigma(prob, block)[k]
-        qz = _row_poses(prob, block, scale)[k]
+        zs = z.reshape(-1, c)  # (samples, readings per sample)
         red = float(np.sum(1.0 - hb))
         chi = float(np.sum(z**2))
-        sub = _subsample(z.size)
-        rho, rho_p = _structure_train(z[sub], qz[sub])
+        sub = _subsample(zs.shape[0])
+        rho, rho_p = _structure_train(zs[sub], qz[sub])
         train = PartCheck(int(k.sum()), float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(sig**2 * (1.0 - hb)))),
                           red, chi, chi2_sf(chi, red), rho, rho_p)
         test: PartCheck | None = None
         if held is not None and rt is not None and rawt is not None and keep_t is not None:
             slt = held.blocks.get(block)
-            if slt is not None and keep_t[slt].sum() >= 3:
-                kt = keep_t[slt]
+            kt, qt, _ = _samples(held, block, keep_t[slt], scale) if slt is not None else (None, None, c)
+            if kt is not None and qt is not None and qt.shape[0] >= 3:
                 zt, et = rt[slt][kt], rawt[slt][kt]
                 ht = np.einsum("ij,jk,ik->i", Jt[slt][kt], Ninv, Jt[slt][kt]) if Jt is not None else np.zeros(zt.size)
                 zt = zt / np.sqrt(1.0 + ht)
                 sigt = _marginal_sigma(held, block)[kt]
-                qt = _row_poses(held, block, scale)[kt]
                 chit = float(np.sum(zt**2))
-                subt = _subsample(zt.size, 1)
-                rho_t, rho_tp = _structure_test(zt[subt], qt[subt], z[sub], qz[sub])
+                zts = zt.reshape(-1, c)
+                subt = _subsample(zts.shape[0], 1)
+                rho_t, rho_tp = _structure_test(zts[subt], qt[subt], zs[sub], qz[sub])
                 test = PartCheck(int(kt.sum()), float(np.sqrt(np.mean(et**2))),
                                  float(np.sqrt(np.mean(sigt**2 * (1.0 + ht)))), float(zt.size), chit,
                                  chi2_sf(chit, float(zt.size)), rho_t, rho_tp)
@@ -279,7 +280,7 @@ def check_blocks(prob: CalibrationProblem, x: FloatArray, held: CalibrationProbl
         verdict = NOT_EXPLAINED if p_block < level else EXPLAINED
         ref = test if test is not None and test.rho == test.rho else train
         err = math.sqrt(max(ref.rho, 0.0)) * ref.rms_mm if ref.rho == ref.rho else 0.0
-        deff = design_effect(z[sub], qz[sub]) if verdict == NOT_EXPLAINED else 1.0
+        deff = design_effect(zs[sub], qz[sub]) if verdict == NOT_EXPLAINED else 1.0
         out.append(BlockCheck(block, label, train, test, p_block, verdict, float(err), deff))
     return tuple(out)
 
