@@ -283,10 +283,11 @@ def gear_error(q: np.ndarray) -> np.ndarray:
     return g
 
 
-def adequacy_run(seed: int, mis_modelled: bool) -> dict:
+def adequacy_run(seed: int, mis_modelled: bool, tracker: bool = False) -> dict:
     """One clean-condition run, in-process: the rig of the main table, with the gear error when ``mis_modelled``
-    (the robot stands at the reported joint angles plus :func:`gear_error`); realized = TCP error of the exported
-    model at the held-out poses after the best rigid fit, against the truth (gear error included)."""
+    (the robot stands at the reported joint angles plus :func:`gear_error`), with laser-tracker points on every
+    sample (σ 0.05 mm per coordinate, the calibration's stated value) when ``tracker``; realized = TCP error of the
+    exported model at the held-out poses after the best rigid fit, against the truth (gear error included)."""
     rig = rig_for(seed, 0.0)
     rng = np.random.default_rng(1000 + seed)
     q, lab = rig.plan_poses(N_PER_PLANE, rng, tilt_deg=TILT_DEG)
@@ -294,6 +295,10 @@ def adequacy_run(seed: int, mis_modelled: bool) -> dict:
     err = gear_error if mis_modelled else (lambda v: np.zeros_like(v))
     L, D, _ = rig.measure(q + err(q), lab, rng, order=order)
     ds = Dataset.from_arrays(q, L, D, lab, order=order, source="simulated rig")
+    if tracker:
+        p = fk(rig.true, q + err(q))[:, :3, 3] + rng.normal(0.0, 0.05, (len(q), 3))
+        ds = Dataset(ds.q_deg, ds.L_mm, ds.D_mm, ds.plane, ds.order, ds.row, ds.sheet,
+                     dict(ds.extra, x=p[:, 0], y=p[:, 1], z=p[:, 2]), ds.issues, ds.source)
     q_hold, _ = rig.plan_poses(20, np.random.default_rng(2000 + seed), tilt_deg=TILT_DEG)
     res = json.loads(json.dumps(calibrate(ds, rig.nominal, CalibrationOptions()), default=float))
     a = fk(model_of(res, rig.nominal), q_hold)[:, :3, 3]
@@ -310,10 +315,13 @@ def adequacy_run(seed: int, mis_modelled: bool) -> dict:
             "e": {b["label"]: b["model_error_mm"] for b in ad["blocks"].values()}}
 
 
-def adequacy_section(seeds: int) -> str:
-    """Predicted vs realized accuracy with the model check, untilted (correct DH model) and mis-modelled rigs."""
-    runs = {name: [adequacy_run(s, mis) for s in range(seeds)] for name, mis in (("untilted", False),
-                                                                                  ("mis-modelled", True))}
+def adequacy_section(seeds: int, tracker: bool = False) -> str:
+    """Predicted vs realized accuracy with the model check, untilted (correct DH model) and mis-modelled rigs (and
+    the same with tracker points when ``tracker``)."""
+    cases = [("untilted", False, False), ("mis-modelled", True, False)]
+    if tracker:
+        cases += [("untilted + tracker", False, True), ("mis-modelled + tracker", True, True)]
+    runs = {name: [adequacy_run(s, mis, trk) for s in range(seeds)] for name, mis, trk in cases}
 
     def pooled(rs: list[dict], key: str) -> float:
         return float(np.sqrt(np.mean([r["real"] ** 2 for r in rs])) / np.sqrt(np.mean([r[key] ** 2 for r in rs])))
@@ -329,17 +337,17 @@ def adequacy_section(seeds: int) -> str:
         "(robocal.adequacy). Realized = TCP error at the 60 held-out poses after the best rigid fit, against the "
         "truth; pooled = RMS(realized) / RMS(predicted) over the seeds (target 0.7–1.4).",
         "",
-        "| rig | blocks not explained (cable, dial) | pooled realized / predicted, covariance alone | "
+        "| rig | blocks not explained (cable, dial, tracker) | pooled realized / predicted, covariance alone | "
         "pooled realized / predicted, widened | per seed realized / widened |",
         "|---|---|---|---|---|",
     ]
     for name, rs in runs.items():
-        nc = sum(r["verdicts"].get("cable") != "explained" for r in rs)
-        nd = sum(r["verdicts"].get("dial") != "explained" for r in rs)
-        lines.append(f"| {name} | {nc} of {len(rs)}, {nd} of {len(rs)} | {pooled(rs, 'cov'):.2f} | "
+        counts = [f"{sum(r['verdicts'][b] != 'explained' for r in rs)} of {len(rs)}" if b in rs[0]["verdicts"]
+                  else "—" for b in ("cable", "dial", "tracker")]
+        lines.append(f"| {name} | {', '.join(counts)} | {pooled(rs, 'cov'):.2f} | "
                      f"{pooled(rs, 'pred'):.2f} | " + ", ".join(f"{r['real'] / r['pred']:.2f}" for r in rs) + " |")
-    lines += ["", f"`.venv/bin/python benchmarks/bench_accuracy.py --adequacy-only --seeds {seeds} --gear-deg {GEAR_DEG}`",
-              ""]
+    lines += ["", f"`.venv/bin/python benchmarks/bench_accuracy.py --adequacy-only --seeds {seeds} --gear-deg {GEAR_DEG}"
+              + (" --tracker`" if tracker else "`"), ""]
     for name, rs in runs.items():
         for r in rs:
             print(f"adequacy {name} seed {r['seed']}: realized {r['real']:.4f} predicted {r['pred']:.4f} (covariance "
@@ -355,11 +363,12 @@ def main() -> int:
     ap.add_argument("--loss-seeds", type=int, default=30, help="seeds of the in-process default-vs-plain loss rate")
     ap.add_argument("--adequacy-only", action="store_true", help="only the model-adequacy section (printed)")
     ap.add_argument("--gear-deg", type=float, default=0.06, help="the mis-modelled rig's gear error amplitude (deg)")
+    ap.add_argument("--tracker", action="store_true", help="the model-adequacy section with tracker points too")
     args = ap.parse_args()
     global GEAR_DEG
     GEAR_DEG = args.gear_deg
     if args.adequacy_only:
-        print(adequacy_section(args.seeds))
+        print(adequacy_section(args.seeds, args.tracker))
         return 0
     rows: dict[str, list[dict]] = {name: [] for name, _ in CONDITIONS}
     tmp = Path(tempfile.mkdtemp(prefix="robocal-bench-acc-"))
@@ -457,7 +466,7 @@ def main() -> int:
           f"{max(v[i] / v[1] for v in vc):.2f} |" for name, i in (("Förstner", 2), ("ML", 3))],
         "",
     ])
-    md += "\n" + adequacy_section(min(args.seeds, 10)) + "\n"
+    md += "\n" + adequacy_section(min(args.seeds, 10), tracker=True) + "\n"
     print(md)
     if not args.no_write:
         OUT.write_text(md, encoding="utf-8")

@@ -19,9 +19,11 @@ counted), two checks, on the training fit and on the held-out rows predicted by 
   residual variance nearby poses share (≈ 0 when explained); p-value one-sided, normal. At most
   :data:`MAX_STRUCTURE_SAMPLES` rows per block (a seeded subsample above).
 
-A block is **not explained** when the smallest of its p-values, Bonferroni-corrected over the checks made, is below
-``level`` (default :data:`LEVEL`); otherwise explained. With the block's verdict goes the model error it shows,
-e_b = √(max(ρ, 0)) · RMS (mm per reading): the part of the residual that nearby poses share.
+A block is **not explained** when the smallest of its three p-values — training χ², held-out χ², and the structure
+check with the training and held-out sums pooled (uncorrelated under independence) — Bonferroni-corrected over the
+checks made, is below ``level`` (default :data:`LEVEL`); otherwise explained. (The per-part ρ and p-values are
+reported as well.) With the block's verdict goes the model error it shows, e_b = √(max(ρ, 0)) · RMS (mm per
+reading, the held-out part where there is one): the part of the residual that nearby poses share.
 
 **Widening rule** (:func:`widened_accuracy`): where a block is not explained, the predicted TCP accuracy is no
 longer the covariance alone, for two reasons, both measured on the residuals:
@@ -59,7 +61,7 @@ FloatArray = NDArray[np.float64]
 LEVEL = 0.01  # a block is "not explained" when its Bonferroni-corrected p-value is below this
 BLOCKS = (("cable", "cable"), ("plane", "dial"), ("point", "tracker"))  # problem block → what a user calls it
 MAX_STRUCTURE_SAMPLES = 3000  # nearest neighbours among at most this many samples (a seeded subsample above)
-NEIGHBOURS = 5  # each residual against those at its 5 nearest poses
+NEIGHBOURS = 10  # each residual against those at its 10 nearest poses
 MAX_RANK = 200  # the design effect sums the correlation over at most this many nearest poses
 EXPLAINED, NOT_EXPLAINED = "explained", "not explained"
 
@@ -132,14 +134,14 @@ def _nearest(q_from: FloatArray, q_to: FloatArray, k: int, same: bool) -> NDArra
     return out
 
 
-def _structure_train(z: FloatArray, q: FloatArray) -> tuple[float, float]:
+def _structure_train(z: FloatArray, q: FloatArray) -> tuple[float, float, float, float]:
     """(ρ, one-sided p) of the correlation of residuals z (n, c) (c readings per sample: 1, or the tracker's 3
     coordinates, each compared with the same coordinate) with those at the :data:`NEIGHBOURS` nearest poses (rows of
     q, (n, d) scaled joint angles). S = Σᵢ Σ_{j ∈ nn(i)} zᵢ·zⱼ; under independence with variance v,
     Var S = c·v²·Σ (A∘A + A∘Aᵀ) (A the neighbour matrix: a mutual pair counts twice)."""
     n, c = z.shape
     if n < NEIGHBOURS + 2:
-        return float("nan"), float("nan")
+        return float("nan"), float("nan"), 0.0, 0.0
     nn = _nearest(q, q, NEIGHBOURS, same=True)
     k = nn.shape[1]
     S = float(np.sum(z[:, None, :] * z[nn]))
@@ -148,30 +150,32 @@ def _structure_train(z: FloatArray, q: FloatArray) -> tuple[float, float]:
     A[np.repeat(np.arange(n), k), nn.reshape(-1)] = True
     w2 = float(n * k + np.sum(A & A.T))
     if v <= 0:
-        return float("nan"), float("nan")
-    return S / (n * k * c * v), _normal_sf(S / (math.sqrt(c * w2) * v))
+        return float("nan"), float("nan"), 0.0, 0.0
+    return S / (n * k * c * v), _normal_sf(S / (math.sqrt(c * w2) * v)), S, c * w2 * v**2
 
 
 def _structure_test(z_test: FloatArray, q_test: FloatArray, z_train: FloatArray,
-                    q_train: FloatArray) -> tuple[float, float]:
+                    q_train: FloatArray) -> tuple[float, float, float, float]:
     """(ρ, one-sided p) of each held-out residual (n, c) against the training residuals at its :data:`NEIGHBOURS`
     nearest training poses: Var S = n·k·c·v_test·v_train under independence."""
     n, c = z_test.shape
     if n < 3 or z_train.shape[0] < NEIGHBOURS + 2:
-        return float("nan"), float("nan")
+        return float("nan"), float("nan"), 0.0, 0.0
     nn = _nearest(q_test, q_train, NEIGHBOURS, same=False)
     k = nn.shape[1]
     S = float(np.sum(z_test[:, None, :] * z_train[nn]))
     v_t, v_r = float(np.mean(z_test**2)), float(np.mean(z_train**2))
     if v_t <= 0 or v_r <= 0:
-        return float("nan"), float("nan")
-    return S / (n * k * c * math.sqrt(v_t * v_r)), _normal_sf(S / math.sqrt(n * k * c * v_t * v_r))
+        return float("nan"), float("nan"), 0.0, 0.0
+    var = n * k * c * v_t * v_r
+    return S / (n * k * c * math.sqrt(v_t * v_r)), _normal_sf(S / math.sqrt(var)), S, var
 
 
 def design_effect(z: FloatArray, q: FloatArray, max_rank: int = MAX_RANK, window: int = 10) -> float:
-    """Kish's design effect of residuals z (n, c) correlated over the poses q (n, d): 1 + Σₖ ρₖ, ρₖ the correlation of
-    a residual with the same reading at its k-th nearest pose, summed over the ranks before the correlation (averaged over ``window``
-    ranks) first falls to 0 — how many times fewer independent readings the fit rests on than it counts."""
+    """Kish's design effect of residuals z (n, c) correlated over the poses q (n, d): 1 + Σₖ ρₖ, ρₖ the correlation
+    of a residual with the same reading at its k-th nearest pose, summed over the ranks before the correlation
+    (averaged over ``window`` ranks) first falls to 0 — how many times fewer independent readings the fit rests on
+    than it counts."""
     n = z.shape[0]
     K = min(max_rank, n - 1)
     if K < window:
@@ -256,7 +260,7 @@ def check_blocks(prob: CalibrationProblem, x: FloatArray, held: CalibrationProbl
         red = float(np.sum(1.0 - hb))
         chi = float(np.sum(z**2))
         sub = _subsample(zs.shape[0])
-        rho, rho_p = _structure_train(zs[sub], qz[sub])
+        rho, rho_p, S_all, V_all = _structure_train(zs[sub], qz[sub])
         train = PartCheck(int(k.sum()), float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(sig**2 * (1.0 - hb)))),
                           red, chi, chi2_sf(chi, red), rho, rho_p)
         test: PartCheck | None = None
@@ -271,11 +275,14 @@ def check_blocks(prob: CalibrationProblem, x: FloatArray, held: CalibrationProbl
                 chit = float(np.sum(zt**2))
                 zts = zt.reshape(-1, c)
                 subt = _subsample(zts.shape[0], 1)
-                rho_t, rho_tp = _structure_test(zts[subt], qt[subt], zs[sub], qz[sub])
+                rho_t, rho_tp, S_t, V_t = _structure_test(zts[subt], qt[subt], zs[sub], qz[sub])
+                S_all, V_all = S_all + S_t, V_all + V_t  # uncorrelated under independence
                 test = PartCheck(int(kt.sum()), float(np.sqrt(np.mean(et**2))),
                                  float(np.sqrt(np.mean(sigt**2 * (1.0 + ht)))), float(zt.size), chit,
                                  chi2_sf(chit, float(zt.size)), rho_t, rho_tp)
-        ps = [p for part in (train, test) if part is not None for p in (part.chi2_p, part.rho_p) if p == p]
+        # three checks: χ² of the training fit, χ² of the held-out rows, structure (training and held-out pooled)
+        ps = [p for p in (train.chi2_p, test.chi2_p if test is not None else float("nan"),
+                          _normal_sf(S_all / math.sqrt(V_all)) if V_all > 0 else float("nan")) if p == p]
         p_block = min(1.0, len(ps) * min(ps)) if ps else float("nan")
         verdict = NOT_EXPLAINED if p_block < level else EXPLAINED
         ref = test if test is not None and test.rho == test.rho else train
@@ -295,7 +302,7 @@ def adequacy_dict(checks: tuple[BlockCheck, ...], level: float = LEVEL) -> dict[
         "not_explained": bad,
         "meaning": "each residual block against its noise model, on the training fit and on the held-out rows: "
                    "RMS per reading (mm; the tracker per coordinate) vs the RMS the noise model expects, χ² with the "
-                   "redundancy it rests on, and the correlation of a residual with the one at the nearest pose (a "
+                   "redundancy it rests on, and the correlation of a residual with those at the nearest poses (a "
                    "model error is smooth over the poses, noise is not); 'not explained' when the smallest "
                    f"p-value, Bonferroni-corrected over the checks, is below {level}; model_error_mm = the residual "
                    "part nearby poses share, √ρ·RMS",

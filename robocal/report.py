@@ -554,7 +554,7 @@ def adequacy_table(r: CalibrationResult) -> Table | None:
             Column("expected", "mm", numeric=True, help="what the noise model (estimated noise levels) expects"),
             Column("redundancy", numeric=True, help="the degrees of freedom the χ² rests on"),
             Column("χ²", numeric=True), Column("χ² p", numeric=True),
-            Column("nearby-pose correlation", numeric=True, help="a residual against those at its 5 nearest poses: "
+            Column("nearby-pose correlation", numeric=True, help="a residual against those at its 10 nearest poses: "
                    "≈ 0 for noise, positive for a model error"),
             Column("correlation p", numeric=True), Column("verdict"))
     return Table(cols, tuple(rows))
