@@ -37,8 +37,10 @@ longer the covariance alone, for two reasons, both measured on the residuals:
 
 Predicted 1σ RMS = √(d·s·covariance² + 3·e²), with d the largest design effect and e the largest model error of
 the blocks not explained, s = max(1, held-out χ²/n) of that block. The covariance-only figures are kept in
-``accuracy.covariance_only``. Measured (benchmarks/bench_accuracy.py --adequacy-only): a gear error no DH
-parameter holds, 10 seeds: realized / predicted pooled 3.0 with the covariance alone, 1.4 widened.
+``accuracy.covariance_only``. Measured (benchmarks/bench_accuracy.py --adequacy-only --tracker): a gear error no
+DH parameter holds, 10 seeds, realized / predicted pooled: 3.04 with the covariance alone, 1.36 widened; with
+tracker points 9.8 → 0.97; no block flagged on the correct rig (0 of 50 verdicts). A model error too small for
+the checks (half that gear error: 2 of 10 seeds flagged) is not widened: the covariance stays optimistic there.
 
 numpy only.
 """
