@@ -39,7 +39,7 @@ Predicted 1σ RMS = √(d·s·covariance² + 3·e²), with d the largest design 
 the blocks not explained, s = max(1, held-out χ²/n) of that block. The covariance-only figures are kept in
 ``accuracy.covariance_only``. Measured (benchmarks/bench_accuracy.py --adequacy-only --tracker): a gear error no
 DH parameter holds, 10 seeds, realized / predicted pooled: 3.04 with the covariance alone, 1.36 widened; with
-tracker points 9.8 → 0.97; no block flagged on the correct rig (0 of 50 verdicts). A model error too small for
+tracker points 9.8 → 0.98; no block flagged on the correct rig (0 of 50 verdicts). A model error too small for
 the checks (half that gear error: 2 of 10 seeds flagged) is not widened: the covariance stays optimistic there.
 
 numpy only.
@@ -136,56 +136,63 @@ def _nearest(q_from: FloatArray, q_to: FloatArray, k: int, same: bool) -> NDArra
     return out
 
 
-def _structure_train(z: FloatArray, q: FloatArray) -> tuple[float, float, float, float]:
-    """(ρ, one-sided p) of the correlation of residuals z (n, c) (c readings per sample: 1, or the tracker's 3
-    coordinates, each compared with the same coordinate) with those at the :data:`NEIGHBOURS` nearest poses (rows of
-    q, (n, d) scaled joint angles). S = Σᵢ Σ_{j ∈ nn(i)} zᵢ·zⱼ; under independence with variance v,
-    Var S = c·v²·Σ (A∘A + A∘Aᵀ) (A the neighbour matrix: a mutual pair counts twice)."""
+def _structure_train(z: FloatArray, kept: NDArray[np.bool_], nn: NDArray[np.int64]) -> tuple[float, float, float,
+                                                                                            float]:
+    """(ρ, one-sided p, S, Var S) of the correlation of residuals z (n, c) (c readings per sample: 1, or the
+    tracker's 3 coordinates, each compared with the same coordinate) with those at the nearest poses ``nn`` (n, k),
+    counting only samples ``kept`` (n,). S = Σᵢ Σ_{j ∈ nn(i)} zᵢ·zⱼ; under independence with variance v,
+    Var S = c·v²·Σ (A∘A + A∘Aᵀ) (A the neighbour matrix of the kept pairs: a mutual pair counts twice)."""
     n, c = z.shape
-    if n < NEIGHBOURS + 2:
+    valid = kept[:, None] & kept[nn]
+    if int(kept.sum()) < NEIGHBOURS + 2 or not valid.any():
         return float("nan"), float("nan"), 0.0, 0.0
-    nn = _nearest(q, q, NEIGHBOURS, same=True)
-    k = nn.shape[1]
-    S = float(np.sum(z[:, None, :] * z[nn]))
-    v = float(np.mean(z**2))
-    A = np.zeros((n, n), dtype=bool)
-    A[np.repeat(np.arange(n), k), nn.reshape(-1)] = True
-    w2 = float(n * k + np.sum(A & A.T))
+    S = float(np.sum(valid * np.sum(z[:, None, :] * z[nn], axis=2)))
+    v = float(np.sum(z**2) / (c * kept.sum()))
+    mutual = valid & np.any(nn[nn] == np.arange(n)[:, None, None], axis=2)  # i is among j's neighbours too
+    w2 = float(valid.sum() + mutual.sum())
     if v <= 0:
         return float("nan"), float("nan"), 0.0, 0.0
-    return S / (n * k * c * v), _normal_sf(S / (math.sqrt(c * w2) * v)), S, c * w2 * v**2
+    return S / (float(valid.sum()) * c * v), _normal_sf(S / (math.sqrt(c * w2) * v)), S, c * w2 * v**2
 
 
-def _structure_test(z_test: FloatArray, q_test: FloatArray, z_train: FloatArray,
-                    q_train: FloatArray) -> tuple[float, float, float, float]:
-    """(ρ, one-sided p) of each held-out residual (n, c) against the training residuals at its :data:`NEIGHBOURS`
-    nearest training poses: Var S = n·k·c·v_test·v_train under independence."""
-    n, c = z_test.shape
-    if n < 3 or z_train.shape[0] < NEIGHBOURS + 2:
+def _structure_test(z_test: FloatArray, kept_test: NDArray[np.bool_], z_train: FloatArray,
+                    kept_train: NDArray[np.bool_], nn: NDArray[np.int64]) -> tuple[float, float, float, float]:
+    """(ρ, one-sided p, S, Var S) of each held-out residual (m, c) against the training residuals at its nearest
+    training poses ``nn`` (m, k): Var S = c·v_test·v_train·(pairs) under independence."""
+    c = z_test.shape[1]
+    valid = kept_test[:, None] & kept_train[nn]
+    if int(kept_test.sum()) < 3 or int(kept_train.sum()) < NEIGHBOURS + 2 or not valid.any():
         return float("nan"), float("nan"), 0.0, 0.0
-    nn = _nearest(q_test, q_train, NEIGHBOURS, same=False)
-    k = nn.shape[1]
-    S = float(np.sum(z_test[:, None, :] * z_train[nn]))
-    v_t, v_r = float(np.mean(z_test**2)), float(np.mean(z_train**2))
+    S = float(np.sum(valid * np.sum(z_test[:, None, :] * z_train[nn], axis=2)))
+    v_t = float(np.sum(z_test**2) / (c * kept_test.sum()))
+    v_r = float(np.sum(z_train**2) / (c * kept_train.sum()))
     if v_t <= 0 or v_r <= 0:
         return float("nan"), float("nan"), 0.0, 0.0
-    var = n * k * c * v_t * v_r
-    return S / (n * k * c * math.sqrt(v_t * v_r)), _normal_sf(S / math.sqrt(var)), S, var
+    var = float(valid.sum()) * c * v_t * v_r
+    return S / (float(valid.sum()) * c * math.sqrt(v_t * v_r)), _normal_sf(S / math.sqrt(var)), S, var
 
 
-def design_effect(z: FloatArray, q: FloatArray, max_rank: int = MAX_RANK, window: int = 10) -> float:
-    """Kish's design effect of residuals z (n, c) correlated over the poses q (n, d): 1 + Σₖ ρₖ, ρₖ the correlation
-    of a residual with the same reading at its k-th nearest pose, summed over the ranks before the correlation
-    (averaged over ``window`` ranks) first falls to 0 — how many times fewer independent readings the fit rests on
-    than it counts."""
-    n = z.shape[0]
-    K = min(max_rank, n - 1)
-    if K < window:
-        return 1.0
-    nn = _nearest(q, q, K, same=True)
+def ranked_neighbours(q: FloatArray, max_rank: int = MAX_RANK) -> NDArray[np.int64]:
+    """The ``max_rank`` nearest poses of every pose in q (n, d), nearest first (n, k)."""
+    nn = _nearest(q, q, min(max_rank, q.shape[0] - 1), same=True)
     d = np.sum((q[:, None, :] - q[nn]) ** 2, axis=2)
-    nn = np.take_along_axis(nn, np.argsort(d, axis=1), axis=1)
-    rho = np.mean(np.sum(z[:, None, :] * z[nn], axis=2), axis=0) / float(np.sum(z**2) / n)  # (K,) by rank
+    return np.asarray(np.take_along_axis(nn, np.argsort(d, axis=1), axis=1), dtype=np.int64)
+
+
+def design_effect(z: FloatArray, kept: NDArray[np.bool_], ranked: NDArray[np.int64], window: int = 10) -> float:
+    """Kish's design effect of residuals z (n, c) correlated over the poses: 1 + Σₖ ρₖ, ρₖ the correlation of a
+    residual with the same reading at its k-th nearest pose (``ranked`` (n, K), :func:`ranked_neighbours`; kept
+    samples only), summed over the ranks before the correlation (averaged over ``window`` ranks) first falls to 0 —
+    how many times fewer independent readings the fit rests on than it counts."""
+    n, c = z.shape
+    if ranked.shape[1] < window or int(kept.sum()) < window + 2:
+        return 1.0
+    valid = kept[:, None] & kept[ranked]
+    v = float(np.sum(z**2) / (c * kept.sum()))
+    if v <= 0:
+        return 1.0
+    prod = np.sum(z[:, None, :] * z[ranked], axis=2) * valid
+    rho = np.sum(prod, axis=0) / (np.maximum(np.sum(valid, axis=0), 1) * c * v)  # (K,) by rank
     smooth = np.convolve(rho, np.ones(window) / window, mode="valid")
     stop = int(np.argmax(smooth <= 0.0)) if np.any(smooth <= 0.0) else smooth.size
     return float(max(1.0, 1.0 + np.sum(rho[:stop])))
@@ -209,15 +216,14 @@ def _marginal_sigma(prob: CalibrationProblem, block: str) -> FloatArray:
     return np.asarray(prob.row_sigma[sl], dtype=float)
 
 
-def _samples(prob: CalibrationProblem, block: str, keep: NDArray[np.bool_], scale: FloatArray
-             ) -> tuple[NDArray[np.bool_], FloatArray, int]:
-    """The rows of a data block to count (a tracker sample only with all three coordinates kept), the scaled joint
-    angles (samples, 6) of those samples (:func:`pose_metric`), and the readings per sample (1 or 3)."""
-    q = prob.data.q_deg * scale
+def _samples(prob: CalibrationProblem, block: str, keep: NDArray[np.bool_]
+             ) -> tuple[NDArray[np.bool_], NDArray[np.int64], NDArray[np.bool_], int]:
+    """The rows of a data block to count (a tracker sample only with all three coordinates kept), the samples the
+    block's rows belong to (indices into the data), which of them are kept, and the readings per sample (1 or 3)."""
     if block == "point":
-        ks = keep.reshape(-1, 3).all(axis=1)
-        return np.repeat(ks, 3), np.asarray(q[prob.point_idx][ks], dtype=float), 3
-    return keep, np.asarray(q[keep], dtype=float), 1
+        ks = np.asarray(keep.reshape(-1, 3).all(axis=1), dtype=bool)
+        return np.repeat(ks, 3), np.asarray(prob.point_idx, dtype=np.int64), ks, 3
+    return keep, np.arange(prob.n_samples), keep, 1
 
 
 def _subsample(n: int, seed: int = 0) -> NDArray[np.int64]:
@@ -240,6 +246,17 @@ def check_blocks(prob: CalibrationProblem, x: FloatArray, held: CalibrationProbl
     Ninv = np.linalg.pinv(Jf.T @ Jf, hermitian=True)
     h = np.einsum("ij,jk,ik->i", Jf[:m], Ninv, Jf[:m])
     scale = pose_metric(prob)
+    Q = prob.data.q_deg * scale
+    Qt = held.data.q_deg * scale if held is not None else Q
+    cache: dict[tuple[str, bool], NDArray[np.int64]] = {}
+    ranks: dict[tuple[str, bool], NDArray[np.int64]] = {}
+
+    def nearest(key: tuple[str, bool], a: FloatArray, b: FloatArray, same: bool) -> NDArray[np.int64]:
+        """The neighbours of one pose set in another, computed once (the cable and dial blocks share the poses)."""
+        if key not in cache:
+            cache[key] = _nearest(a, b, NEIGHBOURS, same)
+        return cache[key]
+
     rt = Jt = rawt = None
     keep_t = None
     if held is not None and y is not None:
@@ -253,31 +270,37 @@ def check_blocks(prob: CalibrationProblem, x: FloatArray, held: CalibrationProbl
         sl = prob.blocks.get(block)
         if sl is None or sl.stop <= sl.start:
             continue
-        k, qz, c = _samples(prob, block, keep[sl], scale)
-        if qz.shape[0] < 3:
+        k, idx, ks, c = _samples(prob, block, keep[sl])
+        if ks.sum() < 3:
             continue
         z, e, hb = r[sl][k], raw[sl][k], h[sl][k]
         sig = _marginal_sigma(prob, block)[k]
-        zs = z.reshape(-1, c)  # (samples, readings per sample)
         red = float(np.sum(1.0 - hb))
         chi = float(np.sum(z**2))
-        sub = _subsample(zs.shape[0])
-        rho, rho_p, S_all, V_all = _structure_train(zs[sub], qz[sub])
+        sub = _subsample(idx.size)
+        zs = (r[sl].reshape(-1, c) * ks[:, None])[sub]  # (samples, readings per sample), 0 where not kept
+        qz = Q[idx[sub]]
+        nn = nearest(("train", block == "point"), qz, qz, True)
+        rho, rho_p, S_all, V_all = _structure_train(zs, ks[sub], nn)
         train = PartCheck(int(k.sum()), float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(sig**2 * (1.0 - hb)))),
                           red, chi, chi2_sf(chi, red), rho, rho_p)
         test: PartCheck | None = None
-        if held is not None and rt is not None and rawt is not None and keep_t is not None:
-            slt = held.blocks.get(block)
-            kt, qt, _ = _samples(held, block, keep_t[slt], scale) if slt is not None else (None, None, c)
-            if kt is not None and qt is not None and qt.shape[0] >= 3:
+        slt = held.blocks.get(block) if held is not None else None
+        if held is not None and slt is not None and rt is not None and rawt is not None and keep_t is not None:
+            kt, idx_t, kst, _ = _samples(held, block, keep_t[slt])
+            if kst.sum() >= 3:
                 zt, et = rt[slt][kt], rawt[slt][kt]
                 ht = np.einsum("ij,jk,ik->i", Jt[slt][kt], Ninv, Jt[slt][kt]) if Jt is not None else np.zeros(zt.size)
                 zt = zt / np.sqrt(1.0 + ht)
                 sigt = _marginal_sigma(held, block)[kt]
                 chit = float(np.sum(zt**2))
-                zts = zt.reshape(-1, c)
-                subt = _subsample(zts.shape[0], 1)
-                rho_t, rho_tp, S_t, V_t = _structure_test(zts[subt], qt[subt], zs[sub], qz[sub])
+                zts = np.zeros(kst.size * c)
+                zts[kt] = zt
+                subt = _subsample(idx_t.size, 1)
+                zts = zts.reshape(-1, c)[subt]
+                qt = Qt[idx_t[subt]]
+                nn_t = nearest(("test", block == "point"), qt, qz, False)
+                rho_t, rho_tp, S_t, V_t = _structure_test(zts, kst[subt], zs, ks[sub], nn_t)
                 S_all, V_all = S_all + S_t, V_all + V_t  # uncorrelated under independence
                 test = PartCheck(int(kt.sum()), float(np.sqrt(np.mean(et**2))),
                                  float(np.sqrt(np.mean(sigt**2 * (1.0 + ht)))), float(zt.size), chit,
@@ -289,7 +312,13 @@ def check_blocks(prob: CalibrationProblem, x: FloatArray, held: CalibrationProbl
         verdict = NOT_EXPLAINED if p_block < level else EXPLAINED
         ref = test if test is not None and test.rho == test.rho else train
         err = math.sqrt(max(ref.rho, 0.0)) * ref.rms_mm if ref.rho == ref.rho else 0.0
-        deff = design_effect(zs[sub], qz[sub]) if verdict == NOT_EXPLAINED else 1.0
+        if verdict == NOT_EXPLAINED:
+            key = ("ranked", block == "point")
+            if key not in ranks:
+                ranks[key] = ranked_neighbours(qz)
+            deff = design_effect(zs, ks[sub], ranks[key])
+        else:
+            deff = 1.0
         out.append(BlockCheck(block, label, train, test, p_block, verdict, float(err), deff))
     return tuple(out)
 

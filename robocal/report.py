@@ -530,11 +530,20 @@ def adequacy_text(r: CalibrationResult) -> tuple[str, str] | None:
         parts.append(f"the {_BLOCK_WORDS.get(b.label, b.label)} residuals are not explained by their noise model "
                      f"(held-out RMS {t.rms_mm:.4f} mm vs {t.expected_rms_mm:.4f} mm expected; residuals at nearby "
                      f"poses agree, correlation {fmt(t.nearest_pose_correlation, 2)}: a model error of about "
-                     f"{b.model_error_mm:.3f} mm per reading, p = {sig(b.p_value) if b.p_value is not None else NO_VALUE})")
+                     f"{b.model_error_mm:.3f} mm per reading, {_p_words(b.p_value)})")
     widened = r.accuracy is not None and r.accuracy.widened is not None
-    return ("Model check: " + "; ".join(parts) + ". The kinematic model does not describe this robot completely "
-            "(e.g. a tilted axis or a gear error the DH parameters cannot hold)"
+    why = (" The kinematic model does not describe this robot completely (e.g. a tilted axis or a gear error the DH "
+           "parameters cannot hold)" if r.corrected else
+           " With the nominal kinematics kept, this is the robot's own kinematic error left in the readings (or a "
+           "set-up effect that changes with the pose)")
+    return ("Model check: " + "; ".join(parts) + "." + why
             + (", so the predicted accuracy was widened to include it." if widened else "."), "warn")
+
+
+def _p_words(p: float | None) -> str:
+    if p is None:
+        return "p " + NO_VALUE
+    return "p < 0.0001" if p < 1e-4 else f"p = {sig(p, 2)}"
 
 
 def adequacy_table(r: CalibrationResult) -> Table | None:
