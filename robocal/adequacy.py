@@ -84,7 +84,7 @@ class PartCheck:
 
     def to_dict(self) -> dict[str, Any]:
         return {"rows": self.rows, "rms_mm": self.rms_mm, "expected_rms_mm": self.expected_rms_mm,
-                "redundancy": self.redundancy, "chi2": self.chi2, "chi2_p": self.chi2_p,
+                "redundancy": self.redundancy, "chi2": self.chi2, "chi2_p": _num(self.chi2_p),
                 "nearest_pose_correlation": _num(self.rho), "nearest_pose_p": _num(self.rho_p)}
 
 

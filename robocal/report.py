@@ -557,7 +557,7 @@ def adequacy_table(r: CalibrationResult) -> Table | None:
             if c is None:
                 continue
             rows.append((_BLOCK_WORDS.get(b.label, b.label), part, fmt(c.rms_mm, 4), fmt(c.expected_rms_mm, 4),
-                         f"{c.redundancy:.0f}", f"{c.chi2:.1f}", sig(c.chi2_p), fmt(c.nearest_pose_correlation, 3),
+                         f"{c.redundancy:.0f}", f"{c.chi2:.1f}", sig(c.chi2_p) if c.chi2_p is not None else NO_VALUE, fmt(c.nearest_pose_correlation, 3),
                          sig(c.nearest_pose_p) if c.nearest_pose_p is not None else NO_VALUE, b.verdict))
     cols = (Column("residuals"), Column("rows from"), Column("RMS", "mm", numeric=True),
             Column("expected", "mm", numeric=True, help="what the noise model (estimated noise levels) expects"),

@@ -342,7 +342,7 @@ class AdequacyPart(Record):
     expected_rms_mm: float
     redundancy: float
     chi2: float
-    chi2_p: float
+    chi2_p: float | None
     nearest_pose_correlation: float | None = key(finite=False)
     nearest_pose_p: float | None = key(finite=False)
 

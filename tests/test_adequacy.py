@@ -14,7 +14,7 @@ from robocal.calibrate import CalibrationOptions, calibrate
 from robocal.data import Dataset
 from robocal.kinematics import fk
 from robocal.metrics import chi2_quantile, chi2_sf
-from robocal.report import adequacy_text, render_markdown, render_text
+from robocal.report import adequacy_text, render_html, render_markdown, render_text
 from robocal.result import CalibrationResult
 from robocal.sim import make_rig
 
@@ -111,6 +111,8 @@ def test_report_says_in_words_when_a_block_is_not_explained() -> None:
     assert "predicted accuracy was widened" in text and "Widened from" in text
     md = render_markdown(r)
     assert "| cable-length | held-out |" in md and "not explained |" in md
+    html = render_html(r)  # the HTML report's body (app/report.py wraps it)
+    assert "the cable-length residuals are not explained by their noise model" in html
 
 
 def test_old_results_without_adequacy_still_read() -> None:
