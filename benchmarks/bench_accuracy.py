@@ -283,26 +283,64 @@ def gear_error(q: np.ndarray) -> np.ndarray:
     return g
 
 
-def adequacy_run(seed: int, mis_modelled: bool, tracker: bool = False) -> dict:
+def tilted_tcp(model: RobotModel, beta_deg: float, q: np.ndarray) -> np.ndarray:
+    """TCP poses (N, 4, 4) of ``model`` whose joint-3 axis is tilted by ``beta_deg`` about its link's y axis (Hayati's
+    β between the parallel joints 2 and 3; standard DH has no parameter for it): T = T₂·Ry(β)·T₂⁻¹·T₆."""
+    from robocal.kinematics import frames
+
+    F = frames(model, q)
+    c, s_ = np.cos(np.radians(beta_deg)), np.sin(np.radians(beta_deg))
+    Ry = np.array([[c, 0.0, s_, 0.0], [0.0, 1.0, 0.0, 0.0], [-s_, 0.0, c, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    return np.asarray(F[:, 2] @ Ry @ np.linalg.inv(F[:, 2]) @ F[:, -1], dtype=float)
+
+
+def tilted_rig(seed: int) -> tuple[SimRig, float]:
+    """The rig of the main table with a joint-3 tilt β ~ U(0.2°, 0.4°) (seeded): its readings come from
+    :func:`tilted_tcp` (until robocal.sim has the tilt itself)."""
+    import types
+
+    rig = rig_for(seed, 0.0)
+    beta = 0.2 + 0.2 * float(np.random.default_rng(77 + seed).random())
+
+    def true_readings(self: SimRig, q_deg: np.ndarray, plane: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        T = tilted_tcp(self.true, beta, q_deg)
+        p, z = T[:, :3, 3], T[:, :3, 2]
+        n = np.stack([self.plane(str(lab)).normal for lab in plane])
+        c = np.array([self.plane(str(lab)).offset_mm for lab in plane])
+        a = np.stack([self.anchors[str(lab)] for lab in plane])
+        return (np.linalg.norm(p - a, axis=1) - self.cable_offset_mm,
+                (np.einsum("ij,ij->i", n, p) - c) / np.einsum("ij,ij->i", n, z))
+
+    object.__setattr__(rig, "true_readings", types.MethodType(true_readings, rig))  # a frozen dataclass
+    return rig, beta
+
+
+def adequacy_run(seed: int, mis_modelled: bool | str, tracker: bool = False) -> dict:
     """One clean-condition run, in-process: the rig of the main table, with the gear error when ``mis_modelled``
     (the robot stands at the reported joint angles plus :func:`gear_error`), with laser-tracker points on every
     sample (σ 0.05 mm per coordinate, the calibration's stated value) when ``tracker``; realized = TCP error of the
-    exported model at the held-out poses after the best rigid fit, against the truth (gear error included)."""
-    rig = rig_for(seed, 0.0)
+    exported model at the held-out poses after the best rigid fit, against the truth (gear error included).
+    ``mis_modelled="tilt"``: the joint-3 tilt of :func:`tilted_rig` instead of the gear error."""
+    beta = 0.0
+    rig, beta = tilted_rig(seed) if mis_modelled == "tilt" else (rig_for(seed, 0.0), 0.0)
     rng = np.random.default_rng(1000 + seed)
     q, lab = rig.plan_poses(N_PER_PLANE, rng, tilt_deg=TILT_DEG)
     order = np.concatenate([np.arange(N_PER_PLANE, dtype=float) for _ in rig.planes])
-    err = gear_error if mis_modelled else (lambda v: np.zeros_like(v))
+    err = gear_error if mis_modelled is True else (lambda v: np.zeros_like(v))
+
+    def truth(v: np.ndarray) -> np.ndarray:
+        return tilted_tcp(rig.true, beta, v)[:, :3, 3] if beta else fk(rig.true, v + err(v))[:, :3, 3]
+
     L, D, _ = rig.measure(q + err(q), lab, rng, order=order)
     ds = Dataset.from_arrays(q, L, D, lab, order=order, source="simulated rig")
     if tracker:
-        p = fk(rig.true, q + err(q))[:, :3, 3] + rng.normal(0.0, 0.05, (len(q), 3))
+        p = truth(q) + rng.normal(0.0, 0.05, (len(q), 3))
         ds = Dataset(ds.q_deg, ds.L_mm, ds.D_mm, ds.plane, ds.order, ds.row, ds.sheet,
                      dict(ds.extra, x=p[:, 0], y=p[:, 1], z=p[:, 2]), ds.issues, ds.source)
     q_hold, _ = rig.plan_poses(20, np.random.default_rng(2000 + seed), tilt_deg=TILT_DEG)
     res = json.loads(json.dumps(calibrate(ds, rig.nominal, CalibrationOptions()), default=float))
     a = fk(model_of(res, rig.nominal), q_hold)[:, :3, 3]
-    b = fk(rig.true, q_hold + err(q_hold))[:, :3, 3]
+    b = truth(q_hold)
     ca, cb = a.mean(axis=0), b.mean(axis=0)
     U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
     R = Vt.T @ np.diag([1.0, 1.0, float(np.sign(np.linalg.det(Vt.T @ U.T)))]) @ U.T
@@ -318,9 +356,11 @@ def adequacy_run(seed: int, mis_modelled: bool, tracker: bool = False) -> dict:
 def adequacy_section(seeds: int, tracker: bool = False) -> str:
     """Predicted vs realized accuracy with the model check, untilted (correct DH model) and mis-modelled rigs (and
     the same with tracker points when ``tracker``)."""
-    cases = [("untilted", False, False), ("mis-modelled", True, False)]
+    cases: list[tuple[str, bool | str, bool]] = [("untilted", False, False), ("mis-modelled", True, False),
+                                                 ("tilted", "tilt", False)]
     if tracker:
-        cases += [("untilted + tracker", False, True), ("mis-modelled + tracker", True, True)]
+        cases += [("untilted + tracker", False, True), ("mis-modelled + tracker", True, True),
+                  ("tilted + tracker", "tilt", True)]
     runs = {name: [adequacy_run(s, mis, trk) for s in range(seeds)] for name, mis, trk in cases}
 
     def pooled(rs: list[dict], key: str) -> float:
@@ -331,7 +371,10 @@ def adequacy_section(seeds: int, tracker: bool = False) -> str:
         "",
         f"Clean condition, in-process, default flags, seeds 0–{seeds - 1}. Untilted: the rig above (a correct DH "
         f"model). Mis-modelled: the same rig whose joints 2 and 3 stand at the reported angle plus a gear error "
-        f"{GEAR_DEG}°·sin(4·q2) and {GEAR_DEG}°·sin(3·q3 + 20°) (no DH parameter holds it). RESULT.json "
+        f"{GEAR_DEG}°·sin(4·q2) and {GEAR_DEG}°·sin(3·q3 + 20°) (no DH parameter holds it). Tilted: the same rig "
+        "whose joint-3 axis is tilted 0.2–0.4° (seeded) about its link's y axis against the parallel joint 2 "
+        "(Hayati's β, emulated here: T₂·Ry(β)·T₂⁻¹·T₆). '+ tracker': laser-tracker points on every sample too "
+        "(σ 0.05 mm). RESULT.json "
         "`adequacy` checks each block (χ² of the training and held-out rows, correlation of residuals at nearby "
         "poses; level 0.01, Bonferroni over the checks); where a block is not explained `accuracy` is widened "
         "(robocal.adequacy). Realized = TCP error at the 60 held-out poses after the best rigid fit, against the "

@@ -37,10 +37,12 @@ longer the covariance alone, for two reasons, both measured on the residuals:
 
 Predicted 1σ RMS = √(d·s·covariance² + 3·e²), with d the largest design effect and e the largest model error of
 the blocks not explained, s = max(1, held-out χ²/n) of that block. The covariance-only figures are kept in
-``accuracy.covariance_only``. Measured (benchmarks/bench_accuracy.py --adequacy-only --tracker): a gear error no
-DH parameter holds, 10 seeds, realized / predicted pooled: 3.04 with the covariance alone, 1.36 widened; with
-tracker points 9.8 → 0.98; no block flagged on the correct rig (0 of 50 verdicts). A model error too small for
-the checks (half that gear error: 2 of 10 seeds flagged) is not widened: the covariance stays optimistic there.
+``accuracy.covariance_only``. Measured (benchmarks/bench_accuracy.py --adequacy-only --tracker, 10 seeds,
+realized / predicted pooled, covariance alone → widened): a gear error no DH parameter holds 3.04 → 1.36, with
+tracker points 9.8 → 0.98; a joint-3 tilt of 0.2–0.4° with tracker points 13.3 → 1.13, with cable and dial alone
+11.6 → 6.4 (the tilt's error lies mostly where those readings do not look: widening can only scale what they
+show); no block flagged on a correct rig (0 of 50 verdicts). A model error too small for the checks (half that
+gear error: 2 of 10 seeds flagged) is not widened: the covariance stays optimistic there.
 
 numpy only.
 """

@@ -536,8 +536,12 @@ def adequacy_text(r: CalibrationResult) -> tuple[str, str] | None:
            "parameters cannot hold)" if r.corrected else
            " With the nominal kinematics kept, this is the robot's own kinematic error left in the readings (or a "
            "set-up effect that changes with the pose)")
+    blind = ("" if "point" in ad.blocks or not widened else
+             " Cable and dial readings see the tool-point error only along the cable and the plane normals: a model "
+             "error can hide in the other directions, so the true error may still be several times the widened "
+             "figure; laser-tracker points (x, y, z columns) measure it.")
     return ("Model check: " + "; ".join(parts) + "." + why
-            + (", so the predicted accuracy was widened to include it." if widened else "."), "warn")
+            + (", so the predicted accuracy was widened to include it." if widened else ".") + blind, "warn")
 
 
 def _p_words(p: float | None) -> str:

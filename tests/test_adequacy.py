@@ -109,6 +109,7 @@ def test_report_says_in_words_when_a_block_is_not_explained() -> None:
     text = render_text(r)
     assert "the cable-length residuals are not explained by their noise model" in text
     assert "predicted accuracy was widened" in text and "Widened from" in text
+    assert "a model error can hide in the other directions" in text  # no tracker: the readings' blind directions
     md = render_markdown(r)
     assert "| cable-length | held-out |" in md and "not explained |" in md
     html = render_html(r)  # the HTML report's body (app/report.py wraps it)
