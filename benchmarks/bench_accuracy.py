@@ -389,6 +389,13 @@ def adequacy_section(seeds: int, tracker: bool = False) -> str:
                   else "—" for b in ("cable", "dial", "tracker")]
         lines.append(f"| {name} | {', '.join(counts)} | {pooled(rs, 'cov'):.2f} | "
                      f"{pooled(rs, 'pred'):.2f} | " + ", ".join(f"{r['real'] / r['pred']:.2f}" for r in rs) + " |")
+    null = [p for name, rs in runs.items() if name.startswith("untilted") for r in rs for p in r["p"].values()
+            if p is not None]
+    if null:
+        lines += ["", f"Correct rigs (untilted): of {len(null)} block verdicts, p below 0.01 / 0.05 / 0.10: "
+                  + " / ".join(f"{sum(p < a for p in null)}" for a in (0.01, 0.05, 0.10))
+                  + " (a calibrated test flags about 1 % / 5 % / 10 %; Bonferroni over the three checks makes it "
+                  "conservative)."]
     lines += ["", f"`.venv/bin/python benchmarks/bench_accuracy.py --adequacy-only --seeds {seeds} --gear-deg {GEAR_DEG}"
               + (" --tracker`" if tracker else "`"), ""]
     for name, rs in runs.items():

@@ -15,6 +15,9 @@
 7. The exported model (``refit_all``, LM): the same model refit on every sample (:func:`robocal.estimate.refit`),
    warm-started; the estimated noise with its redundancy, the parameter covariance and the predicted TCP accuracy
    are those of the exported model (``final_fit`` says which samples it rests on).
+8. Model adequacy (:mod:`robocal.adequacy`, RESULT.json ``adequacy``): every residual block of the training fit of
+   step 6 and of its prediction of the held-out samples against the noise model; where a block is not explained,
+   the exported model's predicted accuracy is widened by that module's rule (``accuracy.widened``).
 """
 
 from __future__ import annotations
