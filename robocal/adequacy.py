@@ -282,7 +282,10 @@ def check_blocks(prob: CalibrationProblem, x: FloatArray, held: CalibrationProbl
         sub = _subsample(idx.size)
         zs = (r[sl].reshape(-1, c) * ks[:, None])[sub]  # (samples, readings per sample), 0 where not kept
         qz = Q[idx[sub]]
-        nn = nearest(("train", block == "point"), qz, qz, True)
+        key = ("ranked", block == "point")
+        if key not in ranks:  # nearest first: the first NEIGHBOURS for the check, all for the design effect
+            ranks[key] = ranked_neighbours(qz)
+        nn = ranks[key][:, :NEIGHBOURS]
         rho, rho_p, S_all, V_all = _structure_train(zs, ks[sub], nn)
         train = PartCheck(int(k.sum()), float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(sig**2 * (1.0 - hb)))),
                           red, chi, chi2_sf(chi, red), rho, rho_p)
@@ -314,13 +317,7 @@ def check_blocks(prob: CalibrationProblem, x: FloatArray, held: CalibrationProbl
         verdict = NOT_EXPLAINED if p_block < level else EXPLAINED
         ref = test if test is not None and test.rho == test.rho else train
         err = math.sqrt(max(ref.rho, 0.0)) * ref.rms_mm if ref.rho == ref.rho else 0.0
-        if verdict == NOT_EXPLAINED:
-            key = ("ranked", block == "point")
-            if key not in ranks:
-                ranks[key] = ranked_neighbours(qz)
-            deff = design_effect(zs, ks[sub], ranks[key])
-        else:
-            deff = 1.0
+        deff = design_effect(zs, ks[sub], ranks[key]) if verdict == NOT_EXPLAINED else 1.0
         out.append(BlockCheck(block, label, train, test, p_block, verdict, float(err), deff))
     return tuple(out)
 
