@@ -16,6 +16,12 @@ realized: RESULT.json ``accuracy.tcp_rms_mm`` against the realized TCP position 
 the best rigid fit (the base frame the rig cannot observe).
 
     .venv/bin/python benchmarks/bench_accuracy.py [--seeds 10] [--api]   # --api: in-process, no CLI timing
+    .venv/bin/python benchmarks/bench_accuracy.py --adequacy-only [--gear-deg 0.06]   # the model check alone
+
+Model adequacy (issue 21 item 5): the same rig, correct and mis-modelled (a joint-angle-dependent gear error on
+joints 2 and 3 that no DH parameter holds): RESULT.json ``adequacy`` verdicts and the widened ``accuracy`` against
+the realized TCP error. Longer than ~500 lines on purpose: one benchmark, one run — its sections share the rig, the
+data and the scoring.
 """
 
 from __future__ import annotations
@@ -264,13 +270,156 @@ def ml_vs_forstner(seeds: int) -> list[tuple[int, float, float, float]]:
     return out
 
 
+# ------------------------------------------------------------------ model adequacy (issue 21, item 5)
+GEAR_DEG = 0.06  # the mis-modelled rig's joint-angle-dependent gear error amplitude (deg)
+
+
+def gear_error(q: np.ndarray) -> np.ndarray:
+    """The mis-modelled rig's non-DH effect (N, 6) deg: where joints 2 and 3 really stand minus what they report,
+    0.06°·sin(4·q2) and 0.06°·sin(3·q3 + 20°) — smooth in the pose, and no DH parameter can hold it."""
+    g = np.zeros_like(q)
+    g[:, 1] = GEAR_DEG * np.sin(np.radians(4.0 * q[:, 1]))
+    g[:, 2] = GEAR_DEG * np.sin(np.radians(3.0 * q[:, 2] + 20.0))
+    return g
+
+
+def tilted_tcp(model: RobotModel, beta_deg: float, q: np.ndarray) -> np.ndarray:
+    """TCP poses (N, 4, 4) of ``model`` whose joint-3 axis is tilted by ``beta_deg`` about its link's y axis (Hayati's
+    β between the parallel joints 2 and 3; standard DH has no parameter for it): T = T₂·Ry(β)·T₂⁻¹·T₆."""
+    from robocal.kinematics import frames
+
+    F = frames(model, q)
+    c, s_ = np.cos(np.radians(beta_deg)), np.sin(np.radians(beta_deg))
+    Ry = np.array([[c, 0.0, s_, 0.0], [0.0, 1.0, 0.0, 0.0], [-s_, 0.0, c, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    return np.asarray(F[:, 2] @ Ry @ np.linalg.inv(F[:, 2]) @ F[:, -1], dtype=float)
+
+
+def tilted_rig(seed: int) -> tuple[SimRig, float]:
+    """The rig of the main table with a joint-3 tilt β ~ U(0.2°, 0.4°) (seeded): its readings come from
+    :func:`tilted_tcp` (until robocal.sim has the tilt itself)."""
+    import types
+
+    rig = rig_for(seed, 0.0)
+    beta = 0.2 + 0.2 * float(np.random.default_rng(77 + seed).random())
+
+    def true_readings(self: SimRig, q_deg: np.ndarray, plane: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        T = tilted_tcp(self.true, beta, q_deg)
+        p, z = T[:, :3, 3], T[:, :3, 2]
+        n = np.stack([self.plane(str(lab)).normal for lab in plane])
+        c = np.array([self.plane(str(lab)).offset_mm for lab in plane])
+        a = np.stack([self.anchors[str(lab)] for lab in plane])
+        return (np.linalg.norm(p - a, axis=1) - self.cable_offset_mm,
+                (np.einsum("ij,ij->i", n, p) - c) / np.einsum("ij,ij->i", n, z))
+
+    object.__setattr__(rig, "true_readings", types.MethodType(true_readings, rig))  # a frozen dataclass
+    return rig, beta
+
+
+def adequacy_run(seed: int, mis_modelled: bool | str, tracker: bool = False) -> dict:
+    """One clean-condition run, in-process: the rig of the main table, with the gear error when ``mis_modelled``
+    (the robot stands at the reported joint angles plus :func:`gear_error`), with laser-tracker points on every
+    sample (σ 0.05 mm per coordinate, the calibration's stated value) when ``tracker``; realized = TCP error of the
+    exported model at the held-out poses after the best rigid fit, against the truth (gear error included).
+    ``mis_modelled="tilt"``: the joint-3 tilt of :func:`tilted_rig` instead of the gear error."""
+    beta = 0.0
+    rig, beta = tilted_rig(seed) if mis_modelled == "tilt" else (rig_for(seed, 0.0), 0.0)
+    rng = np.random.default_rng(1000 + seed)
+    q, lab = rig.plan_poses(N_PER_PLANE, rng, tilt_deg=TILT_DEG)
+    order = np.concatenate([np.arange(N_PER_PLANE, dtype=float) for _ in rig.planes])
+    err = gear_error if mis_modelled is True else (lambda v: np.zeros_like(v))
+
+    def truth(v: np.ndarray) -> np.ndarray:
+        return tilted_tcp(rig.true, beta, v)[:, :3, 3] if beta else fk(rig.true, v + err(v))[:, :3, 3]
+
+    L, D, _ = rig.measure(q + err(q), lab, rng, order=order)
+    ds = Dataset.from_arrays(q, L, D, lab, order=order, source="simulated rig")
+    if tracker:
+        p = truth(q) + rng.normal(0.0, 0.05, (len(q), 3))
+        ds = Dataset(ds.q_deg, ds.L_mm, ds.D_mm, ds.plane, ds.order, ds.row, ds.sheet,
+                     dict(ds.extra, x=p[:, 0], y=p[:, 1], z=p[:, 2]), ds.issues, ds.source)
+    q_hold, _ = rig.plan_poses(20, np.random.default_rng(2000 + seed), tilt_deg=TILT_DEG)
+    res = json.loads(json.dumps(calibrate(ds, rig.nominal, CalibrationOptions()), default=float))
+    a = fk(model_of(res, rig.nominal), q_hold)[:, :3, 3]
+    b = truth(q_hold)
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
+    R = Vt.T @ np.diag([1.0, 1.0, float(np.sign(np.linalg.det(Vt.T @ U.T)))]) @ U.T
+    real = float(np.sqrt(np.mean(np.sum(((a - ca) @ R.T + cb - b) ** 2, axis=1))))
+    acc, ad = res["accuracy"], res["adequacy"]
+    return {"seed": seed, "real": real, "pred": acc["tcp_rms_mm"],
+            "cov": (acc.get("covariance_only") or {}).get("tcp_rms_mm", acc["tcp_rms_mm"]),
+            "verdicts": {b["label"]: b["verdict"] for b in ad["blocks"].values()},
+            "p": {b["label"]: b["p_value"] for b in ad["blocks"].values()},
+            "e": {b["label"]: b["model_error_mm"] for b in ad["blocks"].values()}}
+
+
+def adequacy_section(seeds: int, tracker: bool = False) -> str:
+    """Predicted vs realized accuracy with the model check, untilted (correct DH model) and mis-modelled rigs (and
+    the same with tracker points when ``tracker``)."""
+    cases: list[tuple[str, bool | str, bool]] = [("untilted", False, False), ("mis-modelled", True, False),
+                                                 ("tilted", "tilt", False)]
+    if tracker:
+        cases += [("untilted + tracker", False, True), ("mis-modelled + tracker", True, True),
+                  ("tilted + tracker", "tilt", True)]
+    runs = {name: [adequacy_run(s, mis, trk) for s in range(seeds)] for name, mis, trk in cases}
+
+    def pooled(rs: list[dict], key: str) -> float:
+        return float(np.sqrt(np.mean([r["real"] ** 2 for r in rs])) / np.sqrt(np.mean([r[key] ** 2 for r in rs])))
+
+    lines = [
+        "### Model adequacy: every residual block against its noise model, and the widened prediction",
+        "",
+        f"Clean condition, in-process, default flags, seeds 0–{seeds - 1}. Untilted: the rig above (a correct DH "
+        f"model). Mis-modelled: the same rig whose joints 2 and 3 stand at the reported angle plus a gear error "
+        f"{GEAR_DEG}°·sin(4·q2) and {GEAR_DEG}°·sin(3·q3 + 20°) (no DH parameter holds it). Tilted: the same rig "
+        "whose joint-3 axis is tilted 0.2–0.4° (seeded) about its link's y axis against the parallel joint 2 "
+        "(Hayati's β, emulated here: T₂·Ry(β)·T₂⁻¹·T₆). '+ tracker': laser-tracker points on every sample too "
+        "(σ 0.05 mm). RESULT.json "
+        "`adequacy` checks each block (χ² of the training and held-out rows, correlation of residuals at nearby "
+        "poses; level 0.01, Bonferroni over the checks); where a block is not explained `accuracy` is widened "
+        "(robocal.adequacy). Realized = TCP error at the 60 held-out poses after the best rigid fit, against the "
+        "truth; pooled = RMS(realized) / RMS(predicted) over the seeds (target 0.7–1.4).",
+        "",
+        "| rig | blocks not explained (cable, dial, tracker) | pooled realized / predicted, covariance alone | "
+        "pooled realized / predicted, widened | per seed realized / widened |",
+        "|---|---|---|---|---|",
+    ]
+    for name, rs in runs.items():
+        counts = [f"{sum(r['verdicts'][b] != 'explained' for r in rs)} of {len(rs)}" if b in rs[0]["verdicts"]
+                  else "—" for b in ("cable", "dial", "tracker")]
+        lines.append(f"| {name} | {', '.join(counts)} | {pooled(rs, 'cov'):.2f} | "
+                     f"{pooled(rs, 'pred'):.2f} | " + ", ".join(f"{r['real'] / r['pred']:.2f}" for r in rs) + " |")
+    null = [p for name, rs in runs.items() if name.startswith("untilted") for r in rs for p in r["p"].values()
+            if p is not None]
+    if null:
+        lines += ["", f"Correct rigs (untilted): of {len(null)} block verdicts, p below 0.01 / 0.05 / 0.10: "
+                  + " / ".join(f"{sum(p < a for p in null)}" for a in (0.01, 0.05, 0.10))
+                  + " (a calibrated test flags about 1 % / 5 % / 10 %; Bonferroni over the three checks makes it "
+                  "conservative)."]
+    lines += ["", f"`.venv/bin/python benchmarks/bench_accuracy.py --adequacy-only --seeds {seeds} --gear-deg {GEAR_DEG}"
+              + (" --tracker`" if tracker else "`"), ""]
+    for name, rs in runs.items():
+        for r in rs:
+            print(f"adequacy {name} seed {r['seed']}: realized {r['real']:.4f} predicted {r['pred']:.4f} (covariance "
+                  f"{r['cov']:.4f}) {r['verdicts']} p {r['p']} e {r['e']}", flush=True)
+    return "\n".join(lines)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--api", action="store_true", help="call robocal.calibrate in-process (no CLI start-up timing)")
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--loss-seeds", type=int, default=30, help="seeds of the in-process default-vs-plain loss rate")
+    ap.add_argument("--adequacy-only", action="store_true", help="only the model-adequacy section (printed)")
+    ap.add_argument("--gear-deg", type=float, default=0.06, help="the mis-modelled rig's gear error amplitude (deg)")
+    ap.add_argument("--tracker", action="store_true", help="the model-adequacy section with tracker points too")
     args = ap.parse_args()
+    global GEAR_DEG
+    GEAR_DEG = args.gear_deg
+    if args.adequacy_only:
+        print(adequacy_section(args.seeds, args.tracker))
+        return 0
     rows: dict[str, list[dict]] = {name: [] for name, _ in CONDITIONS}
     tmp = Path(tempfile.mkdtemp(prefix="robocal-bench-acc-"))
     for seed in range(args.seeds):
@@ -367,6 +516,7 @@ def main() -> int:
           f"{max(v[i] / v[1] for v in vc):.2f} |" for name, i in (("Förstner", 2), ("ML", 3))],
         "",
     ])
+    md += "\n" + adequacy_section(min(args.seeds, 10), tracker=True) + "\n"
     print(md)
     if not args.no_write:
         OUT.write_text(md, encoding="utf-8")

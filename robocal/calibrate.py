@@ -15,6 +15,9 @@
 7. The exported model (``refit_all``, LM): the same model refit on every sample (:func:`robocal.estimate.refit`),
    warm-started; the estimated noise with its redundancy, the parameter covariance and the predicted TCP accuracy
    are those of the exported model (``final_fit`` says which samples it rests on).
+8. Model adequacy (:mod:`robocal.adequacy`, RESULT.json ``adequacy``): every residual block of the training fit of
+   step 6 and of its prediction of the held-out samples against the noise model; where a block is not explained,
+   the exported model's predicted accuracy is widened by that module's rule (``accuracy.widened``).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from numpy.typing import NDArray
 
 from . import __version__
 from .accuracy import parameter_covariance, predicted_accuracy, with_prior_variance
+from .adequacy import adequacy_dict, check_blocks, widened_accuracy
 from .data import DataIssue, Dataset
 from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, free_mask, refit, setup_only  # noqa: F401
 from .geometry import drift_basis
@@ -303,6 +307,9 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     glitches += glitch_issues(test, z_test / scale, cable_residual(prob, x, test), test_glitch,
                                test_glitch & opts.exclude_outliers, "test")
     validation = f
+    # model adequacy of the fit on the training rows and of its prediction of the held-out rows
+    on_test = f.problem.for_data(scored, x) if len(scored) else (None, None)
+    checks = check_blocks(f.problem, x, *on_test)
     final_info: dict[str, Any] = {"fitted_on": "selected" if opts.select_k is not None else "train",
                                   "n_samples": int(len(fit_data) - excluded.sum())}
     if not opts.refit_all:
@@ -344,7 +351,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     assert f.report is not None
     # parameters the "strong" model holds at nominal although the data see them: their error is the prior's
     held = [v.name for v in f.report.weak] if choice.kinematics == "strong" else []
-    accuracy = predicted_accuracy(prob, x, with_prior_variance(cov, held, prob), ds.q_deg)
+    accuracy = widened_accuracy(predicted_accuracy(prob, x, with_prior_variance(cov, held, prob), ds.q_deg), checks)
     if held:
         accuracy["held_at_nominal"] = held
     fixed = [{"name": v.name, "reason": v.reason} for v in f.report.fixed]
@@ -399,6 +406,7 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         "summary": summary_text(choice),
         "noise": f.noise.to_dict() if f.noise is not None else None,
         "accuracy": accuracy,
+        "adequacy": adequacy_dict(checks),
         "covariance": cov.to_dict(),
         "metrics": {
             "before": cable_metrics(rc_before),
