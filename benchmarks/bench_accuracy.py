@@ -2,13 +2,18 @@
 
 The rig (robocal.sim.make_rig): true DH errors 1 mm / 0.15°, one drawstring anchor shared by three planes at
 0°/45°/90°, tool orientation varied ±20°, 300 samples per plane, cable noise 0.02 mm, dial noise 0.005 mm, robot
-repeatability 0.002° per joint, a 0.1 mm cable drift along each recording; glitches (5–20 mm cable errors) at 0 %,
+repeatability 0.002° per joint, a 0.1 mm cable drift along each recording, the J3 axis tilted 0.2–0.4° about
+link 2's y relative to the parallel J2 (Hayati's β, REALISTIC["tilt_deg"]: a model error standard DH cannot fit); glitches (5–20 mm cable errors) at 0 %,
 2 % and 5 %. For each of 10 seeds and each condition:
 
 * ``robocal calibrate DATA.csv --out R.json`` with default flags, run as a command (start-up included), and the
   same with ``--exclude-outliers``;
 * a plain fit written here the way a user would with SciPy: ``scipy.optimize.least_squares`` over all 24 DH
-  parameters, the anchor, the cable offset and the planes (unit normal + offset), unit weights, default options.
+  parameters, the anchor, the cable offset and the planes (unit normal + offset), unit weights, default options;
+  and the same plain fit plus the one tilt parameter the rig has.
+
+A section of its own (:func:`tilt_section`) compares the rig without the tilt (against the plain DH fit) and with it
+(against the plain fit with the tilt), in-process.
 
 Score: the error of held-out TCP-to-TCP distances (60 poses planned in the same region, all pairs) of the
 calibrated model against the true robot, as a ratio to the nominal model's error (lower is better). Predicted vs
@@ -46,7 +51,7 @@ from robocal.calibrate import CalibrationOptions, calibrate  # noqa: E402
 from robocal.data import Dataset  # noqa: E402
 from robocal.kinematics import N_DH, RobotModel, fk  # noqa: E402
 from robocal.problem import ProblemConfig  # noqa: E402
-from robocal.sim import SimRig, make_rig, tcp_distance_error  # noqa: E402
+from robocal.sim import REALISTIC, SimRig, make_rig, tcp_distance_error  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "benchmarks-accuracy.md"
@@ -58,8 +63,11 @@ CONDITIONS = (("clean", 0.0), ("2% glitches", 0.02), ("5% glitches", 0.05))
 ERR_MM, ERR_DEG = 1.0, 0.15  # the rig's true DH errors: N(0, 1 mm) lengths, N(0, 0.15°) angles
 
 
-def rig_for(seed: int, glitch: float) -> SimRig:
-    return make_rig(seed, dh_error_mm=ERR_MM, dh_error_deg=ERR_DEG, glitch_rate=glitch, sigma_q_deg=0.002, drift_mm=0.1)
+def rig_for(seed: int, glitch: float, tilt: float | tuple[float, float] | None = None) -> SimRig:
+    """The benchmark's rig; ``tilt`` None: a real arm's Hayati tilts, REALISTIC["tilt_deg"] (0.2–0.4°) at the
+    parallel pairs."""
+    return make_rig(seed, dh_error_mm=ERR_MM, dh_error_deg=ERR_DEG, glitch_rate=glitch, sigma_q_deg=0.002, drift_mm=0.1,
+                    tilt_deg=REALISTIC["tilt_deg"] if tilt is None else tilt)
 
 
 def data_for(rig: SimRig, seed: int) -> tuple[Dataset, np.ndarray, np.ndarray]:
@@ -82,33 +90,41 @@ def write_csv(ds: Dataset, path: Path) -> None:
 
 
 # ------------------------------------------------------------------ the plain fit a user would write
-def plain_least_squares(ds: Dataset, robot: RobotModel) -> tuple[RobotModel, float]:
-    """All 24 DH + anchor + cable offset + planes (normal, offset), unit weights, scipy defaults."""
+def plain_least_squares(ds: Dataset, robot: RobotModel, tilt: bool = False) -> tuple[RobotModel, float]:
+    """All 24 DH + anchor + cable offset + planes (normal, offset), unit weights, scipy defaults; ``tilt``: plus the
+    Hayati tilt β of each nominally parallel joint pair (the one parameter a tilted rig needs)."""
     planes = list(ds.planes)
     j = np.array([planes.index(p) for p in ds.plane])
     T0 = fk(robot, ds.q_deg)
     p0, z0 = T0[:, :3, 3], T0[:, :3, 2]
+    links = list(robot.parallel_links()) if tilt else []
+    nk = N_DH + len(links)
     # start: anchor and offset from a linear fit of the nominal TCPs, planes through the contact points
     A = np.column_stack([2 * p0, 2 * ds.L_mm, np.ones(len(ds))])
     sol = np.linalg.lstsq(A, np.sum(p0**2, axis=1) - ds.L_mm**2, rcond=None)[0]
-    x0 = [*robot.params, *sol[:3], sol[3]]
+    x0 = [*robot.params, *([0.0] * len(links)), *sol[:3], sol[3]]
     for k in range(len(planes)):
         c = p0[j == k] - ds.D_mm[j == k, None] * z0[j == k]
         n = np.linalg.svd(c - c.mean(axis=0))[2][-1]
         x0 += [*n, float(n @ c.mean(axis=0))]
 
+    def model(x: np.ndarray) -> RobotModel:
+        kin = np.r_[x[:N_DH], robot.beta_deg]
+        kin[[N_DH + i for i in links]] = x[N_DH:nk]
+        return robot.with_params(kin)
+
     def residual(x: np.ndarray) -> np.ndarray:
-        T = fk(robot.with_params(x[:N_DH]), ds.q_deg)
+        T = fk(model(x), ds.q_deg)
         p, z = T[:, :3, 3], T[:, :3, 2]
-        r_cable = np.linalg.norm(p - x[N_DH:N_DH + 3], axis=1) - x[N_DH + 3] - ds.L_mm
-        pl = x[N_DH + 4:].reshape(-1, 4)
+        r_cable = np.linalg.norm(p - x[nk:nk + 3], axis=1) - x[nk + 3] - ds.L_mm
+        pl = x[nk + 4:].reshape(-1, 4)
         n = pl[j, :3] / np.linalg.norm(pl[j, :3], axis=1, keepdims=True)
         r_plane = np.einsum("ij,ij->i", n, p - ds.D_mm[:, None] * z) - pl[j, 3]
         return np.concatenate([r_cable, r_plane])
 
     t = time.perf_counter()
     res = least_squares(residual, np.asarray(x0, dtype=float))
-    return robot.with_params(res.x[:N_DH]), time.perf_counter() - t
+    return model(res.x), time.perf_counter() - t
 
 
 # ------------------------------------------------------------------ scoring
@@ -164,7 +180,72 @@ def predicted_band(res: dict, model: RobotModel, q: np.ndarray, draws: int = 400
 
 
 def model_of(res: dict, nominal: RobotModel) -> RobotModel:
+    """The exported model (RESULT.json ``dh``, tilts included)."""
     return RobotModel.from_dict({"name": nominal.name, "dh": res["dh"]})
+
+
+def tilt_section(seeds: int) -> tuple[str, list[dict]]:
+    """Issue 21's two rigs, clean of glitches (repeatability and drift on), in-process: the untilted rig against
+    the plain DH fit, the tilted rig (0.2–0.4° at every parallel pair) against the plain fit with the tilt."""
+    from robocal.calibrate import CalibrationOptions, calibrate
+
+    out: list[dict] = []
+    for label, tilt in (("untilted", 0.0), ("tilted 0.2–0.4°", None)):
+        for seed in range(seeds):
+            rig = rig_for(seed, 0.0, tilt)
+            ds, _, q_hold = data_for(rig, seed)
+            m_plain, _ = plain_least_squares(ds, rig.nominal)
+            m_tilt, _ = plain_least_squares(ds, rig.nominal, tilt=True)
+            res = json.loads(json.dumps(calibrate(ds, rig.nominal, CalibrationOptions()), default=float))
+            m = model_of(res, rig.nominal)
+            row = {"rig": label, "seed": seed, "plain": distance_ratio(m_plain, rig, q_hold),
+                   "plain_tilt": distance_ratio(m_tilt, rig, q_hold), "default": distance_ratio(m, rig, q_hold),
+                   "beta_true": float(rig.true.beta_deg[1]), "beta": float(m.beta_deg[1]),
+                   "beta_std": res["dh_table"][1].get("std_beta_deg"),
+                   "pred": (res.get("accuracy") or {}).get("tcp_rms_mm"), "real": rigid_tcp_error(m, rig.true, q_hold)}
+            out.append(row)
+            print(f"{label} seed {seed}: plain {row['plain']:.4f} plain+tilt {row['plain_tilt']:.4f} default "
+                  f"{row['default']:.4f} | beta2 {row['beta']:+.3f} (true {row['beta_true']:+.3f}) | pred "
+                  f"{row['pred'] or float('nan'):.4f} real {row['real']:.4f}", flush=True)
+    lines = [
+        "### Axis tilts at the parallel joint pair (issue 21)",
+        "",
+        "The rig above has, like a real arm, its J3 axis tilted 0.2–0.4° about link 2's y relative to the parallel J2 "
+        "(Hayati's β, `REALISTIC[\"tilt_deg\"]`; standard DH has no parameter for it). Here, in-process, no glitches "
+        "(repeatability and drift on), the same seeds on the rig without the tilt and with it. Baselines in the same "
+        "run: the plain least_squares DH fit above, and the same plain fit plus the one tilt parameter. Score: "
+        "held-out TCP-distance error / nominal's (lower is better).",
+        "",
+        "| rig | plain DH (sum) | plain DH + tilt (sum) | robocal default (sum) | default / plain DH | "
+        "default / plain + tilt | worst seed / its baseline | β2 recovered: mean |error| / mean 1σ |"
+        " realized / predicted TCP RMS (pooled) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for label in ("untilted", "tilted 0.2–0.4°"):
+        rs = [r for r in out if r["rig"] == label]
+        base = "plain" if label == "untilted" else "plain_tilt"
+        worst = max(r["default"] / r[base] for r in rs)
+        err = [abs(r["beta"] - r["beta_true"]) for r in rs]
+        sd = [r["beta_std"] for r in rs if r["beta_std"]]
+        pooled = float(np.sqrt(np.mean([r["real"] ** 2 for r in rs if r["pred"]]) /
+                               np.mean([r["pred"] ** 2 for r in rs if r["pred"]])))
+        s = {k: sum(r[k] for r in rs) for k in ("plain", "plain_tilt", "default")}
+        lines.append(f"| {label} | {s['plain']:.3f} | {s['plain_tilt']:.3f} | {s['default']:.3f} | "
+                     f"{s['default'] / s['plain']:.2f} | {s['default'] / s['plain_tilt']:.2f} | {worst:.2f} "
+                     f"(vs {'plain DH' if base == 'plain' else 'plain + tilt'}) | "
+                     f"{np.mean(err):.3f}° / {np.mean(sd) if sd else float('nan'):.3f}° | {pooled:.2f} |")
+    lines += [
+        "",
+        "Targets (issue 21): untilted ≤ 0.8× the plain DH fit summed over the seeds, tilted ≤ 0.8× the plain fit with "
+        "the tilt, no seed above 1.5× its baseline; predicted accuracy pooled realized / predicted within 0.7–1.4 on "
+        "both rigs.",
+        "",
+        "Per seed (default vs its baseline): " + "; ".join(
+            f"{r['rig']} {r['seed']}: {r['default']:.3f} vs {r['plain' if r['rig'] == 'untilted' else 'plain_tilt']:.3f}"
+            for r in out),
+        "",
+    ]
+    return "\n".join(lines), out
 
 
 def run_calibrate(csv: Path, out: Path, extra: list[str], api: bool, ds: Dataset, robot: RobotModel) -> tuple[dict, float]:
@@ -429,6 +510,7 @@ def main() -> int:
             csv = tmp / f"s{seed}-{rate}.csv"
             write_csv(ds, csv)
             m_plain, t_plain = plain_least_squares(ds, rig.nominal)
+            m_tilt, _ = plain_least_squares(ds, rig.nominal, tilt=True)
             res, t_cli = run_calibrate(csv, tmp / "R.json", [], args.api, ds, rig.nominal)
             res_x, t_x = run_calibrate(csv, tmp / "RX.json", ["--exclude-outliers"], args.api, ds, rig.nominal)
             m, mx = model_of(res, rig.nominal), model_of(res_x, rig.nominal)
@@ -445,6 +527,7 @@ def main() -> int:
             band = predicted_band(res, m, q_hold, pred=acc.get("tcp_rms_mm"))
             row = {
                 "seed": seed, "plain": distance_ratio(m_plain, rig, q_hold), "default": distance_ratio(m, rig, q_hold),
+                "plain_tilt": distance_ratio(m_tilt, rig, q_hold),
                 "exclude": distance_ratio(mx, rig, q_hold), "clean_minus": minus,
                 "t_plain": t_plain, "t_cli": t_cli, "t_x": t_x,
                 "t_choice": res["model_selection_time_s"], "t_calibrate": res["time_s"],
@@ -460,6 +543,8 @@ def main() -> int:
                   f"{g_ex:.0%} glitch {c_ex:.2%} clean | t plain {t_plain:.2f} cli {t_cli:.2f} (calibrate "
                   f"{row['t_calibrate']:.2f}, choice {row['t_choice']:.2f}) {row['kinematics']}", flush=True)
     md = report(rows, args)
+    tilt_md, _ = tilt_section(args.seeds)
+    md += "\n" + tilt_md
     loops = [plan_loop(seed) for seed in range(args.seeds)]
     for lp in loops:
         print(f"plan loop seed {lp['seed']}: first {lp['first_kin']} {lp['first_real']:.4f} mm, planned "
@@ -529,17 +614,19 @@ def report(rows: dict[str, list[dict]], args: argparse.Namespace) -> str:
     lines = [
         "## Accuracy engine (benchmarks/bench_accuracy.py)",
         "",
-        f"Simulated rig, {args.seeds} seeds, {N_PER_PLANE} samples per plane, repeatability 0.002°/joint, 0.1 mm drift; "
+        f"Simulated rig, {args.seeds} seeds, {N_PER_PLANE} samples per plane, repeatability 0.002°/joint, 0.1 mm drift, "
+        "the J3 axis tilted 0.2–0.4° (Hayati's β; `REALISTIC[\"tilt_deg\"]`); "
         "score = held-out TCP-distance error vs truth, as a ratio to the nominal model (lower is better). "
         f"{'In-process (--api).' if args.api else 'robocal calibrate run as a command, default flags.'} "
         "The scored model is the exported one: the chosen model refit on every sample after the held-out check "
         "(RESULT.json `final_fit`), as the plain fit uses every sample. "
         "`.venv/bin/python benchmarks/bench_accuracy.py`",
         "",
-        "| condition | plain least_squares (mean) | robocal default (mean) | default / plain: mean, worst seed | "
+        "| condition | plain least_squares (mean) | plain + tilt (mean) | robocal default (mean) | "
+        "default / plain: mean, worst seed | default / plain + tilt: mean, worst seed | "
         "seeds worse than plain | --exclude-outliers (mean) | default / clean, worst | exclude / clean, worst | "
         "glitch rows excluded (min) | clean rows excluded (max) | exclude / (clean minus the glitch rows), worst |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, _ in CONDITIONS:
         rs = rows[name]
@@ -549,9 +636,12 @@ def report(rows: dict[str, list[dict]], args: argparse.Namespace) -> str:
         ge = [r["glitch_excluded"] for r in rs if r["n_glitch"]]
         ce = [r["clean_excluded"] for r in rs]
         xm = [r["exclude"] / r["clean_minus"] for r in rs if r["clean_minus"] == r["clean_minus"]]
+        rt = [r["default"] / r["plain_tilt"] for r in rs]
         lines.append(
-            f"| {name} | {np.mean([r['plain'] for r in rs]):.3f} | {np.mean([r['default'] for r in rs]):.3f} | "
+            f"| {name} | {np.mean([r['plain'] for r in rs]):.3f} | {np.mean([r['plain_tilt'] for r in rs]):.3f} | "
+            f"{np.mean([r['default'] for r in rs]):.3f} | "
             f"{np.mean([r['default'] for r in rs]) / np.mean([r['plain'] for r in rs]):.2f}, {max(ratio):.2f} | "
+            f"{np.mean([r['default'] for r in rs]) / np.mean([r['plain_tilt'] for r in rs]):.2f}, {max(rt):.2f} | "
             f"{sum(x > 1 for x in ratio)} of {len(rs)} | {np.mean([r['exclude'] for r in rs]):.3f} | "
             f"{np.mean(dc):.2f}, {max(dc):.2f} | {np.mean(xc):.2f}, {max(xc):.2f} | "
             f"{min(ge) if ge else float('nan'):.0%} | {max(ce):.2%} | "
