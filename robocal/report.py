@@ -46,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import DH_KINDS, DH_NAMES
+from .kinematics import DH_KINDS, DH_NAMES, KIN_NAMES
 from .render import (
     NO_VALUE,
     Block,
@@ -95,6 +95,10 @@ def method_label(method: str) -> str:
 
 
 def _dh_word(name: str) -> str:
+    """``theta2`` → θ2; a Hayati tilt in words: ``beta2`` → β2 (joint 3 axis tilt about y)."""
+    b = re.fullmatch(r"beta(\d)", name)
+    if b:
+        return f"β{b.group(1)} (joint {int(b.group(1)) + 1} axis tilt about y)"
     m = re.fullmatch(r"(alpha|a|d|theta)(\d)", name)
     return f"{_SYMBOL[m.group(1)]}{m.group(2)}" if m else name
 
@@ -109,7 +113,7 @@ _SETUP_WORDS: tuple[tuple[str, str], ...] = (
     (r"drift\[([^\]]+)\]\.\d+", r"cable drift of \1"),
     (r"base\.r([xyz])", r"tracker-frame rotation \1"),
     (r"base\.([xyz])", r"tracker-frame position \1"),
-    (r"\b(alpha|theta)(\d)\b", "DH"),
+    (r"\b(alpha|theta|beta)(\d)\b", "DH"),
 )
 
 
@@ -361,7 +365,7 @@ def _status_of(r: CalibrationResult) -> dict[str, str]:
     fixed = {p.name for p in r.fixed_parameters}
     weak = {p.name for p in r.weak_parameters}
     return {n: "kept at nominal" if n in fixed else "weakly determined" if n in weak else "estimated"
-            for n in DH_NAMES}
+            for n in KIN_NAMES}
 
 
 def dh_table(r: CalibrationResult) -> Table:
@@ -376,7 +380,15 @@ def dh_table(r: CalibrationResult) -> Table:
             value, delta, std = row.value(kind), row.delta(kind), row.std(kind)
             rows.append((_dh_word(name), unit, fmt(value - delta, d), fmt(value, d), fmt(delta, d, signed=True),
                          fmt(std, d) if std is not None else NO_VALUE, status[name]))
-    cols = (Column("parameter", help="DH parameters α, a, d, θ (zero offset) of joints 1–6 (paper eq. (5))"),
+    for j, row in enumerate(r.dh_table):  # Hayati's tilts, where the model has them
+        if row.beta_deg is None or (row.beta_deg == 0.0 and row.std_beta_deg is None):
+            continue
+        name, b, db = f"beta{j + 1}", row.beta_deg, row.delta_beta_deg or 0.0
+        d = _DIGITS["deg"]
+        rows.append((_dh_word(name), "deg", fmt(b - db, d), fmt(b, d), fmt(db, d, signed=True),
+                     fmt(row.std_beta_deg, d) if row.std_beta_deg is not None else NO_VALUE, status[name]))
+    cols = (Column("parameter", help="DH parameters α, a, d, θ (zero offset) of joints 1–6 (paper eq. (5)), and "
+                   "Hayati's tilt β where two joint axes are nominally parallel"),
             Column("unit"), Column("nominal", numeric=True), Column("calibrated", numeric=True),
             Column("change", numeric=True), Column("± 1σ", numeric=True, help="standard deviation from the "
                                                                              "parameter covariance"),

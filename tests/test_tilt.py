@@ -158,3 +158,17 @@ def test_a_robot_with_base_and_tool_frames_predicts_with_them() -> None:
     np.testing.assert_array_equal(m.base_transform(), robot.base_transform())
     p, _ = predict_tcp(res, ds.q_deg[:5])
     np.testing.assert_allclose(p, fk(m, ds.q_deg[:5])[:, :3, 3], atol=1e-9)
+
+
+def test_the_report_names_the_tilt_in_words(tilted) -> None:
+    from robocal import report
+    from robocal.result import CalibrationResult
+
+    _, _, _, res, std = tilted
+    rows = report.dh_table(CalibrationResult.from_json(res)).rows
+    tilt = [r for r in rows if r[0].startswith("β")]
+    assert len(tilt) == 1 and tilt[0][0] == "β2 (joint 3 axis tilt about y)" and tilt[0][-1] == "estimated"
+    assert tilt[0][3] == f"{res['dh'][1]['beta_deg']:.4f}"
+    assert not any(r[0].startswith("β") for r in report.dh_table(CalibrationResult.from_json(std)).rows)
+    assert report.param_words("beta2 cannot be separated from d2") == \
+        "β2 (joint 3 axis tilt about y) cannot be separated from d2"
