@@ -46,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import DH_KINDS, DH_NAMES, KIN_NAMES
+from .kinematics import DH_KINDS, KIN_NAMES
 from .render import (
     NO_VALUE,
     Block,
