@@ -272,6 +272,13 @@ class RobotModel:
         name = obj.get("name", "robot")
         if not isinstance(name, str):
             raise ValueError(f"{where}: 'name' must be a string, got {shown(name)}")
+        for i in range(N_JOINTS - 1):  # joints i+1 and i+2 on one line: one of them is redundant
+            al = abs((cols["alpha_deg"][i] + 90.0) % 180.0 - 90.0)
+            if abs(cols["a_mm"][i]) < 1e-9 and al < 1e-9 and abs(beta[i]) < 1e-9:
+                raise ValueError(f"{where}: dh[{i}]: joints {i + 1} and {i + 2} turn about the same line (a_mm = 0, "
+                                 f"alpha_deg = {cols['alpha_deg'][i]:g}): the model is degenerate, one of the two joints "
+                                 "adds nothing; check the table")
+
         def frame(key: str) -> tuple[FloatArray, FloatArray]:
             xyz, rpy = np.zeros(3), np.zeros(3)
             if key not in obj:

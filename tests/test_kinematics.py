@@ -219,3 +219,16 @@ def test_a_tilt_at_zero_is_standard_dh_and_round_trips_through_json(tmp_path) ->
     bad["base"] = {"xyz_mm": [1, 2]}
     with pytest.raises(ValueError, match="'base.xyz_mm' must be a list of 3"):
         RobotModel.from_dict(bad, where="r.json")
+
+
+def test_a_robot_whose_consecutive_axes_coincide_is_refused() -> None:
+    d = PRESETS["UR5"].to_dict()
+    d["dh"][1]["a_mm"] = 0.0  # joints 2 and 3 of the UR5 are parallel (α2 = 0): with a2 = 0 they are one line
+    with pytest.raises(ValueError, match=r"^r\.json: dh\[1\]: joints 2 and 3 turn about the same line \(a_mm = 0, "
+                                         r"alpha_deg = 0\): the model is degenerate"):
+        RobotModel.from_dict(d, where="r.json")
+    d["dh"][1]["alpha_deg"] = 180.0  # antiparallel is the same line
+    with pytest.raises(ValueError, match="turn about the same line"):
+        RobotModel.from_dict(d, where="r.json")
+    d["dh"][1]["beta_deg"] = 0.3  # a tilt separates them
+    RobotModel.from_dict({**d, "dh": [{**r, "beta_deg": r.get("beta_deg", 0.0)} for r in d["dh"]]}, where="r.json")
