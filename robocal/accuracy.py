@@ -70,8 +70,9 @@ def parameter_covariance(prob: CalibrationProblem, x: FloatArray, clip: float = 
 
 def with_prior_variance(cov: ParameterCovariance, names: list[str], prob: CalibrationProblem) -> ParameterCovariance:
     """The covariance with parameters held at nominal added, each with its prior variance (they are not
-    estimated, so their error is what the prior says it is), uncorrelated with the rest."""
-    extra = [n for n in names if n not in cov.names]
+    estimated, so their error is what the prior says it is), uncorrelated with the rest. Only kinematic parameters
+    have a prior (and reach the TCP): a weakly determined set-up parameter held at its start is left out."""
+    extra = [n for n in names if n not in cov.names and n in KIN_NAMES]
     if not extra:
         return cov
     k = len(cov.names)

@@ -172,3 +172,17 @@ def test_the_report_names_the_tilt_in_words(tilted) -> None:
     assert not any(r[0].startswith("β") for r in report.dh_table(CalibrationResult.from_json(std)).rows)
     assert report.param_words("beta2 cannot be separated from d2") == \
         "β2 (joint 3 axis tilt about y) cannot be separated from d2"
+
+
+def test_a_weak_setup_parameter_held_at_its_start_adds_no_prior_variance() -> None:
+    """The 'strong' model holds weakly determined parameters at their start; a set-up one (an anchor coordinate a
+    tilt can make weak) has no prior and does not reach the TCP: it is left out, not an IndexError."""
+    from robocal.accuracy import ParameterCovariance, with_prior_variance
+    from robocal.problem import CalibrationProblem
+
+    rig = make_rig(0, tilt_deg=TILT, glitch_rate=0.0)
+    ds, _ = rig.dataset(20, seed=0)
+    prob = CalibrationProblem(ds, rig.nominal, ProblemConfig(anchor="shared"))
+    cov = ParameterCovariance(("alpha1",), np.eye(1), 1.0)
+    out = with_prior_variance(cov, ["anchor[shared].z", "beta2"], prob)
+    assert out.names == ("alpha1", "beta2") and out.matrix[1, 1] == pytest.approx(prob.prior_sigma[25] ** 2)
