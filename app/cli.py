@@ -236,7 +236,8 @@ def cmd_select(args: argparse.Namespace) -> int:
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
-    from robocal.predict import predict_rows
+    from robocal.io import columns_csv
+    from robocal.predict import prediction_columns
 
     _check_out(args.out, [args.result, args.data])
     res = _read_json(args.result)
@@ -245,10 +246,10 @@ def cmd_predict(args: argparse.Namespace) -> int:
     else:
         ds = _load(args.data, False)
         try:
-            table = predict_rows(res, ds, where=args.result)
+            columns = prediction_columns(res, ds, where=args.result)
         except ValueError as exc:
             raise CliError(str(exc)) from None
-        text = table.to_csv(index=False)
+        text = columns_csv(columns)
     if args.out:
         _write_out(args.out, text)
     else:
@@ -297,6 +298,10 @@ def _read_json(path: str) -> Any:
 
 
 CORE_COMMANDS = ("calibrate", "select", "predict")
+# the modules adding the other commands; ``export`` and ``compensate`` need only theirs (no session or hardware
+# modules, which import pandas and the serial stack)
+EXTRA_COMMAND_MODULES = ("app.benchmark_cli", "drivers.cli", "sessions.cli", "app.cli_export")
+LIGHT_COMMANDS = {"export": ("app.cli_export",), "compensate": ("app.cli_export",)}
 
 
 def _sink_factory(*args: Any, **kwargs: Any) -> Any:
@@ -307,8 +312,8 @@ def _sink_factory(*args: Any, **kwargs: Any) -> Any:
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """The argument parser; for one of the core commands the hardware, session and benchmark commands (and their
-    imports) are left out, which keeps ``robocal calibrate`` quick to start."""
+    """The argument parser; for one of the core commands (or ``export`` / ``compensate``) the hardware, session and
+    benchmark commands (and their imports) are left out, which keeps ``robocal calibrate`` quick to start."""
     ap = argparse.ArgumentParser(prog="robocal", description="Robot calibration workbench")
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -370,8 +375,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out")
     p.set_defaults(func=cmd_predict)
 
-    for modname in (() if command in CORE_COMMANDS else ("app.benchmark_cli", "drivers.cli", "sessions.cli",
-                                                          "app.cli_export")):
+    modules = () if command in CORE_COMMANDS else LIGHT_COMMANDS.get(command or "", EXTRA_COMMAND_MODULES)
+    for modname in modules:
         try:
             mod = __import__(modname, fromlist=["add_subparsers"])
         except ImportError:
@@ -390,7 +395,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     words = sys.argv[1:] if argv is None else argv
     first = next((w for w in words if not w.startswith("-")), None)
-    ap = build_parser(first if first in CORE_COMMANDS and "-h" not in words and "--help" not in words else None)
+    light = (first in CORE_COMMANDS or first in LIGHT_COMMANDS) and "-h" not in words and "--help" not in words
+    ap = build_parser(first if light else None)
     args = ap.parse_args(argv)
     try:
         func = args.func

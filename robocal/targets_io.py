@@ -20,7 +20,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from .compensate import JOINT_COLUMNS, POSE_COLUMNS, Targets
 from .fileio import InputFileError, atomic_write_text, read_input
@@ -53,6 +52,8 @@ def read_targets(path: str | Path, max_bytes: int = MAX_BYTES) -> Targets:
 
 def parse_targets(data: bytes, name: str = "TARGETS.csv") -> Targets:
     """Parse TARGETS.csv bytes (uploads too); data only, nothing is evaluated."""
+    import pandas as pd  # here, not at import: `robocal export` uses this module's writers only
+
     if b"\x00" in data[:65536]:
         raise TargetsError(f"{name}: binary data (NUL bytes), not a text CSV file")
     try:

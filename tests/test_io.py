@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -476,50 +477,77 @@ def test_hsrp_exclude_outliers(hsrp_path: Path) -> None:
 # ------------------------------------------------------------------------------------------------ readers agree
 
 
-def test_fast_and_exact_csv_readers_agree() -> None:
-    from robocal.io.parsing import _fast_floats
-    from robocal.io.readers import _exact_csv, _fast_csv
-
-    text = 'a,b,c\n1,,3\n"x,y", 2 ,NA\n,,\nnan,null,\n"multi\nline",5,6\n'
-    fast = _fast_csv(text, ",")
-    if fast is None:
-        pytest.skip("pyarrow not installed: only the exact reader is used")
-    exact = _exact_csv(text, ",", "t.csv")
-    assert fast.astype(object).equals(exact.astype(object))
-    assert _fast_csv("a,b\n1,2\n\n3,4\n", ",") is None  # blank line: exact reader keeps its row number
-    with pytest.raises(DataFormatError, match=r"^r\.csv: line 2 \(data row 1\): expected 2 fields, found 3"):
-        _fast_csv("a,b\n1,2,3\n", ",", "r.csv")  # ragged, no quotes: refused at once, named as the exact reader would
-    assert _fast_csv('a,b\n"1",2,3\n', ",") is None  # ragged with quotes: the exact reader names the row
-    import pandas as pd
-
-    good = pd.Series(["1", "-2.5", "+.5", "5.", "1e5", "1E-5", "inf", "nan", "00012", "-0"], dtype=str)
-    fast_vals = _fast_floats(good)
-    assert fast_vals is not None
-    np.testing.assert_array_equal(fast_vals + 0.0, pd.to_numeric(good, errors="coerce").to_numpy(dtype=float))
-    assert _fast_floats(pd.Series(["1", "x"], dtype=str)) is None
+def _pandas_c_reader(text: str, delim: str = ",") -> list[list[str]]:
+    """The reader robocal used before issue 21.9 (pandas' C reader, every cell as text): the reference."""
+    pd = pytest.importorskip("pandas")
+    frame = pd.read_csv(io.StringIO(text), sep=delim, header=None, dtype=str, keep_default_na=False,
+                        na_filter=False, skip_blank_lines=False, engine="c", quotechar='"')
+    return [list(r) for r in frame.to_numpy(dtype=object)]
 
 
-@pytest.mark.parametrize("dtype", ["string[pyarrow]", object])
-def test_number_parsing_prefilter_keeps_pandas_semantics(dtype: object) -> None:
-    """The quick "cannot be a number" filter in front of pd.to_numeric changes no value (issue 14.9)."""
-    import pandas as pd
+@pytest.mark.parametrize("text", [
+    'a,b,c\n1,,3\n"x,y", 2 ,NA\n,,\nnan,null,\n"multi\nline",5,6\n',
+    "a,b\n1,2\n\n3,4\n",  # a blank line keeps its row number (a row of empty cells)
+    "a,b,c\n1,2\n\n3,4,5\n",  # with a blank line, a short row gets empty cells
+    'a,b\n"a"b,c\n a ," b"\n"x""y",2\n"ab" ,c\nx"y,2\n',
+    "a,b\r\n1,2\r\n\r\n3,4\r\n",
+    "a,b\r1,2\r3,4\r",
+    'a,b\n"1",2\n3\n',  # quoted: a short row gets empty cells
+])
+def test_csv_reader_reads_as_pandas_c_reader(text: str) -> None:
+    """The csv-module reader (and the str-split one of unquoted text) gives the cells pandas' C reader gave
+    (issue 21.9: no pandas on the CSV path)."""
+    from robocal.io.readers import _columns_of_text, _records
+
+    ref = _pandas_c_reader(text)
+    assert _records(text, ",", "t.csv") == ref
+    header, cols = _columns_of_text(text, ",", "t.csv")
+    assert [header, *map(list, zip(*cols, strict=True))] == ref
+    if '"' not in text and "\r" not in text:  # line ends do not matter
+        assert _columns_of_text(text, ",", "t.csv") == _columns_of_text(text.replace("\n", "\r\n"), ",", "t.csv")
+
+
+def test_csv_reader_refuses_ragged_rows_as_before() -> None:
+    from robocal.io.readers import _columns_of_text, _records
+
+    # no quotes and no blank line: a table must be rectangular; the row named as the editor shows it
+    with pytest.raises(DataFormatError, match=r"^r\.csv: line 2 \(data row 1\): expected 2 fields, found 3 \(decimal"):
+        _records("a,b\n1,2,3\n", ",", "r.csv")
+    for read in (_records, _columns_of_text):
+        with pytest.raises(DataFormatError, match=r"^r\.csv: line 3 \(data row 2\): expected 2 fields, found 1$"):
+            read("a,b\n1,2\n3\n", ",", "r.csv")
+        with pytest.raises(DataFormatError, match=r"^r\.csv: line 4 \(data row 3\): expected 2 fields, found 3"):
+            read("a,b\n1,2\n\n3,4,5\n", ",", "r.csv")
+    with pytest.raises(DataFormatError, match=r"^r\.csv: line 4 \(data row 3\): expected 2 fields, found 3"):
+        _records('a,b\n"1",2\n\n3,4,5\n', ",", "r.csv")
+    # a quote opened and never closed, in a file pandas read (a blank line): refused as pandas refused it
+    with pytest.raises(DataFormatError, match=r"EOF inside string starting at row 3\)$"):
+        _records('a,b\n1,2\n\n1,"2\n', ",", "r.csv")
+    assert _records('a,b\n1,"2\n', ",", "r.csv") == [["a", "b"], ["1", "2\n"]]  # no blank line: read to the end
+
+
+def test_number_parsing_keeps_pandas_semantics() -> None:
+    """Cells read as numbers exactly where ``pd.to_numeric`` read them, with the same values (issue 14.9, 21.9)."""
+    pd = pytest.importorskip("pandas")
 
     from robocal.io._common import _Ctx
-    from robocal.io.parsing import _nonblank, _numbers, _strip
+    from robocal.io.parsing import _is_empty, _numbers, _strip
 
     cells = ["1", "1.5", "-2e3", "+.5", "5.", "inf", "-inf", "Infinity", "-Infinity", "nan", "NaN", "1_000", "１２",
              "1,5", "0x10", "1e", "e5", "1d3", "٣", "1.5f", "INF", "+nan", "1e+05", "--1", ".", "", "null", "true",
-             "½", "𝟙", "12x345", "a", "-0"]
+             "½", "𝟙", "12x345", "a", "-0", "1e500", "-1e500", "1e-400", "00012", "0.1000000000000000055511151231257827"]
     rng = np.random.default_rng(0)
     cells += ["".join(rng.choice(list("0123456789.+-eEinfatyx _"), size=rng.integers(1, 7))) for _ in range(500)]
-    txt = pd.Series(cells, dtype=dtype)
     ctx = _Ctx(filename="t.csv", decimal_comma=False, ranges=Ranges(), default_plane="P1")
-    vals, empty = _numbers(txt, ctx)
     ref = pd.to_numeric(pd.Series(cells, dtype=object), errors="coerce").to_numpy(dtype=float) + 0.0
+    vals, empty = _numbers(cells, ctx)  # a column with non-numbers: read cell by cell
     np.testing.assert_array_equal(vals, ref)
     assert (empty == (np.asarray(cells) == "")).all()
-    raw = pd.Series(["", " ", "\t", " x ", "1", "\u3000"], dtype=dtype)
-    assert (_nonblank(raw) == (_strip(raw) != "").to_numpy()).all()
+    plain = np.isfinite(ref) & np.asarray([c.isascii() and "_" not in c for c in cells])
+    fast, _ = _numbers([c for c, k in zip(cells, plain, strict=True) if k], ctx)  # read at once
+    np.testing.assert_array_equal(fast, ref[plain])
+    raw = ["", " ", "\t", " x ", "1", "\u3000", "\u00a0"]
+    assert (~_is_empty(_strip(raw))).tolist() == [r.strip() != "" for r in raw]
 
 
 def test_latin1_file_is_read_with_a_notice(tmp_path: Path) -> None:

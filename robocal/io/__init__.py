@@ -26,19 +26,19 @@ one-line :class:`DataWarning` records to show before calibrating.
 Files that cannot be read as a table raise :class:`DataFormatError` (a ``ValueError``) whose message names the file
 and, where applicable, sheet, line and column. Shapes are bounded before cells are parsed: at most ``MAX_BYTES``
 bytes and ``MAX_COLUMNS`` columns. Parsing is data-only (no eval, no pickle, no formulas evaluated; XLSX formula
-cells give their cached value). Large CSV files are read with pandas' pyarrow engine when the file is regular
-(falling back to the exact C reader otherwise, with identical results).
+cells give their cached value). CSV text is read with the standard library's csv module and numpy (no pandas:
+``robocal calibrate``, ``predict`` and ``select`` start quickly); openpyxl is imported only for a workbook.
 
 Modules: ``readers`` (bytes → text tables), ``parsing`` (tables → numbers and validity), ``screening``
 (duplicates, outliers, units), ``load`` (the public loaders), ``writers`` (CSV, atomic writes), ``summary``
-(warnings). pandas and openpyxl are used only inside this package.
+(warnings). openpyxl (and pandas, for the app's tables: ``writers.columns_frame``) are used only inside this package.
 """
 
 from ._common import MAX_BYTES, MAX_COLUMNS, DataFormatError, Ranges
 from .load import load_candidates, load_candidates_bytes, load_dataset, load_dataset_bytes
 from .screening import Screening
 from .summary import DataWarning, data_warnings
-from .writers import write_csv, write_text_atomic
+from .writers import columns_csv, write_csv, write_text_atomic
 
 __all__ = [
     "MAX_BYTES",
@@ -47,6 +47,7 @@ __all__ = [
     "DataWarning",
     "Ranges",
     "Screening",
+    "columns_csv",
     "data_warnings",
     "load_candidates",
     "load_candidates_bytes",

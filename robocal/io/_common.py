@@ -8,13 +8,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-import pandas as pd
 from numpy.typing import NDArray
 
 from ..data import DataIssue, FloatArray
 
 BoolArray = NDArray[np.bool_]
 IntpArray = NDArray[np.intp]
+Cells = list[str]  # (n,) text cells of one column
 
 NUMERIC = ("q1", "q2", "q3", "q4", "q5", "q6", "L", "D")  # display names, in Dataset order
 _KEYS = ("q1", "q2", "q3", "q4", "q5", "q6", "l", "d")  # normalised header keys
@@ -53,13 +53,18 @@ class Ranges:
 
 @dataclass
 class _Table:
-    """One sheet (or the CSV) as text cells: ``frame`` columns by position, names in ``header``."""
+    """One sheet (or the CSV) as text cells: ``cols`` by position (each (n,), "" = empty), names in ``header``."""
 
     sheet: str  # "" for CSV
     header: list[str]
-    frame: pd.DataFrame  # str cells, "" = empty
-    rows: NDArray[np.int64]  # 1-based data row numbers
-    lines: NDArray[np.int64]  # the same rows as the user's editor / spreadsheet numbers them
+    cols: list[Cells]
+    rows: NDArray[np.int64]  # (n,) 1-based data row numbers
+    lines: NDArray[np.int64]  # (n,) the same rows as the user's editor / spreadsheet numbers them
+
+    @property
+    def n(self) -> int:
+        """Number of data rows."""
+        return len(self.rows)
 
 
 @dataclass
@@ -95,7 +100,7 @@ class _Problems:
 @dataclass
 class _Parsed:
     values: FloatArray  # (n, 8) q1..q6, L, D; NaN where invalid
-    text: list[pd.Series]  # 8 columns of stripped number text (for the digits-as-written check)
+    text: list[Cells]  # 8 columns of stripped number text (for the digits-as-written check)
     usable: BoolArray  # (n, 8) cell valid (finite and in range)
     invalid: BoolArray  # (n,) row excluded
     plane: NDArray[np.str_]
@@ -103,7 +108,7 @@ class _Parsed:
     rows: NDArray[np.int64]
     lines: NDArray[np.int64]
     sheet: str
-    extras: dict[str, pd.Series]  # name → str cells
+    extras: dict[str, Cells]  # name → str cells
     has_order: bool  # timestamp/seq column present
     problems: list[_Problems] = field(default_factory=list)
     complete: bool = True  # False: parsing stopped once every row was invalid (the file is refused)

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Sequence
+from itertools import chain, compress
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 from numpy.typing import NDArray
 
 from ..data import DataIssue, Dataset
@@ -29,7 +30,7 @@ from ._common import (
     _plural,
     _where,
 )
-from .parsing import _decimal_digits, _parse_table
+from .parsing import _decimal_digits, _floats, _parse_table
 from .readers import _check_size, _read_text, _read_xlsx
 from .screening import Screening, duplicate_pairs, screen_groups, unit_look_alikes
 
@@ -183,7 +184,7 @@ def _assemble(parts: list[_Parsed], ctx: _Ctx, exclude_outliers: bool, scr: Scre
                 ctx.issues.append(((t, issue.row, prob.col_index), issue))
 
     # groups = (sheet, plane); order = timestamp/seq where given, else position within the group (0, 1, 2, ...)
-    pcode, _ = pd.factorize(plane)
+    pcode = _codes(plane)
     group = tidx * (int(pcode.max()) + 1) + pcode
     by_group = np.argsort(group, kind="stable")
     gsorted = group[by_group]
@@ -226,7 +227,8 @@ def _assemble(parts: list[_Parsed], ctx: _Ctx, exclude_outliers: bool, scr: Scre
             out = np.zeros(len(idx), dtype=np.int64)
             for t in np.unique(tidx[idx]):
                 m = tidx[idx] == t
-                out[m] = _decimal_digits(parts[t].text[c].iloc[idx[m] - offsets[t]])
+                text = parts[t].text[c]
+                out[m] = _decimal_digits([text[i] for i in (idx[m] - offsets[t]).tolist()])
             return out
 
         for i, c, msg, kind in screen_groups(values, usable, groups, digits_of, scr):
@@ -256,22 +258,25 @@ def _assemble(parts: list[_Parsed], ctx: _Ctx, exclude_outliers: bool, scr: Scre
     )
 
 
+def _codes(labels: NDArray[np.str_]) -> IntpArray:
+    """(n,) labels → (n,) integer codes numbered in order of first appearance."""
+    codes: dict[str, int] = {}
+    return np.fromiter((codes.setdefault(x, len(codes)) for x in labels.tolist()), dtype=np.intp, count=len(labels))
+
+
 def _extras(parts: Sequence[_Parsed], keep: BoolArray) -> dict[str, NDArray[Any]]:
+    """Extra columns of the kept rows: numbers (NaN where empty) when every non-empty cell is one, else text."""
     names: dict[str, None] = {}
     for p in parts:
         for h in p.extras:
             names.setdefault(h, None)
     out: dict[str, NDArray[Any]] = {}
     for h in names:
-        cells = pd.concat(
-            [p.extras[h] if h in p.extras else pd.Series([""] * len(p.rows), dtype=object) for p in parts],
-            ignore_index=True,
-        ).astype(str)
-        cells = cells[keep].reset_index(drop=True)
-        empty = (cells == "").to_numpy(dtype=bool)
-        vals = pd.to_numeric(cells, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+        cells = list(compress(chain.from_iterable(p.extras.get(h, [""] * len(p.rows)) for p in parts), keep))
+        empty = np.fromiter(map(operator.not_, cells), dtype=bool, count=len(cells))
+        vals = _floats(cells)
         if bool(np.all(empty | ~np.isnan(vals))) and not empty.all():
             out[h] = np.where(empty, np.nan, vals)
         else:
-            out[h] = cells.to_numpy(dtype=str)
+            out[h] = np.asarray(cells, dtype=str)
     return out

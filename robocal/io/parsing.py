@@ -6,10 +6,13 @@ only for a file that is not refused, so a file whose every row is invalid is ref
 
 from __future__ import annotations
 
+import math
+import operator
+import re
 from collections.abc import Callable
+from datetime import UTC, datetime
 
 import numpy as np
-import pandas as pd
 from numpy.typing import NDArray
 
 from ..data import DataIssue, FloatArray
@@ -22,6 +25,7 @@ from ._common import (
     _TIMESTAMP,
     NUMERIC,
     BoolArray,
+    Cells,
     DataFormatError,
     IntpArray,
     _Ctx,
@@ -45,7 +49,7 @@ def _columns(t: _Table, ctx: _Ctx) -> tuple[dict[str, int], list[tuple[str, int]
     for j, h in enumerate(t.header):
         key = h.lower()
         if not key:
-            if t.frame.shape[0] == 0 or not bool((t.frame[j].astype(str).str.strip() != "").any()):
+            if t.n == 0 or not any(map(str.strip, t.cols[j])):
                 continue  # trailing delimiter / unused column
             h, key = f"column{j + 1}", f"column{j + 1}"
         if key in seen:
@@ -64,17 +68,27 @@ def _columns(t: _Table, ctx: _Ctx) -> tuple[dict[str, int], list[tuple[str, int]
     return known, extras
 
 
-def _strip(s: pd.Series) -> pd.Series:
-    return s.astype(str).str.strip()
+def _strip(cells: Cells) -> Cells:
+    """Cells without leading and trailing whitespace (``str.strip``)."""
+    return list(map(str.strip, cells))
 
 
-def _numbers(txt: pd.Series, ctx: _Ctx) -> tuple[FloatArray, BoolArray]:
-    """Text cells → floats (NaN where not parseable) and the empty mask."""
-    if ctx.decimal_comma:
-        dc = txt.str.match(_DECIMAL_COMMA)
-        if bool(dc.any()):
-            example = str(txt[dc].iloc[0])
-            txt = txt.str.replace(_DECIMAL_COMMA, r"\1.\2", regex=True)
+def _is_empty(cells: Cells) -> BoolArray:
+    """(n,) True where a cell is the empty string."""
+    return np.fromiter(map(operator.not_, cells), dtype=bool, count=len(cells))
+
+
+_DC = re.compile(_DECIMAL_COMMA)
+
+
+def _numbers(txt: Cells, ctx: _Ctx, empty: BoolArray | None = None) -> tuple[FloatArray, BoolArray]:
+    """Stripped text cells (n,) → floats (NaN where not a number) and the empty mask, both (n,) (``empty``: the
+    mask when known)."""
+    if ctx.decimal_comma and "," in "".join(txt):
+        hits = [m for m in map(_DC.match, txt) if m is not None]
+        if hits:
+            example = hits[0].string
+            txt = [m.group(1) + "." + m.group(2) if (m := _DC.match(c)) else c for c in txt]
             if not any(i.kind == "format" and "decimal comma" in i.message for _, i in ctx.issues):
                 ctx.add(
                     DataIssue(
@@ -85,57 +99,43 @@ def _numbers(txt: pd.Series, ctx: _Ctx) -> tuple[FloatArray, BoolArray]:
                         kind="format",
                     )
                 )
-    empty = (txt == "").to_numpy(dtype=bool)
-    vals = _fast_floats(txt)
-    if vals is None:
-        vals = np.full(len(txt), np.nan)
-        maybe = _maybe_number(txt)  # a cell with e.g. a letter other than those of 'e', 'inf', 'nan' is no number
-        if maybe.any():
-            sub = txt[maybe] if not maybe.all() else txt
-            vals[maybe] = pd.to_numeric(sub, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
-    return vals + 0.0, empty  # + 0.0: -0 reads as 0
+    return _floats(txt) + 0.0, _is_empty(txt) if empty is None else empty  # + 0.0: -0 reads as 0
 
 
-_MAYBE_NUMBER = r"^[0-9.+\-eEiInNfFtTyYaA_ ]+$"  # every character pandas' number parser can accept (a superset)
-
-
-def _maybe_number(txt: pd.Series) -> BoolArray:
-    """Cells that may parse as a number (a superset of them): the slow exact parser only sees these."""
+def _float(cell: str) -> float:
+    """One cell as a number: Python's float syntax in ASCII without digit separators, else NaN."""
+    if not cell.isascii() or "_" in cell:
+        return math.nan
     try:
-        import pyarrow as pa
-        import pyarrow.compute as pc
-
-        m = pc.match_substring_regex(pa.array(txt), _MAYBE_NUMBER)
-        out: BoolArray = m.to_numpy(zero_copy_only=False).astype(bool)
-        return out
-    except Exception:  # pyarrow missing or a non-string column: let the exact parser see every cell
-        return np.ones(len(txt), dtype=bool)
+        return float(cell)
+    except ValueError:
+        return math.nan
 
 
-def _fast_floats(txt: pd.Series) -> FloatArray | None:
-    """All cells as floats via pyarrow's cast (≈10× faster), or None if any cell is not a plain number.
+def _floats(txt: Cells) -> FloatArray:
+    """Stripped text cells (n,) → floats (n,), NaN where a cell is not a number (:func:`_float` per cell).
 
-    On stripped text pyarrow accepts a subset of what ``pd.to_numeric`` accepts, with the same values, so the
-    fallback gives identical results wherever both succeed.
+    A column of plain ASCII numbers is read by ``float`` at once; one with a cell that is not a number is read
+    cell by cell.
     """
-    try:
-        import pyarrow as pa
-        import pyarrow.compute as pc
+    joined = "".join(txt)
+    if joined.isascii() and "_" not in joined:
+        try:
+            return np.fromiter(map(float, txt), dtype=np.float64, count=len(txt))
+        except ValueError:
+            pass
+    return np.fromiter(map(_float, txt), dtype=np.float64, count=len(txt))
 
-        out: FloatArray = pc.cast(pa.array(txt), pa.float64()).to_numpy(zero_copy_only=False)
-        return out
-    except Exception:  # any failure (a non-number cell, an empty cell, pyarrow missing) → exact slow path
-        return None
+
+def _digits(cell: str) -> int:
+    pos = cell.find(".")
+    pos = cell.find(",") if pos < 0 else pos
+    return len(cell) - pos - 1 if pos >= 0 and "e" not in cell and "E" not in cell else 0
 
 
-def _decimal_digits(txt: pd.Series) -> NDArray[np.int64]:
-    """Digits after the decimal point ('.' or ',') as written; 0 for integers and exponent notation."""
-    pos = txt.str.find(".").to_numpy(dtype=np.int64)
-    comma = txt.str.find(",").to_numpy(dtype=np.int64)
-    pos = np.where(pos < 0, comma, pos)
-    length = txt.str.len().to_numpy(dtype=np.int64)
-    expo = txt.str.contains("e", case=False, regex=False).to_numpy(dtype=bool)
-    return np.where((pos >= 0) & ~expo, length - pos - 1, 0).astype(np.int64)
+def _decimal_digits(txt: Cells) -> NDArray[np.int64]:
+    """Digits after the decimal point ('.' or ',') as written, (n,); 0 for integers and exponent notation."""
+    return np.fromiter(map(_digits, txt), dtype=np.int64, count=len(txt))
 
 
 def _bad_number_message(raw: str) -> str:
@@ -167,20 +167,6 @@ def _issue_builder(
     return build
 
 
-def _nonblank(s: pd.Series) -> BoolArray:
-    """Cells with a non-whitespace character (``_strip(s) != ""``) without building the stripped text."""
-    try:
-        import pyarrow as pa
-        import pyarrow.compute as pc
-
-        arr = pa.array(s)
-        blank = pc.or_(pc.equal(pc.utf8_length(arr), 0), pc.utf8_is_space(arr))
-        out: BoolArray = ~blank.to_numpy(zero_copy_only=False).astype(bool)
-        return out
-    except Exception:  # not arrow-backed text (e.g. an XLSX sheet of objects): the exact way
-        return (_strip(s) != "").to_numpy(dtype=bool)
-
-
 def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _Parsed:
     """Numbers, validity, plane and order of one table; bad cells as lazily described ``_Problems``.
 
@@ -188,46 +174,44 @@ def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _
     will be refused and only its first problem is reported (``complete`` is then False).
     """
     known, extra_cols = _columns(t, ctx)
-    frame = t.frame
-    n = frame.shape[0]
-    cache: dict[int, pd.Series] = {}
+    n = t.n
+    stripped = [_strip(c) for c in t.cols]
 
-    def col(j: int) -> pd.Series:
-        if j not in cache:
-            cache[j] = _strip(frame[j]).iloc[:n]
-        return cache[j]
+    empties = [_is_empty(c) for c in stripped]
+
+    def col(j: int) -> Cells:
+        return stripped[j][:n]
 
     # empty rows: trailing ones are dropped, inner ones reported once
     nonempty = np.zeros(n, dtype=bool)
     if n:
-        for j in range(frame.shape[1]):
-            nonempty |= _nonblank(frame[j]) if j not in cache else (cache[j] != "").to_numpy(dtype=bool)
+        for e in empties:
+            nonempty |= ~e
         last = int(np.flatnonzero(nonempty)[-1]) + 1 if nonempty.any() else 0
         if last < n:
             n = last
-            cache = {j: s.iloc[:n] for j, s in cache.items()}
             nonempty = nonempty[:n]
-    t = _Table(t.sheet, t.header, frame, t.rows[:n], t.lines[:n])
+    t = _Table(t.sheet, t.header, t.cols, t.rows[:n], t.lines[:n])
     r = ctx.ranges
     invalid = ~nonempty
     problems: list[_Problems] = []
     if (~nonempty).any():
         problems.append(_Problems(-1, np.flatnonzero(~nonempty), _issue_builder(t, "", lambda i: ("empty row", "invalid"))))
     values = np.full((n, 8), np.nan)
-    texts: list[pd.Series] = []
+    texts: list[Cells] = []
     usable = np.zeros((n, 8), dtype=bool)
     complete = True
     for c, (key, disp) in enumerate(zip(_KEYS, NUMERIC, strict=True)):
         if key not in ctx.required:  # candidates: L and D are not read
             values[:, c] = 0.0
             usable[:, c] = True
-            texts.append(pd.Series([""] * n, dtype=object))
+            texts.append([""] * n)
             continue
         if stop_when_all_invalid and n and invalid.all():
             complete = False
             break
         txt = col(known[key])
-        vals, empty = _numbers(txt, ctx)
+        vals, empty = _numbers(txt, ctx, empties[known[key]][:n])
         finite = np.isfinite(vals)
         if c < 6:
             inr = np.abs(vals) <= r.q_abs_max_deg
@@ -246,9 +230,9 @@ def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _
         invalid |= bad
         if bad.any():
 
-            def describe(i: int, txt: pd.Series = txt, vals: FloatArray = vals, empty: BoolArray = empty,
+            def describe(i: int, txt: Cells = txt, vals: FloatArray = vals, empty: BoolArray = empty,
                          finite: BoolArray = finite, rng: str = rng) -> tuple[str, str]:
-                raw = str(txt.iloc[i])
+                raw = str(txt[i])
                 if empty[i]:
                     return "empty cell", "invalid"
                 if np.isnan(vals[i]):
@@ -261,14 +245,15 @@ def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _
     plane = np.full(n, t.sheet or ctx.default_plane)
     order = np.full(n, np.nan)
     okey = _TIMESTAMP if _TIMESTAMP in known else _SEQ if _SEQ in known else None
-    extras: dict[str, pd.Series] = {}
+    extras: dict[str, Cells] = {}
     if complete:
         # plane
         if _PLANE in known:
             ptxt = col(known[_PLANE])
-            ptxt = ptxt.str.replace(r"^(-?\d+)\.0$", r"\1", regex=True) if t.sheet else ptxt  # 1.0 from XLSX → "1"
-            plane = ptxt.to_numpy(dtype=str)
-            pempty = (ptxt == "").to_numpy(dtype=bool) & nonempty
+            if t.sheet:  # 1.0 from XLSX → "1"
+                ptxt = [_INT_FLOAT.sub(r"\1", c) for c in ptxt]
+            plane = np.asarray(ptxt, dtype=str)
+            pempty = _is_empty(ptxt) & nonempty
             if pempty.any():
                 problems.append(
                     _Problems(8, np.flatnonzero(pempty), _issue_builder(t, _PLANE, lambda i: ("empty plane label", "invalid")))
@@ -277,7 +262,7 @@ def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _
         # order
         if okey is not None:
             otxt = col(known[okey])
-            ovals, oempty = _numbers(otxt, ctx)
+            ovals, oempty = _numbers(otxt, ctx, empties[known[okey]][:n])
             if okey == _TIMESTAMP:
                 ovals = _maybe_datetimes(otxt, ovals, oempty)
             finite = np.isfinite(ovals)
@@ -285,9 +270,9 @@ def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _
             bad = (~finite | not_int) & nonempty
             if bad.any():
 
-                def describe_order(i: int, otxt: pd.Series = otxt, ovals: FloatArray = ovals, oempty: BoolArray = oempty,
+                def describe_order(i: int, otxt: Cells = otxt, ovals: FloatArray = ovals, oempty: BoolArray = oempty,
                                    not_int: BoolArray = not_int) -> tuple[str, str]:
-                    raw = str(otxt.iloc[i])
+                    raw = str(otxt[i])
                     if oempty[i]:
                         return "empty cell", "invalid"
                     if not_int[i]:
@@ -304,16 +289,41 @@ def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _
                    problems, complete)
 
 
-def _maybe_datetimes(txt: pd.Series, vals: FloatArray, empty: BoolArray) -> FloatArray:
-    """ISO date-time timestamps (or XLSX datetimes) → POSIX seconds, when no cell is numeric."""
+_INT_FLOAT = re.compile(r"^(-?\d+)\.0$")
+# ISO 8601 date and time as pandas' ISO8601 parser reads it: a date (year-month, month and day of one or two digits,
+# '-' or '/'), optionally a time (hours, minutes, seconds, fraction to the nanosecond), optionally "Z" or an offset
+_ISO = re.compile(
+    r"(\d{4})([-/])(\d{1,2})(?:\2(\d{1,2})(?:[T ](\d{2})(?::(\d{2})(?::(\d{2})(?:\.(\d+))?)?)?)?)?"
+    r"(Z|([+-])(\d{2}):?(\d{2})?)?",
+    re.ASCII,
+)
+_EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+
+
+def _iso_seconds(cell: str) -> float:
+    """An ISO 8601 date-time → POSIX seconds (UTC; without an offset the time is taken as UTC), NaN if none."""
+    m = _ISO.fullmatch(cell)
+    if m is None:
+        return math.nan
+    y, _, mo, d, hh, mi, ss, frac, zone, sign, zh, zm = m.groups()
+    try:
+        dt = datetime(int(y), int(mo), int(d or 1), int(hh or 0), int(mi or 0), int(ss or 0), tzinfo=UTC)
+    except ValueError:
+        return math.nan
+    delta = dt - _EPOCH
+    ns = (delta.days * 86400 + delta.seconds) * 1_000_000_000 + int((frac or "").ljust(9, "0")[:9] or 0)
+    if sign:
+        ns -= (1 if sign == "+" else -1) * (int(zh) * 3600 + int(zm or 0) * 60) * 1_000_000_000
+    return float(ns) / 1e9
+
+
+def _maybe_datetimes(txt: Cells, vals: FloatArray, empty: BoolArray) -> FloatArray:
+    """ISO date-time timestamps (or XLSX datetimes) (n,) → POSIX seconds (n,), when no cell is numeric."""
     nonnum = np.isnan(vals) & ~empty
     if not nonnum.any() or np.isfinite(vals).any():
         return vals
-    dt = pd.to_datetime(txt.where(~pd.Series(empty, index=txt.index), None), errors="coerce", format="ISO8601")
-    if dt.dt.tz is not None:
-        dt = dt.dt.tz_convert("UTC").dt.tz_localize(None)
-    ok = dt.notna().to_numpy(dtype=bool)
+    secs = np.fromiter(map(_iso_seconds, txt), dtype=np.float64, count=len(txt))
+    ok = np.isfinite(secs) & ~empty
     if not ok[nonnum].all():
         return vals
-    ns = dt.astype("datetime64[ns]").to_numpy(dtype="datetime64[ns]").astype(np.int64).astype(float)
-    return np.where(ok, ns / 1e9, np.nan)
+    return np.where(ok, secs, np.nan)

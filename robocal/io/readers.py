@@ -1,4 +1,4 @@
-"""Readers: bytes → text tables (text decoding, delimiter sniffing, pyarrow/C CSV readers, XLSX sheets).
+"""Readers: bytes → text tables (text decoding, delimiter sniffing, the csv module's reader, XLSX sheets).
 
 Every reader checks the header (width, required columns, duplicates) before any cell is parsed, so a file of an
 absurd shape is refused at once, and numbers each data row twice: ``rows`` (1-based data row, header not
@@ -8,20 +8,34 @@ XLSX the Excel row).
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import gc
 import io
-import re
 import warnings
 import zipfile
+from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import pandas as pd
+from numpy.typing import NDArray
 
 from ..data import DataIssue
-from ._common import _BLANK_LINE, _KEYS, MAX_COLUMNS, NUMERIC, DataFormatError, _Ctx, _Table, _where
+from ._common import (
+    _BLANK_LINE,
+    _KEYS,
+    MAX_BYTES,
+    MAX_COLUMNS,
+    NUMERIC,
+    DataFormatError,
+    _Ctx,
+    _Table,
+    _where,
+)
 
 _NUL_SAMPLE = 65536
+csv.field_size_limit(max(csv.field_size_limit(), MAX_BYTES))  # a cell may be as long as a file may be
 
 
 def _check_size(name: str, size: int, max_bytes: int) -> None:
@@ -161,21 +175,18 @@ def _read_text(data: bytes, ctx: _Ctx, ext: str) -> _Table:
             "wrong delimiter? columns must be separated by ',', ';' or tab"
         )
     check_header(_split_header(first, delim), ctx)
-    frame = _fast_csv(text, delim, name, skipped)
-    if frame is None:
-        frame = _exact_csv(text, delim, name, skipped)
-    header = [str(v).strip() for v in frame.iloc[0].tolist()]
-    body = frame.iloc[1:].reset_index(drop=True)
-    body.columns = pd.RangeIndex(body.shape[1])
-    rows = np.arange(1, len(body) + 1, dtype=np.int64)
-    return _Table(sheet="", header=header, frame=body, rows=rows, lines=_text_lines(text, delim, body) + skipped)
+    header, cols = _columns_of_text(text, delim, name, skipped)
+    n = len(cols[0]) if cols else 0
+    rows = np.arange(1, n + 1, dtype=np.int64)
+    return _Table(sheet="", header=[v.strip() for v in header], cols=cols, rows=rows,
+                  lines=_text_lines(text, delim, cols) + skipped)
 
 
-def _text_lines(text: str, delim: str, body: pd.DataFrame) -> np.ndarray:
+def _text_lines(text: str, delim: str, cols: list[list[str]]) -> NDArray[np.int64]:
     """Editor line of each data row: row + 1, unless quoted cells span lines (then counted by the csv module)."""
-    n = body.shape[0]
+    n = len(cols[0]) if cols else 0
     simple = np.arange(2, n + 2, dtype=np.int64)
-    if '"' not in text or not any(bool(body[j].astype(str).str.contains("\n", regex=False).any()) for j in body):
+    if '"' not in text or not any("\n" in "".join(c) for c in cols):
         return simple
     starts: list[int] = []
     reader = csv.reader(io.StringIO(text, newline=""), delimiter=delim)
@@ -187,84 +198,147 @@ def _text_lines(text: str, delim: str, body: pd.DataFrame) -> np.ndarray:
     return got if got.shape == (n,) else simple
 
 
-def _fast_csv(text: str, delim: str, name: str = "", skipped: int = 0) -> pd.DataFrame | None:
-    """pyarrow's CSV reader (about 10× faster) for regular files: no blank lines, no ragged rows.
+@contextlib.contextmanager
+def _no_gc() -> Iterator[None]:
+    """Cyclic garbage collection paused while millions of cells are created (none of them forms a cycle)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
-    Returns None whenever the exact reader is needed (blank lines must keep their row numbers, quoted cells may
-    span lines) or pyarrow is unavailable; both readers give identical frames otherwise. A ragged row of a file
-    without quotes is refused here at once, named as the exact reader would name it (without parsing the file a
-    second time).
+
+def _columns_of_text(text: str, delim: str, name: str, skipped: int = 0) -> tuple[list[str], list[list[str]]]:
+    """(header cells, data columns) of a CSV text: :func:`_records`, split into columns.
+
+    Text without quotes is split with str methods, as the csv module would split it (lines end at ``\\r``,
+    ``\\n`` or ``\\r\\n``; a cell is everything between two delimiters).
     """
-    if _BLANK_LINE.search(text.rstrip()) is not None:
-        return None
-    try:
-        import pyarrow as pa
-        import pyarrow.csv as pcsv
-    except ImportError:
-        return None
-    ragged: list[Any] = []
+    with _no_gc():
+        if '"' in text:
+            records = _records(text, delim, name, skipped)
+            return records[0], [list(c) for c in zip(*records[1:], strict=True)] if len(records) > 1 \
+                else [[] for _ in records[0]]
+        norm = text.replace("\r\n", "\n").replace("\r", "\n") if "\r" in text else text
+        lines = norm.split("\n")
+        if lines[-1] == "":
+            lines.pop()  # the last line end starts no record
+        records_or_lines = _check_lines(lines, text, delim, name, skipped)
+        if isinstance(records_or_lines, list):
+            records = records_or_lines
+            return records[0], [list(c) for c in zip(*records[1:], strict=True)] if len(records) > 1 \
+                else [[] for _ in records[0]]
+        kept = records_or_lines.lines
+        width = kept[0].count(delim) + 1
+        cells = delim.join(kept).split(delim)
+        return cells[:width], [cells[width + j :: width] for j in range(width)]
 
-    def on_invalid(row: Any) -> str:
-        ragged.append(row)
-        return "error"
 
-    quoted = '"' in text
-    try:
-        table = pcsv.read_csv(
-            io.BytesIO(text.encode("utf-8")),
-            read_options=pcsv.ReadOptions(autogenerate_column_names=True, use_threads=False),
-            parse_options=pcsv.ParseOptions(delimiter=delim, invalid_row_handler=None if quoted else on_invalid),
-            convert_options=pcsv.ConvertOptions(
-                column_types={f"f{i}": pa.string() for i in range(MAX_COLUMNS + 1)},
-                null_values=[],
-                strings_can_be_null=False,
-                quoted_strings_can_be_null=False,
-            ),
-        )
-    except Exception:  # any pyarrow failure: the exact C reader decides (and names the row)
-        if ragged and ragged[0].number is not None:
-            row = ragged[0]
+@dataclass(frozen=True)
+class _Rectangular:
+    """Lines of an unquoted text that each hold the header's number of cells (the header first)."""
+
+    lines: list[str]
+
+
+def _check_lines(lines: list[str], text: str, delim: str, name: str, skipped: int) -> _Rectangular | list[list[str]]:
+    """The rows of unquoted text by the rules of :func:`_records`: the lines themselves when the table is
+    rectangular (empty lines are no rows then), else the records padded to the header's width."""
+    counts = [ln.count(delim) for ln in lines]
+    width = counts[0] + 1
+    if _BLANK_LINE.search(text.rstrip()) is None:
+        bad = next((k for k, (ln, c) in enumerate(zip(lines, counts, strict=True)) if ln and c != width - 1), None)
+        if bad is not None:
+            found = counts[bad] + 1
             raise DataFormatError(
-                f"{name}: {_where(row.number - 1, row.number + skipped)}: expected {row.expected_columns} fields, "
-                f"found {row.actual_columns}{_ragged_hint(delim, row.expected_columns, row.actual_columns)}"
-            ) from None
-        return None
-    frame: pd.DataFrame = table.to_pandas()
-    frame.columns = pd.RangeIndex(frame.shape[1])
-    return frame
+                f"{name}: {_where(bad, bad + 1 + skipped)}: expected {width} fields, found {found}"
+                f"{_ragged_hint(delim, width, found)}"
+            )
+        return _Rectangular([ln for ln in lines if ln] if "" in lines else lines)
+    wide = next((k for k, c in enumerate(counts) if c > width - 1), None)
+    if wide is not None:
+        found = counts[wide] + 1
+        raise DataFormatError(
+            f"{name}: {_where(wide, wide + 1 + skipped)}: expected {width} fields, found {found}"
+            f"{_ragged_hint(delim, width, found)}"
+        )
+    if "" not in lines and all(c == width - 1 for c in counts):
+        return _Rectangular(lines)
+    out = []
+    for ln in lines:
+        cells = ln.split(delim) if ln else []
+        out.append(cells + [""] * (width - len(cells)))
+    return out
+
+
+def _records(text: str, delim: str, name: str, skipped: int = 0) -> list[list[str]]:
+    """The records of a CSV text (the header first), every one as wide as the header.
+
+    Standard CSV (``"`` quotes, doubled inside a quoted cell; cells kept as written). A row wider than the header
+    is refused, named by its line; a blank line is a row of empty cells (it keeps its row number). A file without
+    inner blank lines and without quotes must be rectangular: a shorter row is refused at once too; otherwise
+    shorter rows get empty cells. ``skipped`` leading blank lines were removed from ``text`` (for the line in
+    messages).
+    """
+    try:
+        with _no_gc():
+            records = list(csv.reader(io.StringIO(text, newline=""), delimiter=delim))
+    except csv.Error as e:
+        raise DataFormatError(f"{name}: cannot parse as CSV ({e})") from None
+    if not records:
+        raise DataFormatError(f"{name}: file is empty")
+    width = len(records[0])
+    quoted = '"' in text
+    if _BLANK_LINE.search(text.rstrip()) is None:
+        # no inner blank line: a rectangular table is expected (empty lines at the end, or of a '\r'-only file, are
+        # not rows)
+        kept = [r for r in records if r]
+        bad = next((k for k, r in enumerate(records) if r and len(r) != width), None)
+        if bad is None:
+            return kept
+        if not quoted:
+            found = len(records[bad])
+            raise DataFormatError(
+                f"{name}: {_where(bad, bad + 1 + skipped)}: expected {width} fields, found {found}"
+                f"{_ragged_hint(delim, width, found)}"
+            )
+    wide = next((k for k, r in enumerate(records) if len(r) > width), None)
+    # a quote left open swallows the rest of the file: the last record, refused before its width is counted
+    if (wide is None or wide == len(records) - 1) and quoted and _open_quote_at_end(text, delim, len(records)):
+        raise DataFormatError(
+            f"{name}: cannot parse as CSV (Error tokenizing data. C error: EOF inside string starting at row "
+            f"{len(records) - 1})"
+        )
+    if wide is not None:
+        found = len(records[wide])
+        raise DataFormatError(
+            f"{name}: {_where(wide, wide + 1 + skipped)}: expected {width} fields, found {found}"
+            f"{_ragged_hint(delim, width, found)}"
+        )
+    return [r if len(r) == width else r + [""] * (width - len(r)) for r in records]
+
+
+def _open_quote_at_end(text: str, delim: str, n_records: int) -> bool:
+    """Whether the last record ends inside a quoted cell (a quote opened and never closed)."""
+    reader = csv.reader(io.StringIO(text, newline=""), delimiter=delim)
+    start = 0
+    for k, _ in enumerate(reader):
+        if k == n_records - 2:
+            start = reader.line_num
+    tail = "".join(io.StringIO(text, newline="").readlines()[start:]) if n_records > 1 else text
+    try:
+        list(csv.reader(io.StringIO(tail, newline=""), delimiter=delim, strict=True))
+    except csv.Error as e:
+        return "unexpected end of data" in str(e)
+    return False
 
 
 def _ragged_hint(delim: str, expected: int, found: int) -> str:
     if delim == "," and found > expected:
         return " (decimal commas in a comma-separated file? use '.' as decimal point or ';' as delimiter)"
     return ""
-
-
-def _exact_csv(text: str, delim: str, name: str, skipped: int = 0) -> pd.DataFrame:
-    """pandas' C reader; ``skipped`` leading blank lines were removed from ``text`` (for the line in messages)."""
-    try:
-        return pd.read_csv(
-            io.StringIO(text),
-            sep=delim,
-            header=None,
-            dtype=str,
-            keep_default_na=False,
-            na_filter=False,
-            skip_blank_lines=False,
-            engine="c",
-            quotechar='"',
-        )
-    except pd.errors.EmptyDataError:
-        raise DataFormatError(f"{name}: file is empty") from None
-    except pd.errors.ParserError as e:
-        m = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", str(e))
-        if m:
-            exp, line, saw = (int(g) for g in m.groups())
-            hint = _ragged_hint(delim, exp, saw)
-            raise DataFormatError(f"{name}: {_where(line - 1, line + skipped)}: expected {exp} fields, found {saw}{hint}") from None
-        raise DataFormatError(f"{name}: cannot parse as CSV ({str(e).strip()})") from None
-    except (UnicodeError, ValueError) as e:
-        raise DataFormatError(f"{name}: cannot parse as CSV ({e})") from None
 
 
 def _cell_text(v: Any) -> str:
@@ -382,14 +456,10 @@ def _read_sheets(data: bytes, ctx: _Ctx) -> list[_Table]:
                     f = ftext[i][j] if i < len(ftext) and j < len(ftext[i]) else None
                     if isinstance(f, str) and f.startswith("="):
                         cells[i][j] = f
-            frame = (
-                pd.DataFrame(cells, columns=pd.RangeIndex(width), dtype=object)
-                if cells
-                else pd.DataFrame(columns=pd.RangeIndex(width), dtype=object)
-            )
+            cols = [list(c) for c in zip(*cells, strict=True)] if cells else [[] for _ in header]
             rows = np.arange(1, len(body) + 1, dtype=np.int64)
             # raw[k] is Excel row k + 1 (openpyxl's read-only rows start at row 1), the header is Excel row start + 1
-            tables.append(_Table(sheet=title, header=header, frame=frame, rows=rows, lines=rows + start + 1))
+            tables.append(_Table(sheet=title, header=header, cols=cols, rows=rows, lines=rows + start + 1))
     finally:
         wb.close()
         if formulas is not None:

@@ -23,7 +23,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import NDArray
 
@@ -166,18 +165,18 @@ def screen_groups(
 def duplicate_pairs(values: FloatArray, pcode: NDArray[np.intp], valid: BoolArray) -> list[tuple[int, int]]:
     """(later copy, first occurrence) row-index pairs of exact duplicates among valid rows (same q, L, D, plane)."""
     vidx = np.flatnonzero(valid)
-    key = pd.DataFrame(values[vidx] + 0.0)
-    key[values.shape[1]] = pcode[vidx]
-    hid, _ = pd.factorize(pd.util.hash_pandas_object(key, index=False).to_numpy())
-    first_pos = np.full(int(hid.max()) + 1, len(hid))
-    np.minimum.at(first_pos, hid, np.arange(len(hid)))
+    if not len(vidx):
+        return []
+    # a 64-bit hash per row (FNV-1a over the bit patterns; + 0.0: -0 equals 0); the first row of each hash by
+    # np.unique (stable: the earliest), each pair then compared exactly
+    bits = np.ascontiguousarray(np.column_stack([values[vidx] + 0.0, pcode[vidx].astype(np.float64)])).view(np.uint64)
+    h = np.full(len(vidx), 0xCBF29CE484222325, dtype=np.uint64)
+    for k in range(bits.shape[1]):
+        h = (h ^ bits[:, k]) * np.uint64(0x100000001B3)
+    _, first_pos, hid = np.unique(h, return_index=True, return_inverse=True)
     first_of = vidx[first_pos[hid]]
-    out = []
-    for d in np.flatnonzero(first_of != vidx):
-        i, j = int(vidx[d]), int(first_of[d])
-        if np.array_equal(values[i], values[j]) and pcode[i] == pcode[j]:  # else a 64-bit hash collision
-            out.append((i, j))
-    return out
+    pairs = [(int(vidx[d]), int(first_of[d])) for d in np.flatnonzero(first_of != vidx)]
+    return [(i, j) for i, j in pairs if np.array_equal(values[i], values[j]) and pcode[i] == pcode[j]]
 
 
 def unit_look_alikes(q_deg: FloatArray, L_mm: FloatArray | None) -> list[tuple[str, str]]:

@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 from numpy.typing import NDArray
 
 from ..data import Dataset
@@ -62,6 +61,28 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def columns_frame(columns: Mapping[str, NDArray[Any]]) -> pd.DataFrame:
-    """A pandas DataFrame of equal-length (N,) columns, in the given order (e.g. for ``to_csv``)."""
+def columns_csv(columns: Mapping[str, NDArray[Any]]) -> str:
+    """CSV text of equal-length (N,) columns, in the given order: a header line, then one line per row.
+
+    The text ``pandas.DataFrame(columns).to_csv(index=False)`` writes: floats as ``repr`` (NaN as an empty cell),
+    integers and text as they are, cells quoted only where needed, ``\\n`` line ends.
+    """
+    cells = [[_csv_cell(v) for v in np.asarray(c).tolist()] for c in columns.values()]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(list(columns))
+    w.writerows(zip(*cells, strict=True))
+    return buf.getvalue()
+
+
+def _csv_cell(v: Any) -> str:
+    if isinstance(v, float):
+        return "" if math.isnan(v) else repr(v)
+    return str(v)
+
+
+def columns_frame(columns: Mapping[str, NDArray[Any]]) -> Any:
+    """A pandas DataFrame of equal-length (N,) columns, in the given order (for the app's tables)."""
+    import pandas as pd  # only the app's tables need it
+
     return pd.DataFrame({k: np.asarray(v) for k, v in columns.items()})
