@@ -34,13 +34,15 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from scipy.optimize import least_squares  # noqa: E402
 
 from robocal.calibrate import CalibrationOptions, calibrate  # noqa: E402
 from robocal.data import Dataset  # noqa: E402
-from robocal.kinematics import N_DH, RobotModel, fk  # noqa: E402
+from robocal.kinematics import RobotModel, fk  # noqa: E402
 from robocal.problem import ProblemConfig  # noqa: E402
 from robocal.sim import SimRig, make_rig, tcp_distance_error  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from plain_fit import plain_least_squares  # noqa: E402  (the plain fit, also timed as its own process)
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "benchmarks-accuracy.md"
@@ -76,33 +78,16 @@ def write_csv(ds: Dataset, path: Path) -> None:
 
 
 # ------------------------------------------------------------------ the plain fit a user would write
-def plain_least_squares(ds: Dataset, robot: RobotModel) -> tuple[RobotModel, float]:
-    """All 24 DH + anchor + cable offset + planes (normal, offset), unit weights, scipy defaults."""
-    planes = list(ds.planes)
-    j = np.array([planes.index(p) for p in ds.plane])
-    T0 = fk(robot, ds.q_deg)
-    p0, z0 = T0[:, :3, 3], T0[:, :3, 2]
-    # start: anchor and offset from a linear fit of the nominal TCPs, planes through the contact points
-    A = np.column_stack([2 * p0, 2 * ds.L_mm, np.ones(len(ds))])
-    sol = np.linalg.lstsq(A, np.sum(p0**2, axis=1) - ds.L_mm**2, rcond=None)[0]
-    x0 = [*robot.params, *sol[:3], sol[3]]
-    for k in range(len(planes)):
-        c = p0[j == k] - ds.D_mm[j == k, None] * z0[j == k]
-        n = np.linalg.svd(c - c.mean(axis=0))[2][-1]
-        x0 += [*n, float(n @ c.mean(axis=0))]
-
-    def residual(x: np.ndarray) -> np.ndarray:
-        T = fk(robot.with_params(x[:N_DH]), ds.q_deg)
-        p, z = T[:, :3, 3], T[:, :3, 2]
-        r_cable = np.linalg.norm(p - x[N_DH:N_DH + 3], axis=1) - x[N_DH + 3] - ds.L_mm
-        pl = x[N_DH + 4:].reshape(-1, 4)
-        n = pl[j, :3] / np.linalg.norm(pl[j, :3], axis=1, keepdims=True)
-        r_plane = np.einsum("ij,ij->i", n, p - ds.D_mm[:, None] * z) - pl[j, 3]
-        return np.concatenate([r_cable, r_plane])
-
+def run_plain_process(csv: Path, robot: RobotModel, out: Path) -> tuple[float, float]:
+    """Wall time (s) of the plain fit as a user runs it, its own process (start-up, imports, CSV read, fit), and
+    the fit's time within it (s)."""
     t = time.perf_counter()
-    res = least_squares(residual, np.asarray(x0, dtype=float))
-    return robot.with_params(res.x[:N_DH]), time.perf_counter() - t
+    p = subprocess.run([sys.executable, str(REPO / "benchmarks" / "plain_fit.py"), str(csv), "--robot", robot.name,
+                        "--out", str(out)], capture_output=True, text=True, cwd=REPO, timeout=600)
+    wall = time.perf_counter() - t
+    if p.returncode != 0:
+        raise RuntimeError(f"plain_fit.py failed: {p.stderr.strip()}")
+    return wall, float(json.loads(out.read_text(encoding="utf-8"))["fit_s"])
 
 
 # ------------------------------------------------------------------ scoring
@@ -280,6 +265,8 @@ def main() -> int:
             csv = tmp / f"s{seed}-{rate}.csv"
             write_csv(ds, csv)
             m_plain, t_plain = plain_least_squares(ds, rig.nominal)
+            t_plain_cmd, t_plain_cmd_fit = ((float("nan"), float("nan")) if args.api
+                                            else run_plain_process(csv, rig.nominal, tmp / "plain.json"))
             res, t_cli = run_calibrate(csv, tmp / "R.json", [], args.api, ds, rig.nominal)
             res_x, t_x = run_calibrate(csv, tmp / "RX.json", ["--exclude-outliers"], args.api, ds, rig.nominal)
             m, mx = model_of(res, rig.nominal), model_of(res_x, rig.nominal)
@@ -297,7 +284,8 @@ def main() -> int:
             row = {
                 "seed": seed, "plain": distance_ratio(m_plain, rig, q_hold), "default": distance_ratio(m, rig, q_hold),
                 "exclude": distance_ratio(mx, rig, q_hold), "clean_minus": minus,
-                "t_plain": t_plain, "t_cli": t_cli, "t_x": t_x,
+                "t_plain": t_plain, "t_plain_cmd": t_plain_cmd, "t_plain_cmd_fit": t_plain_cmd_fit, "t_cli": t_cli,
+                "t_x": t_x,
                 "t_choice": res["model_selection_time_s"], "t_calibrate": res["time_s"],
                 "pred": acc.get("tcp_rms_mm"), "real": rigid_tcp_error(m, rig.true, q_hold),
                 "pred_hold": band[0], "band_lo": band[1], "band_hi": band[2], "dof": band[3], "p_in": band[4],
@@ -308,7 +296,8 @@ def main() -> int:
             rows[name].append(row)
             print(f"seed {seed} {name:12s} plain {row['plain']:.3f} default {row['default']:.3f} exclude "
                   f"{row['exclude']:.3f} | pred {row['pred'] or float('nan'):.4f} real {row['real']:.4f} | excluded "
-                  f"{g_ex:.0%} glitch {c_ex:.2%} clean | t plain {t_plain:.2f} cli {t_cli:.2f} (calibrate "
+                  f"{g_ex:.0%} glitch {c_ex:.2%} clean | t plain {t_plain:.2f} (process {t_plain_cmd:.2f}, its fit "
+                  f"{t_plain_cmd_fit:.2f}) cli {t_cli:.2f} (calibrate "
                   f"{row['t_calibrate']:.2f}, choice {row['t_choice']:.2f}) {row['kinematics']}", flush=True)
     md = report(rows, args)
     loops = [plan_loop(seed) for seed in range(args.seeds)]
@@ -434,16 +423,22 @@ def report(rows: dict[str, list[dict]], args: argparse.Namespace) -> str:
         f"(realized: {sum(0.6 <= r['real'] / r['pred'] <= 1.6 for r in allr if r['pred'])}); chance that all "
         f"{len(rows['clean'])} clean seeds land inside: {float(np.prod([r['p_in'] for r in rows['clean'] if r['pred']])):.2f}.",
         "",
-        "| wall time, median (s) | plain least_squares | robocal calibrate (command) | of which calibrate() | "
-        "of which model choice | --exclude-outliers (command) |",
-        "|---|---|---|---|---|---|",
-        f"| {len(allr)} runs | {med([r['t_plain'] for r in allr]):.2f} | {med([r['t_cli'] for r in allr]):.2f} | "
+        "| wall time, median (s) | plain least_squares | plain fit (process) | of which its fit | "
+        "robocal calibrate (command) | of which calibrate() | of which model choice | --exclude-outliers (command) |",
+        "|---|---|---|---|---|---|---|---|",
+        f"| {len(allr)} runs | {med([r['t_plain'] for r in allr]):.2f} | {med([r['t_plain_cmd'] for r in allr]):.2f} | "
+        f"{med([r['t_plain_cmd_fit'] for r in allr]):.2f} | "
+        f"{med([r['t_cli'] for r in allr]):.2f} | "
         f"{med([r['t_calibrate'] for r in allr]):.2f} | {med([r['t_choice'] for r in allr]):.2f} | "
         f"{med([r['t_x'] for r in allr]):.2f} |",
         "",
-        f"Per run, calibrate() / plain fit on the same data (calibrate() as timed inside the command, its first call "
+        f"Per run, the command / the plain fit's process on the same CSV (both started as a user starts them: "
+        f"`robocal calibrate DATA.csv --out R.json`, and `benchmarks/plain_fit.py DATA.csv`, whose start-up, imports "
+        f"of numpy, SciPy and the kinematics, CSV read and fit are timed): median "
+        f"{med([r['t_cli'] / r['t_plain_cmd'] for r in allr]):.2f}× (target ≤ 0.5×). "
+        f"calibrate() / plain fit on the same data (calibrate() as timed inside the command, its first call "
         f"in a fresh process, lazy imports included; the plain fit in this process, warm): median "
-        f"{med([r['t_calibrate'] / r['t_plain'] for r in allr]):.2f}× (target ≤ 0.5×); the command / plain fit: median "
+        f"{med([r['t_calibrate'] / r['t_plain'] for r in allr]):.2f}×; the command / plain fit in this process: median "
         f"{med([r['t_cli'] / r['t_plain'] for r in allr]):.2f}× (the command adds Python's start-up, imports and I/O: "
         f"median {med([r['t_cli'] - r['t_calibrate'] for r in allr]):.2f} s).",
         "",

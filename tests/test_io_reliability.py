@@ -352,3 +352,20 @@ def test_write_text_atomic_replaces_keeps_mode_and_leaves_nothing_on_failure(tmp
         write_text_atomic(p, "never\n")
     assert p.read_text() == "via link\n"
     assert sorted(x.name for x in tmp_path.iterdir()) == ["link.json", "out.json"]
+
+
+def test_columns_csv_writes_what_pandas_wrote() -> None:
+    """PRED.csv without pandas (issue 21.9): the same bytes as the ``DataFrame.to_csv(index=False)`` it replaces."""
+    pd = pytest.importorskip("pandas")
+    from robocal.io import columns_csv
+
+    rng = np.random.default_rng(3)
+    n = 400
+    x = rng.normal(0.0, 1.0, n) * 10.0 ** rng.integers(-20, 20, n)
+    x[:8] = [np.nan, -0.0, 0.0, 1e16, 1e-5, 123456789012.0, np.inf, -np.inf]
+    cols = {"row": np.arange(1, n + 1, dtype=np.int64), "line": np.arange(2, n + 2, dtype=np.int64),
+            "sheet": np.asarray(["P1", 'a,"b"', "x y", "", "ü\n2"] * (n // 5)), "q1": x, "L": np.round(x, 3),
+            "plane": np.asarray(["P1", "P2"] * (n // 2))}
+    assert columns_csv(cols) == pd.DataFrame(cols).to_csv(index=False)
+    empty = {k: v[:0] for k, v in cols.items()}
+    assert columns_csv(empty) == pd.DataFrame(empty).to_csv(index=False)
