@@ -504,7 +504,8 @@ def test_csv_reader_reads_as_pandas_c_reader(text: str) -> None:
     header, cols = _columns_of_text(text, ",", "t.csv")
     assert [header, *map(list, zip(*cols, strict=True))] == ref
     if '"' not in text and "\r" not in text:  # line ends do not matter
-        assert _columns_of_text(text, ",", "t.csv") == _columns_of_text(text.replace("\n", "\r\n"), ",", "t.csv")
+        crlf_header, crlf_cols = _columns_of_text(text.replace("\n", "\r\n"), ",", "t.csv")
+        assert [crlf_header, *map(list, zip(*crlf_cols, strict=True))] == ref
 
 
 def test_csv_reader_refuses_ragged_rows_as_before() -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -51,15 +51,51 @@ class Ranges:
     D_abs_max_mm: float = 100.0
 
 
+class _LazyColumns:
+    """The data columns of rectangular, unquoted CSV text, split when asked for: the first column asked for on its
+    own (a file refused for its first numeric column never splits the others), every column at the second."""
+
+    def __init__(self, lines: list[str], delim: str, width: int) -> None:
+        self.lines = lines  # (n,) the data lines, each with width - 1 delimiters
+        self._delim, self._width = delim, width
+        self._one: dict[int, Cells] = {}
+        self._all: list[Cells] | None = None
+
+    def __len__(self) -> int:
+        return self._width
+
+    def __getitem__(self, j: int) -> Cells:
+        if self._all is None:
+            if j in self._one:
+                return self._one[j]
+            if not self._one:
+                d = self._delim
+                self._one[j] = [ln.split(d, j + 1)[j] for ln in self.lines] if j else [
+                    ln.partition(d)[0] for ln in self.lines]
+                return self._one[j]
+            cells = self._delim.join(self.lines).split(self._delim)
+            self._all = [cells[k :: self._width] for k in range(self._width)]
+            self._one = {}
+        return self._all[j]
+
+    def __iter__(self) -> Iterator[Cells]:
+        return (self[j] for j in range(self._width))
+
+    def nonempty_rows(self) -> BoolArray:
+        """(n,) rows with a character other than the delimiter."""
+        return np.fromiter(map(len, self.lines), dtype=np.int64, count=len(self.lines)) > self._width - 1
+
+
 @dataclass
 class _Table:
     """One sheet (or the CSV) as text cells: ``cols`` by position (each (n,), "" = empty), names in ``header``."""
 
     sheet: str  # "" for CSV
     header: list[str]
-    cols: list[Cells]
+    cols: list[Cells] | _LazyColumns
     rows: NDArray[np.int64]  # (n,) 1-based data row numbers
     lines: NDArray[np.int64]  # (n,) the same rows as the user's editor / spreadsheet numbers them
+    bare: bool = False  # known that no cell has leading or trailing whitespace (no stripping needed)
 
     @property
     def n(self) -> int:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import operator
 from collections.abc import Sequence
 from itertools import chain, compress
 from pathlib import Path
@@ -30,7 +29,7 @@ from ._common import (
     _plural,
     _where,
 )
-from .parsing import _decimal_digits, _floats, _parse_table
+from .parsing import _decimal_digits, _floats, _is_empty, _parse_table
 from .readers import _check_size, _read_text, _read_xlsx
 from .screening import Screening, duplicate_pairs, screen_groups, unit_look_alikes
 
@@ -260,8 +259,9 @@ def _assemble(parts: list[_Parsed], ctx: _Ctx, exclude_outliers: bool, scr: Scre
 
 def _codes(labels: NDArray[np.str_]) -> IntpArray:
     """(n,) labels → (n,) integer codes numbered in order of first appearance."""
-    codes: dict[str, int] = {}
-    return np.fromiter((codes.setdefault(x, len(codes)) for x in labels.tolist()), dtype=np.intp, count=len(labels))
+    cells = labels.tolist()
+    code = {x: i for i, x in enumerate(dict.fromkeys(cells))}
+    return np.fromiter(map(code.__getitem__, cells), dtype=np.intp, count=len(cells))
 
 
 def _extras(parts: Sequence[_Parsed], keep: BoolArray) -> dict[str, NDArray[Any]]:
@@ -273,7 +273,7 @@ def _extras(parts: Sequence[_Parsed], keep: BoolArray) -> dict[str, NDArray[Any]
     out: dict[str, NDArray[Any]] = {}
     for h in names:
         cells = list(compress(chain.from_iterable(p.extras.get(h, [""] * len(p.rows)) for p in parts), keep))
-        empty = np.fromiter(map(operator.not_, cells), dtype=bool, count=len(cells))
+        empty = _is_empty(cells)
         vals = _floats(cells)
         if bool(np.all(empty | ~np.isnan(vals))) and not empty.all():
             out[h] = np.where(empty, np.nan, vals)

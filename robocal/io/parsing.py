@@ -29,6 +29,7 @@ from ._common import (
     DataFormatError,
     IntpArray,
     _Ctx,
+    _LazyColumns,
     _loc,
     _Parsed,
     _Problems,
@@ -68,13 +69,20 @@ def _columns(t: _Table, ctx: _Ctx) -> tuple[dict[str, int], list[tuple[str, int]
     return known, extras
 
 
+_SPACE = re.compile(r"\s")
+
+
 def _strip(cells: Cells) -> Cells:
-    """Cells without leading and trailing whitespace (``str.strip``)."""
+    """Cells without leading and trailing whitespace (``str.strip``; ``cells`` itself when none has any)."""
+    if _SPACE.search("".join(cells)) is None:
+        return cells
     return list(map(str.strip, cells))
 
 
 def _is_empty(cells: Cells) -> BoolArray:
     """(n,) True where a cell is the empty string."""
+    if "" not in cells:
+        return np.zeros(len(cells), dtype=bool)
     return np.fromiter(map(operator.not_, cells), dtype=bool, count=len(cells))
 
 
@@ -102,29 +110,41 @@ def _numbers(txt: Cells, ctx: _Ctx, empty: BoolArray | None = None) -> tuple[Flo
     return _floats(txt) + 0.0, _is_empty(txt) if empty is None else empty  # + 0.0: -0 reads as 0
 
 
-def _float(cell: str) -> float:
-    """One cell as a number: Python's float syntax in ASCII without digit separators, else NaN."""
-    if not cell.isascii() or "_" in cell:
-        return math.nan
-    try:
-        return float(cell)
-    except ValueError:
-        return math.nan
+# a cell that Python's float() reads, in ASCII without digit separators (what pd.to_numeric read): one per line
+_NUMBER_LINE = re.compile(
+    r"^[ \t\r\f\v]*[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|inf(?:inity)?|nan)[ \t\r\f\v]*$",
+    re.ASCII | re.IGNORECASE | re.MULTILINE,
+)
 
 
 def _floats(txt: Cells) -> FloatArray:
-    """Stripped text cells (n,) → floats (n,), NaN where a cell is not a number (:func:`_float` per cell).
+    """Text cells (n,) → floats (n,), NaN where a cell is not a number: Python's float syntax in ASCII without
+    digit separators.
 
-    A column of plain ASCII numbers is read by ``float`` at once; one with a cell that is not a number is read
-    cell by cell.
+    A column of plain ASCII numbers is read by ``float`` at once; otherwise one regular-expression pass over the
+    column finds the cells that are numbers, and only those are read.
     """
+    n = len(txt)
     joined = "".join(txt)
     if joined.isascii() and "_" not in joined:
         try:
-            return np.fromiter(map(float, txt), dtype=np.float64, count=len(txt))
+            return np.fromiter(map(float, txt), dtype=np.float64, count=n)
         except ValueError:
             pass
-    return np.fromiter(map(_float, txt), dtype=np.float64, count=len(txt))
+    out = np.full(n, np.nan)
+    if not n:
+        return out
+    lengths = np.fromiter(map(len, txt), dtype=np.int64, count=n)
+    starts = np.concatenate([[0], np.cumsum(lengths + 1)[:-1]])
+    text = "\n".join(txt)
+    hits = [(m.start(), m.end(), m.group()) for m in _NUMBER_LINE.finditer(text)]
+    if hits:
+        begin = np.asarray([h[0] for h in hits], dtype=np.int64)
+        at = np.minimum(np.searchsorted(starts, begin), n - 1)
+        # a whole cell matched (a line of a cell that holds a line end is no number)
+        keep = (starts[at] == begin) & (starts[at] + lengths[at] == np.asarray([h[1] for h in hits]))
+        out[at[keep]] = [float(h[2]) for h, k in zip(hits, keep.tolist(), strict=True) if k]
+    return out
 
 
 def _digits(cell: str) -> int:
@@ -175,23 +195,30 @@ def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _
     """
     known, extra_cols = _columns(t, ctx)
     n = t.n
-    stripped = [_strip(c) for c in t.cols]
-
-    empties = [_is_empty(c) for c in stripped]
+    stripped = t.cols if t.bare else [_strip(c) for c in t.cols]  # bare: columns split when asked for
+    empties: dict[int, BoolArray] = {}
 
     def col(j: int) -> Cells:
         return stripped[j][:n]
 
+    def empty_of(j: int) -> BoolArray:
+        if j not in empties:
+            empties[j] = _is_empty(stripped[j])
+        return empties[j][:n]
+
     # empty rows: trailing ones are dropped, inner ones reported once
     nonempty = np.zeros(n, dtype=bool)
     if n:
-        for e in empties:
-            nonempty |= ~e
+        if t.bare and isinstance(t.cols, _LazyColumns):
+            nonempty = t.cols.nonempty_rows()
+        else:
+            for j in range(len(stripped)):
+                nonempty |= ~empty_of(j)
         last = int(np.flatnonzero(nonempty)[-1]) + 1 if nonempty.any() else 0
         if last < n:
             n = last
             nonempty = nonempty[:n]
-    t = _Table(t.sheet, t.header, t.cols, t.rows[:n], t.lines[:n])
+    t = _Table(t.sheet, t.header, t.cols, t.rows[:n], t.lines[:n], t.bare)
     r = ctx.ranges
     invalid = ~nonempty
     problems: list[_Problems] = []
@@ -211,7 +238,7 @@ def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _
             complete = False
             break
         txt = col(known[key])
-        vals, empty = _numbers(txt, ctx, empties[known[key]][:n])
+        vals, empty = _numbers(txt, ctx, empty_of(known[key]))
         finite = np.isfinite(vals)
         if c < 6:
             inr = np.abs(vals) <= r.q_abs_max_deg
@@ -262,7 +289,7 @@ def _parse_table(t: _Table, ctx: _Ctx, stop_when_all_invalid: bool = False) -> _
         # order
         if okey is not None:
             otxt = col(known[okey])
-            ovals, oempty = _numbers(otxt, ctx, empties[known[okey]][:n])
+            ovals, oempty = _numbers(otxt, ctx, empty_of(known[okey]))
             if okey == _TIMESTAMP:
                 ovals = _maybe_datetimes(otxt, ovals, oempty)
             finite = np.isfinite(ovals)

@@ -12,10 +12,10 @@ import contextlib
 import csv
 import gc
 import io
+import operator
 import warnings
 import zipfile
 from collections.abc import Iterator
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -30,6 +30,7 @@ from ._common import (
     NUMERIC,
     DataFormatError,
     _Ctx,
+    _LazyColumns,
     _Table,
     _where,
 )
@@ -176,15 +177,16 @@ def _read_text(data: bytes, ctx: _Ctx, ext: str) -> _Table:
         )
     check_header(_split_header(first, delim), ctx)
     header, cols = _columns_of_text(text, delim, name, skipped)
-    n = len(cols[0]) if cols else 0
+    n = len(cols.lines) if isinstance(cols, _LazyColumns) else len(cols[0]) if cols else 0
     rows = np.arange(1, n + 1, dtype=np.int64)
+    # unquoted ASCII text without a space or tab (other than the delimiter): no cell needs stripping
+    bare = '"' not in text and text.isascii() and not any(c in text for c in " \t\v\f\x1c\x1d\x1e\x1f" if c != delim)
     return _Table(sheet="", header=[v.strip() for v in header], cols=cols, rows=rows,
-                  lines=_text_lines(text, delim, cols) + skipped)
+                  lines=_text_lines(text, delim, cols, n) + skipped, bare=bare)
 
 
-def _text_lines(text: str, delim: str, cols: list[list[str]]) -> NDArray[np.int64]:
+def _text_lines(text: str, delim: str, cols: list[list[str]] | _LazyColumns, n: int) -> NDArray[np.int64]:
     """Editor line of each data row: row + 1, unless quoted cells span lines (then counted by the csv module)."""
-    n = len(cols[0]) if cols else 0
     simple = np.arange(2, n + 2, dtype=np.int64)
     if '"' not in text or not any("\n" in "".join(c) for c in cols):
         return simple
@@ -210,7 +212,8 @@ def _no_gc() -> Iterator[None]:
             gc.enable()
 
 
-def _columns_of_text(text: str, delim: str, name: str, skipped: int = 0) -> tuple[list[str], list[list[str]]]:
+def _columns_of_text(text: str, delim: str, name: str, skipped: int = 0
+                     ) -> tuple[list[str], list[list[str]] | _LazyColumns]:
     """(header cells, data columns) of a CSV text: :func:`_records`, split into columns.
 
     Text without quotes is split with str methods, as the csv module would split it (lines end at ``\\r``,
@@ -222,55 +225,46 @@ def _columns_of_text(text: str, delim: str, name: str, skipped: int = 0) -> tupl
             return records[0], [list(c) for c in zip(*records[1:], strict=True)] if len(records) > 1 \
                 else [[] for _ in records[0]]
         norm = text.replace("\r\n", "\n").replace("\r", "\n") if "\r" in text else text
+        counts, empty = _line_counts(norm, delim)
+        width = int(counts[0]) + 1
+        if _BLANK_LINE.search(text.rstrip()) is None:
+            # no inner blank line: a rectangular table is expected (empty lines at the end, or of a '\r'-only
+            # file, are not rows)
+            bad = np.flatnonzero(~empty & (counts != width - 1))
+            if len(bad):
+                _refuse_width(name, int(bad[0]), width, int(counts[bad[0]]) + 1, delim, skipped)
+            if empty.any():
+                norm = "\n".join(ln for ln in norm.split("\n") if ln) + "\n"
+        else:
+            wide = np.flatnonzero(counts > width - 1)
+            if len(wide):
+                _refuse_width(name, int(wide[0]), width, int(counts[wide[0]]) + 1, delim, skipped)
+            if empty.any() or (counts != width - 1).any():  # rows of empty cells, short rows: padded
+                lines = norm.split("\n")[: len(counts)]
+                padded = [(ln.split(delim) if ln else []) for ln in lines]
+                records = [r + [""] * (width - len(r)) for r in padded]
+                return records[0], [list(c) for c in zip(*records[1:], strict=True)] if len(records) > 1 \
+                    else [[] for _ in records[0]]
         lines = norm.split("\n")
-        if lines[-1] == "":
+        if norm.endswith("\n"):
             lines.pop()  # the last line end starts no record
-        records_or_lines = _check_lines(lines, text, delim, name, skipped)
-        if isinstance(records_or_lines, list):
-            records = records_or_lines
-            return records[0], [list(c) for c in zip(*records[1:], strict=True)] if len(records) > 1 \
-                else [[] for _ in records[0]]
-        kept = records_or_lines.lines
-        width = kept[0].count(delim) + 1
-        cells = delim.join(kept).split(delim)
-        return cells[:width], [cells[width + j :: width] for j in range(width)]
+        return lines[0].split(delim), _LazyColumns(lines[1:], delim, width)
 
 
-@dataclass(frozen=True)
-class _Rectangular:
-    """Lines of an unquoted text that each hold the header's number of cells (the header first)."""
+def _line_counts(norm: str, delim: str) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Per line of ``\\n``-separated text (a last line end starts no line): delimiters (n,), and whether empty (n,)."""
+    lines = norm.split("\n")
+    if len(lines) > 1 and lines[-1] == "":
+        lines.pop()
+    counts = np.fromiter(map(operator.methodcaller("count", delim), lines), dtype=np.int64, count=len(lines))
+    return counts, np.fromiter(map(operator.not_, lines), dtype=bool, count=len(lines))
 
-    lines: list[str]
 
-
-def _check_lines(lines: list[str], text: str, delim: str, name: str, skipped: int) -> _Rectangular | list[list[str]]:
-    """The rows of unquoted text by the rules of :func:`_records`: the lines themselves when the table is
-    rectangular (empty lines are no rows then), else the records padded to the header's width."""
-    counts = [ln.count(delim) for ln in lines]
-    width = counts[0] + 1
-    if _BLANK_LINE.search(text.rstrip()) is None:
-        bad = next((k for k, (ln, c) in enumerate(zip(lines, counts, strict=True)) if ln and c != width - 1), None)
-        if bad is not None:
-            found = counts[bad] + 1
-            raise DataFormatError(
-                f"{name}: {_where(bad, bad + 1 + skipped)}: expected {width} fields, found {found}"
-                f"{_ragged_hint(delim, width, found)}"
-            )
-        return _Rectangular([ln for ln in lines if ln] if "" in lines else lines)
-    wide = next((k for k, c in enumerate(counts) if c > width - 1), None)
-    if wide is not None:
-        found = counts[wide] + 1
-        raise DataFormatError(
-            f"{name}: {_where(wide, wide + 1 + skipped)}: expected {width} fields, found {found}"
-            f"{_ragged_hint(delim, width, found)}"
-        )
-    if "" not in lines and all(c == width - 1 for c in counts):
-        return _Rectangular(lines)
-    out = []
-    for ln in lines:
-        cells = ln.split(delim) if ln else []
-        out.append(cells + [""] * (width - len(cells)))
-    return out
+def _refuse_width(name: str, k: int, width: int, found: int, delim: str, skipped: int) -> None:
+    """Refuse record ``k`` (0-based, the header 0) with ``found`` cells where the header has ``width``."""
+    raise DataFormatError(
+        f"{name}: {_where(k, k + 1 + skipped)}: expected {width} fields, found {found}{_ragged_hint(delim, width, found)}"
+    )
 
 
 def _records(text: str, delim: str, name: str, skipped: int = 0) -> list[list[str]]:
