@@ -4,17 +4,17 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
-import pandas as pd
 from numpy.typing import NDArray
 
 from ..data import DataIssue, FloatArray
 
 BoolArray = NDArray[np.bool_]
 IntpArray = NDArray[np.intp]
+Cells = list[str]  # (n,) text cells of one column
 
 NUMERIC = ("q1", "q2", "q3", "q4", "q5", "q6", "L", "D")  # display names, in Dataset order
 _KEYS = ("q1", "q2", "q3", "q4", "q5", "q6", "l", "d")  # normalised header keys
@@ -51,15 +51,56 @@ class Ranges:
     D_abs_max_mm: float = 100.0
 
 
+class _LazyColumns:
+    """The data columns of rectangular, unquoted CSV text, split when asked for: the first column asked for on its
+    own (a file refused for its first numeric column never splits the others), every column at the second."""
+
+    def __init__(self, lines: list[str], delim: str, width: int) -> None:
+        self.lines = lines  # (n,) the data lines, each with width - 1 delimiters
+        self._delim, self._width = delim, width
+        self._one: dict[int, Cells] = {}
+        self._all: list[Cells] | None = None
+
+    def __len__(self) -> int:
+        return self._width
+
+    def __getitem__(self, j: int) -> Cells:
+        if self._all is None:
+            if j in self._one:
+                return self._one[j]
+            if not self._one:
+                d = self._delim
+                self._one[j] = [ln.split(d, j + 1)[j] for ln in self.lines] if j else [
+                    ln.partition(d)[0] for ln in self.lines]
+                return self._one[j]
+            cells = self._delim.join(self.lines).split(self._delim)
+            self._all = [cells[k :: self._width] for k in range(self._width)]
+            self._one = {}
+        return self._all[j]
+
+    def __iter__(self) -> Iterator[Cells]:
+        return (self[j] for j in range(self._width))
+
+    def nonempty_rows(self) -> BoolArray:
+        """(n,) rows with a character other than the delimiter."""
+        return np.fromiter(map(len, self.lines), dtype=np.int64, count=len(self.lines)) > self._width - 1
+
+
 @dataclass
 class _Table:
-    """One sheet (or the CSV) as text cells: ``frame`` columns by position, names in ``header``."""
+    """One sheet (or the CSV) as text cells: ``cols`` by position (each (n,), "" = empty), names in ``header``."""
 
     sheet: str  # "" for CSV
     header: list[str]
-    frame: pd.DataFrame  # str cells, "" = empty
-    rows: NDArray[np.int64]  # 1-based data row numbers
-    lines: NDArray[np.int64]  # the same rows as the user's editor / spreadsheet numbers them
+    cols: list[Cells] | _LazyColumns
+    rows: NDArray[np.int64]  # (n,) 1-based data row numbers
+    lines: NDArray[np.int64]  # (n,) the same rows as the user's editor / spreadsheet numbers them
+    bare: bool = False  # known that no cell has leading or trailing whitespace (no stripping needed)
+
+    @property
+    def n(self) -> int:
+        """Number of data rows."""
+        return len(self.rows)
 
 
 @dataclass
@@ -95,7 +136,7 @@ class _Problems:
 @dataclass
 class _Parsed:
     values: FloatArray  # (n, 8) q1..q6, L, D; NaN where invalid
-    text: list[pd.Series]  # 8 columns of stripped number text (for the digits-as-written check)
+    text: list[Cells]  # 8 columns of stripped number text (for the digits-as-written check)
     usable: BoolArray  # (n, 8) cell valid (finite and in range)
     invalid: BoolArray  # (n,) row excluded
     plane: NDArray[np.str_]
@@ -103,7 +144,7 @@ class _Parsed:
     rows: NDArray[np.int64]
     lines: NDArray[np.int64]
     sheet: str
-    extras: dict[str, pd.Series]  # name → str cells
+    extras: dict[str, Cells]  # name → str cells
     has_order: bool  # timestamp/seq column present
     problems: list[_Problems] = field(default_factory=list)
     complete: bool = True  # False: parsing stopped once every row was invalid (the file is refused)
