@@ -410,8 +410,15 @@ def dh_delta_figure(result: CalibrationResult, height: int = 320) -> go.Figure:
             vals.append(r.delta(kind))
             s = r.std(kind)
             errs.append(0.0 if s is None else s)
+    for r in result.dh_table:  # Hayati's tilts, where the model has one
+        if r.beta_deg is not None and (r.beta_deg != 0.0 or r.std_beta_deg is not None):
+            names.append(f"β{r.joint} (deg)")
+            vals.append(r.delta_beta_deg or 0.0)
+            errs.append(r.std_beta_deg or 0.0)
     fig = go.Figure(go.Bar(x=names, y=vals, error_y={"type": "data", "array": errs, "visible": True}))
-    fig.update_layout(height=height, margin=MARGIN, title="Change of each DH parameter: calibrated − nominal (±1σ)", yaxis_title="deg or mm")
+    fig.update_layout(height=height, margin=MARGIN, title="Change of each DH parameter: calibrated − nominal (±1σ)"
+                      + (" — β: joint axis tilt" if any(n.startswith("β") for n in names) else ""),
+                      yaxis_title="deg or mm")
     return _readable(fig)
 
 

@@ -186,3 +186,13 @@ def test_a_weak_setup_parameter_held_at_its_start_adds_no_prior_variance() -> No
     cov = ParameterCovariance(("alpha1",), np.eye(1), 1.0)
     out = with_prior_variance(cov, ["anchor[shared].z", "beta2"], prob)
     assert out.names == ("alpha1", "beta2") and out.matrix[1, 1] == pytest.approx(prob.prior_sigma[25] ** 2)
+
+
+def test_the_change_figure_has_a_bar_for_the_tilt(tilted) -> None:
+    import robocal_plots
+    from robocal.result import CalibrationResult
+
+    _, _, _, res, std = tilted
+    bar = robocal_plots.dh_delta_figure(CalibrationResult.from_json(res)).data[0]
+    assert list(bar.x)[-1] == "β2 (deg)" and bar.y[-1] == res["dh_table"][1]["delta_beta_deg"] and len(bar.x) == 25
+    assert len(robocal_plots.dh_delta_figure(CalibrationResult.from_json(std)).data[0].x) == 24
