@@ -341,53 +341,21 @@ def gear_error(q: np.ndarray) -> np.ndarray:
     return g
 
 
-def tilted_tcp(model: RobotModel, beta_deg: float, q: np.ndarray) -> np.ndarray:
-    """TCP poses (N, 4, 4) of ``model`` whose joint-3 axis is tilted by ``beta_deg`` about its link's y axis (Hayati's
-    β between the parallel joints 2 and 3; standard DH has no parameter for it): T = T₂·Ry(β)·T₂⁻¹·T₆."""
-    from robocal.kinematics import frames
-
-    F = frames(model, q)
-    c, s_ = np.cos(np.radians(beta_deg)), np.sin(np.radians(beta_deg))
-    Ry = np.array([[c, 0.0, s_, 0.0], [0.0, 1.0, 0.0, 0.0], [-s_, 0.0, c, 0.0], [0.0, 0.0, 0.0, 1.0]])
-    return np.asarray(F[:, 2] @ Ry @ np.linalg.inv(F[:, 2]) @ F[:, -1], dtype=float)
-
-
-def tilted_rig(seed: int) -> tuple[SimRig, float]:
-    """The rig of the main table with a joint-3 tilt β ~ U(0.2°, 0.4°) (seeded): its readings come from
-    :func:`tilted_tcp` (until robocal.sim has the tilt itself)."""
-    import types
-
-    rig = rig_for(seed, 0.0)
-    beta = 0.2 + 0.2 * float(np.random.default_rng(77 + seed).random())
-
-    def true_readings(self: SimRig, q_deg: np.ndarray, plane: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        T = tilted_tcp(self.true, beta, q_deg)
-        p, z = T[:, :3, 3], T[:, :3, 2]
-        n = np.stack([self.plane(str(lab)).normal for lab in plane])
-        c = np.array([self.plane(str(lab)).offset_mm for lab in plane])
-        a = np.stack([self.anchors[str(lab)] for lab in plane])
-        return (np.linalg.norm(p - a, axis=1) - self.cable_offset_mm,
-                (np.einsum("ij,ij->i", n, p) - c) / np.einsum("ij,ij->i", n, z))
-
-    object.__setattr__(rig, "true_readings", types.MethodType(true_readings, rig))  # a frozen dataclass
-    return rig, beta
-
-
 def adequacy_run(seed: int, mis_modelled: bool | str, tracker: bool = False) -> dict:
     """One clean-condition run, in-process: the rig of the main table, with the gear error when ``mis_modelled``
     (the robot stands at the reported joint angles plus :func:`gear_error`), with laser-tracker points on every
     sample (σ 0.05 mm per coordinate, the calibration's stated value) when ``tracker``; realized = TCP error of the
     exported model at the held-out poses after the best rigid fit, against the truth (gear error included).
-    ``mis_modelled="tilt"``: the joint-3 tilt of :func:`tilted_rig` instead of the gear error."""
-    beta = 0.0
-    rig, beta = tilted_rig(seed) if mis_modelled == "tilt" else (rig_for(seed, 0.0), 0.0)
+    ``mis_modelled="tilt"``: the rig with its joint-3 tilt (REALISTIC["tilt_deg"], which the model has a parameter
+    for) instead of the gear error; otherwise the rig is untilted."""
+    rig = rig_for(seed, 0.0, None if mis_modelled == "tilt" else 0.0)
     rng = np.random.default_rng(1000 + seed)
     q, lab = rig.plan_poses(N_PER_PLANE, rng, tilt_deg=TILT_DEG)
     order = np.concatenate([np.arange(N_PER_PLANE, dtype=float) for _ in rig.planes])
     err = gear_error if mis_modelled is True else (lambda v: np.zeros_like(v))
 
     def truth(v: np.ndarray) -> np.ndarray:
-        return tilted_tcp(rig.true, beta, v)[:, :3, 3] if beta else fk(rig.true, v + err(v))[:, :3, 3]
+        return fk(rig.true, v + err(v))[:, :3, 3]
 
     L, D, _ = rig.measure(q + err(q), lab, rng, order=order)
     ds = Dataset.from_arrays(q, L, D, lab, order=order, source="simulated rig")
@@ -427,11 +395,11 @@ def adequacy_section(seeds: int, tracker: bool = False) -> str:
     lines = [
         "### Model adequacy: every residual block against its noise model, and the widened prediction",
         "",
-        f"Clean condition, in-process, default flags, seeds 0–{seeds - 1}. Untilted: the rig above (a correct DH "
-        f"model). Mis-modelled: the same rig whose joints 2 and 3 stand at the reported angle plus a gear error "
-        f"{GEAR_DEG}°·sin(4·q2) and {GEAR_DEG}°·sin(3·q3 + 20°) (no DH parameter holds it). Tilted: the same rig "
-        "whose joint-3 axis is tilted 0.2–0.4° (seeded) about its link's y axis against the parallel joint 2 "
-        "(Hayati's β, emulated here: T₂·Ry(β)·T₂⁻¹·T₆). '+ tracker': laser-tracker points on every sample too "
+        f"Clean condition, in-process, default flags, seeds 0–{seeds - 1}. Untilted: the rig above without its "
+        f"tilt (a correct DH model). Mis-modelled: the untilted rig whose joints 2 and 3 stand at the reported angle "
+        f"plus a gear error {GEAR_DEG}°·sin(4·q2) and {GEAR_DEG}°·sin(3·q3 + 20°) (no parameter holds it). Tilted: "
+        "the rig above, its joint-3 axis tilted 0.2–0.4° about link 2's y against the parallel joint 2 (Hayati's β, "
+        "which the model has a parameter for). '+ tracker': laser-tracker points on every sample too "
         "(σ 0.05 mm). RESULT.json "
         "`adequacy` checks each block (χ² of the training and held-out rows, correlation of residuals at nearby "
         "poses; level 0.01, Bonferroni over the checks); where a block is not explained `accuracy` is widened "
