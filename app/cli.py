@@ -342,8 +342,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    help="robot repeatability per joint in degrees, one value or six (default 0.001)")
     c.add_argument("--max-excluded", type=float, default=0.1, metavar="FRACTION",
                    help="--exclude-outliers leaves out at most this share of the training samples (default 0.1)")
-    c.add_argument("--prior", default="auto", choices=["auto", "fixed"],
-                   help="DH prior spread: estimated from the data (auto) or the configured 2 mm / 0.5°")
+    c.add_argument("--prior", default="fixed", choices=["auto", "fixed"],
+                   help="DH prior spread: the configured 2 mm / 0.5° (fixed, the default) or estimated from the data "
+                        "(auto, empirical Bayes)")
     c.add_argument("--vce", default="forstner", choices=["forstner", "ml"],
                    help="variance component estimator of the noise model")
     c.add_argument("--train-only", action="store_true",

@@ -80,7 +80,10 @@ class CalibrationOptions:
     refit_all: bool = True  # after the held-out check, refit the chosen model on train + test for the exported model
     max_excluded: float = 0.1  # at most this share of the training samples may be excluded as glitches
     vce: str = "forstner"  # variance components: forstner | ml
-    prior: str = "auto"  # DH prior spread: auto (empirical Bayes) | fixed (config's)
+    # DH prior spread: fixed (the config's manufacturing tolerance, 2 mm / 0.5°) | auto (empirical Bayes). fixed is
+    # the default since the tilt model: on the tilted rig the EB spread (0.05–0.12° for a true 0.15°) shrank the
+    # kinematics and the prediction was 1.5x optimistic (benchmarks/bench_accuracy.py, docs/benchmarks-accuracy.md)
+    prior: str = "fixed"
     cv_max_per_plane: int | None = None  # kept for callers of the earlier API; the linearised CV needs no subsample
     config: ProblemConfig = field(default_factory=ProblemConfig)
     solver_options: dict[str, Any] = field(default_factory=dict)

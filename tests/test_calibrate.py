@@ -83,8 +83,10 @@ def test_anchor_auto_detects_moved_sensor() -> None:
     assert res2["model_selection"]["anchor"] == "shared"
     assert _anchor_check(fixed_sensor, res2) < 16.27  # χ²(3) at 99.9 %: within its own covariance
     # on the standard DH model (no tilt, which these 40 poses a plane with one tool orientation barely separate
-    # from the anchor) the anchor is also within 2 mm of the truth
-    res2 = calibrate(ds2, fixed_sensor.nominal, CalibrationOptions(seed=0, config=ProblemConfig(tilts=False)))
+    # from the anchor) and with the empirical-Bayes prior (as tight as the rig's DH errors, which otherwise move the
+    # anchor in this gauge too) the anchor is also within 2 mm of the truth
+    res2 = calibrate(ds2, fixed_sensor.nominal, CalibrationOptions(seed=0, prior="auto",
+                                                                    config=ProblemConfig(tilts=False)))
     assert _anchor_check(fixed_sensor, res2) < 16.27
     assert len(res2["anchors"]) == 1 and res2["anchors"][0]["planes"] == ["P1", "P2", "P3"]
     np.testing.assert_allclose(_anchor_err(fixed_sensor, res2), 0.0, atol=2.0)
