@@ -422,26 +422,27 @@ def make_rig(
     """A realistic rig with random true DH errors (lengths ~N(0, dh_error_mm), angles ~N(0, dh_error_deg)), seeded.
 
     Defaults are those of a real rig: repeatability 0.002° per joint, a 0.1 mm cable drift along each recording
-    (alternating sign), 1 % gross glitches of 5–20 mm. The planes, patches and anchor come from the robot's own
-    work zone (:func:`work_zone`), scaled by its reach. ``clean=True`` turns the repeatability, drift and glitches
-    not given explicitly off (the sensor noise stays), for tests of one mechanism at a time.
+    (alternating sign), 1 % gross glitches of 5–20 mm, axis tilts of 0.2–0.4° at nominally parallel joints. The
+    planes, patches and anchor come from the robot's own work zone (:func:`work_zone`), scaled by its reach. ``clean=True`` turns the repeatability, drift, glitches
+    and tilts not given explicitly off (the sensor noise stays), for tests of one mechanism at a time.
 
     ``tilt_deg``: Hayati's tilt β of every nominally parallel joint pair of the true robot (the axis of joint i+1
     turned about link i's y axis, a model error standard DH cannot express): a magnitude in deg, or a (lo, hi)
-    range drawn uniformly per pair, with a random sign; default 0 (REALISTIC["tilt_deg"] is what
-    ``benchmarks/bench_accuracy.py``'s tilted rig uses). Drawn from a generator of its own, so the other draws of a
-    seed do not change with it.
+    range drawn uniformly per pair, with a random sign; default REALISTIC["tilt_deg"] (0.2–0.4°: no real pair is
+    exactly parallel), 0 with ``clean=True``. Drawn from a generator of its own, so the other draws of a seed do not
+    change with it; ``tilt_deg=0`` gives the untilted rig of the same seed.
     """
     sigma_q_deg = (0.0 if clean else REALISTIC["sigma_q_deg"]) if sigma_q_deg is None else sigma_q_deg
     drift_mm = (0.0 if clean else REALISTIC["drift_mm"]) if drift_mm is None else drift_mm
     glitch_rate = (0.0 if clean else REALISTIC["glitch_rate"]) if glitch_rate is None else glitch_rate
+    tilt_deg = (0.0 if clean else REALISTIC["tilt_deg"]) if tilt_deg is None else tilt_deg
     rng = np.random.default_rng(seed)
     nominal = robot or PRESETS[DEFAULT_ROBOT]
     delta = np.concatenate(
         [rng.normal(0, dh_error_deg, 6), rng.normal(0, dh_error_mm, 12), rng.normal(0, dh_error_deg, 6)]
     )
     true = perturbed(nominal, delta, name=f"{nominal.name} (simulated true)")
-    if tilt_deg is not None:
+    if tilt_deg:
         lo, hi = (float(tilt_deg), float(tilt_deg)) if isinstance(tilt_deg, (int, float)) else map(float, tilt_deg)
         trng = np.random.default_rng([seed, 7_133])
         beta = np.zeros(6)
