@@ -102,7 +102,7 @@ class IKOptions:
 
     max_iter: int = 100
     tol_mm: float = 1e-6
-    tol_deg: float = 1e-7
+    tol_deg: float = 5e-8  # 0.87e-9 rad: with length_mm = 1000 no coarser than tol_mm (1e-6 mm ↔ 1e-9 rad)
     accept_mm: float = 1e-3  # a target is converged when its final residual is within these
     accept_deg: float = 1e-4
     damping_mm: float = 1.0  # λ of the weighted problem (mm); singular values are ~10²–10³ mm/rad
