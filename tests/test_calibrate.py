@@ -83,11 +83,14 @@ def test_anchor_auto_detects_moved_sensor() -> None:
     assert res2["model_selection"]["anchor"] == "shared"
     assert _anchor_check(fixed_sensor, res2) < 16.27  # χ²(3) at 99.9 %: within its own covariance
     # on the standard DH model (no tilt, which these 40 poses a plane with one tool orientation barely separate
-    # from the anchor) the anchor is also within 2 mm of the truth
-    res2 = calibrate(ds2, fixed_sensor.nominal, CalibrationOptions(seed=0, config=ProblemConfig(tilts=False)))
-    assert _anchor_check(fixed_sensor, res2) < 16.27
-    assert len(res2["anchors"]) == 1 and res2["anchors"][0]["planes"] == ["P1", "P2", "P3"]
-    np.testing.assert_allclose(_anchor_err(fixed_sensor, res2), 0.0, atol=2.0)
+    # from the anchor) the anchor is also within 2 mm of the truth -- of an untilted robot: the rig's default
+    # β2 (-0.29° on this seed) would go into the anchor (10.9 mm off, χ² 239, at a held-out RMS of 0.079 mm)
+    untilted = make_rig(seed=5, per_plane_anchors=False, tilt_deg=0)
+    ds3, _ = untilted.dataset(40, seed=1)
+    res3 = calibrate(ds3, untilted.nominal, CalibrationOptions(seed=0, config=ProblemConfig(tilts=False)))
+    assert _anchor_check(untilted, res3) < 16.27
+    assert len(res3["anchors"]) == 1 and res3["anchors"][0]["planes"] == ["P1", "P2", "P3"]
+    np.testing.assert_allclose(_anchor_err(untilted, res3), 0.0, atol=2.0)
 
 
 def _anchor_err(rig: SimRig, res: dict) -> np.ndarray:
