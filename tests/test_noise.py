@@ -122,7 +122,8 @@ def test_accelerated_settle_reaches_the_fixed_point_in_fewer_steps(seed: int, mo
     slowly): fewer steps, and closer to the fixed point (the plain iteration run to a 1e-8 step)."""
     import robocal.noise as noise_mod
 
-    rig = make_rig(seed)
+    # tests the settle speed, not the tilt (seed 3 tilted converges in 8-9 steps either way: nothing to accelerate)
+    rig = make_rig(seed, tilt_deg=0)
     ds, _ = rig.dataset(120, seed=seed + 1)
     prob = CalibrationProblem(ds, rig.nominal, ProblemConfig(anchor="shared", auto_weights=False))
     sp = setup_only(prob)

@@ -345,7 +345,7 @@ def test_simulated_rig_selections_are_those_before_the_speed_up() -> None:
     from robocal.problem import ProblemConfig
     from robocal.sim import make_rig
 
-    rig = make_rig(seed=7, glitch_rate=0.02)
+    rig = make_rig(seed=7, glitch_rate=0.02, tilt_deg=0)  # the reference was recorded on an untilted rig
     ds, _ = rig.dataset(100, seed=2)
     ks = [2, 4, 8, 12, 18, 24]
     # the reference was recorded on the standard DH model (no Hayati tilt)
