@@ -39,7 +39,8 @@ def add_subparsers(subparsers: Any) -> None:
     rsub = rig.add_subparsers(dest="rig_command", metavar="{simulate,poses}")
     rsub.required = True
     p = rsub.add_parser("simulate", help="serve a simulated rig on ptys until stopped (Ctrl-C / SIGTERM)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the hidden true robot (robocal.sim.make_rig)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the hidden true robot (robocal.sim.make_rig: random DH errors and "
+                   "0.2-0.4° axis tilts at the nominally parallel joints)")
     p.add_argument("--faults", type=float, default=0.0, metavar="RATE", help="fault rate per request / move (0-1)")
     p.add_argument("--config-out", required=True, metavar="RIG.toml", help="where to write the rig configuration")
     p.add_argument("--fault-kinds", default=",".join(FAULT_KINDS), help=f"comma list of {', '.join(FAULT_KINDS)}")

@@ -10,7 +10,8 @@
 Each device has its own pty; RIG.toml points to stable symlinks in ``dir`` (``cable``, ``dial``, ``robot``), so
 an unplug (master closed, symlink removed, a new pty linked ``unplug_s`` later) looks like a USB adapter pulled
 and put back. The physics is ``robocal.sim``; this module keeps only the clock, the lock and the random draws
-(``SimPhysics``). The hidden true model is ``make_rig(seed, robot=...)``; ``SimRig.contact``/``read``: the dial
+(``SimPhysics``). The hidden true model is ``make_rig(seed, robot=...)`` (random DH errors and Hayati tilts of
+0.2–0.4° at the nominally parallel joints, the realistic rig); ``SimRig.contact``/``read``: the dial
 reads the plane its tool axis meets within the stroke (D = (n·p − c)/(n·z), contact point inside the plane's 1 m
 patch, the axis within 30° of the plane's normal — the most perpendicular such plane), else 0 (no contact);
 L = ‖p − anchor‖ − cable_offset; Gaussian noise per reading (sigma_L, sigma_D of the rig); the robot stands where

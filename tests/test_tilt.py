@@ -196,3 +196,28 @@ def test_the_change_figure_has_a_bar_for_the_tilt(tilted) -> None:
     bar = robocal_plots.dh_delta_figure(CalibrationResult.from_json(res)).data[0]
     assert list(bar.x)[-1] == "β2 (deg)" and bar.y[-1] == res["dh_table"][1]["delta_beta_deg"] and len(bar.x) == 25
     assert len(robocal_plots.dh_delta_figure(CalibrationResult.from_json(std)).data[0].x) == 24
+
+
+def test_the_simulated_rig_is_tilted_by_default() -> None:
+    """make_rig's true robot has REALISTIC["tilt_deg"] (0.2–0.4°) at every nominally parallel pair, none with
+    clean=True or tilt_deg=0; the tilt has its own generator, so the other draws of a seed stay; the simulated
+    device server (``robocal rig simulate``) serves that tilted truth, the one RIG.toml's seed rebuilds."""
+    from drivers.sim_server import SimulatedRigServer
+    from robocal.kinematics import PRESETS
+
+    for robot in (None, PRESETS["UR5"]):
+        for seed in range(4):
+            rig = make_rig(seed, robot=robot)
+            par = list(rig.nominal.parallel_links())
+            assert par, rig.nominal.name
+            b = np.abs(rig.true.beta_deg)
+            assert np.all((b[par] >= 0.2) & (b[par] <= 0.4)), (seed, b)
+            assert not np.delete(b, par).any()
+            flat = make_rig(seed, robot=robot, tilt_deg=0)
+            assert not flat.true.beta_deg.any() and not make_rig(seed, robot=robot, clean=True).true.beta_deg.any()
+            np.testing.assert_array_equal(flat.true.params, rig.true.params)
+            np.testing.assert_array_equal(flat.anchors["P1"], rig.anchors["P1"])
+    srv = SimulatedRigServer(seed=3)
+    np.testing.assert_array_equal(srv.rig.true.kin_params, make_rig(3).true.kin_params)
+    assert np.abs(srv.rig.true.beta_deg[list(srv.rig.nominal.parallel_links())]).min() >= 0.2
+    assert srv.build_config(Path("/nonexistent")).simulation.seed == 3

@@ -176,7 +176,8 @@ elif s.source == "sim":
     if svc is None or svc.kind != "sim":
         st.markdown("A simulated rig: the real Modbus RTU and line drivers talk to simulated devices on "
                     "pseudo-terminals; the hidden true robot is the session's robot with random "
-                    "kinematic errors (`robocal.sim.make_rig(seed, robot)`).")
+                    "kinematic errors: DH errors and 0.2–0.4° axis tilts at its nominally parallel joints "
+                    "(`robocal.sim.make_rig(seed, robot)`).")
         a, b = st.columns(2)
         with a:
             ui.bound(st.number_input, "Simulator seed", "sim_seed", min_value=0, max_value=10_000, step=1, cast=int)
