@@ -38,8 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .export.result import CalibratedKinematics, rpy_matrix
-from .export.urdf import rpy_of
-from .kinematics import DEG, KIN_NAMES, N_JOINTS, RobotModel, frames
+from .kinematics import DEG, KIN_NAMES, N_JOINTS, RobotModel, frames, rpy_of
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

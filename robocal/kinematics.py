@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from .fileio import atomic_write_text, parse_json, read_input
 from .robots import DEFAULT_ROBOT as DEFAULT_ROBOT  # re-exported: defined where importing it loads no numpy
+from .rotations import rpy_of as rpy_of  # re-exported: the inverse of rpy_matrix
 
 FloatArray = NDArray[np.float64]
 

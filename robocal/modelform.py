@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .kinematics import KIN_NAMES, KIN_UNITS, N_DH, N_JOINTS, RobotModel, fk_jacobian, frames
+from .kinematics import KIN_NAMES, KIN_UNITS, N_DH, N_JOINTS, RobotModel, fk_jacobian, frames, rpy_of
 
 FloatArray = NDArray[np.float64]
 
@@ -50,8 +50,6 @@ def nearest_standard_dh(model: RobotModel, q_deg: FloatArray, iters: int = 20) -
 
 
 def _frame(T: FloatArray) -> dict[str, Any]:
-    from .export.urdf import rpy_of
-
     r, p, y = rpy_of(T[:3, :3])
     return {"xyz_mm": [float(v) for v in T[:3, 3]], "rpy_deg": [float(np.degrees(v)) for v in (r, p, y)]}
 

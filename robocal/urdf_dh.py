@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .fileio import read_input
+from .rotations import rpy_of as rpy_rad
 from .urdf_in import DEG, MAX_URDF_BYTES, N_JOINTS, UrdfChain, parse_urdf
 
 FloatArray = NDArray[np.float64]
@@ -47,15 +48,7 @@ COINCIDENT_MM = 1e-6  # parallel axes closer than this are the same line: a dege
 
 def rpy_of(R: FloatArray) -> FloatArray:
     """Fixed-axis roll, pitch, yaw (3,) deg with R = Rz(y)·Ry(p)·Rx(r) (inverse of robocal.kinematics.rpy_matrix)."""
-    cp = math.hypot(float(R[0, 0]), float(R[1, 0]))
-    p = math.atan2(-float(R[2, 0]), cp)
-    if cp > 1e-12:
-        r = math.atan2(float(R[2, 1]), float(R[2, 2]))
-        y = math.atan2(float(R[1, 0]), float(R[0, 0]))
-    else:  # gimbal: only r − y (p = +90°) or r + y (p = −90°) is defined; all of it in r
-        y = 0.0
-        r = math.atan2(float(R[0, 1]), float(R[1, 1])) if -R[2, 0] > 0 else math.atan2(-float(R[0, 1]), float(R[1, 1]))
-    out: FloatArray = np.array([r, p, y]) / DEG
+    out: FloatArray = np.array(rpy_rad(R)) / DEG
     return out
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..kinematics import N_JOINTS, RobotModel, rpy_matrix
+from ..kinematics import rpy_of as rpy_of  # re-exported: the exports' and compensate's name for it
 
 FloatArray = NDArray[np.float64]
 
@@ -34,19 +35,6 @@ def _f(v: float) -> str:
 
 def _comment(text: str) -> str:
     return "<!-- " + text.replace("--", "- -") + " -->"
-
-
-def rpy_of(R: FloatArray) -> tuple[float, float, float]:
-    """URDF rpy (rad) with R = Rz(y)·Ry(p)·Rx(r); for the tool only (the DH origins are exact by construction)."""
-    sp = -float(R[2, 0])
-    p = math.atan2(sp, math.hypot(float(R[0, 0]), float(R[1, 0])))
-    if math.hypot(float(R[0, 0]), float(R[1, 0])) > 1e-9:
-        r = math.atan2(float(R[2, 1]), float(R[2, 2]))
-        y = math.atan2(float(R[1, 0]), float(R[0, 0]))
-    else:  # gimbal: only r − y (p = +90°) or r + y (p = −90°) is defined; put it all in r
-        y = 0.0
-        r = math.atan2(float(R[0, 1]), float(R[1, 1])) if sp > 0 else math.atan2(-float(R[0, 1]), float(R[1, 1]))
-    return r, p, y
 
 
 def to_urdf(model: RobotModel, tool: FloatArray | None = None, limits_deg: FloatArray | None = None,
