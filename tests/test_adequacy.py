@@ -11,6 +11,7 @@ import pytest
 
 from robocal.adequacy import EXPLAINED, LEVEL, NOT_EXPLAINED
 from robocal.calibrate import CalibrationOptions, calibrate
+from robocal.compensate import rigid_fit
 from robocal.data import Dataset
 from robocal.kinematics import fk
 from robocal.metrics import chi2_quantile, chi2_sf
@@ -19,6 +20,12 @@ from robocal.result import CalibrationResult
 from robocal.sim import make_rig
 
 N_PER_PLANE, TILT_DEG, GEAR_DEG = 300, 20.0, 0.06
+
+
+def _rigid_rms(a: np.ndarray, b: np.ndarray) -> float:
+    """RMS TCP position error (mm) of points a against b (N, 3) after the best rigid fit of a onto b."""
+    M = rigid_fit(a, b)
+    return float(np.sqrt(np.mean(np.sum((a @ M[:3, :3].T + M[:3, 3] - b) ** 2, axis=1))))
 
 
 def gear_error(q: np.ndarray) -> np.ndarray:
@@ -42,11 +49,7 @@ def run(seed: int, mis_modelled: bool) -> tuple[dict, float]:
                                           CalibrationOptions()), allow_nan=False))
     q_hold, _ = rig.plan_poses(20, np.random.default_rng(2000 + seed), tilt_deg=TILT_DEG)
     model = CalibrationResult.from_json(res).calibrated_robot()
-    a, b = fk(model, q_hold)[:, :3, 3], fk(rig.true, q_hold + err(q_hold))[:, :3, 3]
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
-    R = Vt.T @ np.diag([1.0, 1.0, float(np.sign(np.linalg.det(Vt.T @ U.T)))]) @ U.T
-    return res, float(np.sqrt(np.mean(np.sum(((a - ca) @ R.T + cb - b) ** 2, axis=1))))
+    return res, _rigid_rms(fk(model, q_hold)[:, :3, 3], fk(rig.true, q_hold + err(q_hold))[:, :3, 3])
 
 
 def test_chi2_tail_and_quantile_match_scipy() -> None:
@@ -139,11 +142,7 @@ def with_tracker(res_rig_seed: int, mis_modelled: bool) -> tuple[dict, float]:
     res = json.loads(json.dumps(calibrate(ds, rig.nominal, CalibrationOptions()), allow_nan=False))
     q_hold, _ = rig.plan_poses(20, np.random.default_rng(2000 + res_rig_seed), tilt_deg=TILT_DEG)
     model = CalibrationResult.from_json(res).calibrated_robot()
-    a, b = fk(model, q_hold)[:, :3, 3], fk(rig.true, q_hold + err(q_hold))[:, :3, 3]
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
-    R = Vt.T @ np.diag([1.0, 1.0, float(np.sign(np.linalg.det(Vt.T @ U.T)))]) @ U.T
-    return res, float(np.sqrt(np.mean(np.sum(((a - ca) @ R.T + cb - b) ** 2, axis=1))))
+    return res, _rigid_rms(fk(model, q_hold)[:, :3, 3], fk(rig.true, q_hold + err(q_hold))[:, :3, 3])
 
 
 @pytest.mark.slow
