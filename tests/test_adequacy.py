@@ -36,17 +36,23 @@ def gear_error(q: np.ndarray) -> np.ndarray:
     return g
 
 
-def run(seed: int, mis_modelled: bool) -> tuple[dict, float]:
+def run(seed: int, mis_modelled: bool, tracker: bool = False) -> tuple[dict, float]:
     """RESULT.json of a default calibration on the accuracy benchmark's rig and the realized TCP error (mm RMS) of its
-    model at held-out poses after the best rigid fit, against the truth."""
+    model at held-out poses after the best rigid fit, against the truth; ``tracker``: with laser-tracker points
+    (σ 0.05 mm per coordinate, the tracker frame = the base frame) on every sample, the gear error included in the
+    truth they measure."""
     rig = make_rig(seed, dh_error_mm=1.0, dh_error_deg=0.15, glitch_rate=0.0, sigma_q_deg=0.002, drift_mm=0.1)
     rng = np.random.default_rng(1000 + seed)
     q, lab = rig.plan_poses(N_PER_PLANE, rng, tilt_deg=TILT_DEG)
     order = np.concatenate([np.arange(N_PER_PLANE, dtype=float) for _ in rig.planes])
     err = gear_error if mis_modelled else np.zeros_like
     L, D, _ = rig.measure(q + err(q), lab, rng, order=order)
-    res = json.loads(json.dumps(calibrate(Dataset.from_arrays(q, L, D, lab, order=order), rig.nominal,
-                                          CalibrationOptions()), allow_nan=False))
+    ds = Dataset.from_arrays(q, L, D, lab, order=order)
+    if tracker:
+        p = fk(rig.true, q + err(q))[:, :3, 3] + rng.normal(0.0, 0.05, (len(q), 3))
+        ds = Dataset(ds.q_deg, ds.L_mm, ds.D_mm, ds.plane, ds.order, ds.row, ds.sheet,
+                     dict(ds.extra, x=p[:, 0], y=p[:, 1], z=p[:, 2]), ds.issues, ds.source)
+    res = json.loads(json.dumps(calibrate(ds, rig.nominal, CalibrationOptions()), allow_nan=False))
     q_hold, _ = rig.plan_poses(20, np.random.default_rng(2000 + seed), tilt_deg=TILT_DEG)
     model = CalibrationResult.from_json(res).calibrated_robot()
     return res, _rigid_rms(fk(model, q_hold)[:, :3, 3], fk(rig.true, q_hold + err(q_hold))[:, :3, 3])
@@ -126,25 +132,6 @@ def test_old_results_without_adequacy_still_read() -> None:
     assert r.adequacy is None and adequacy_text(r) is None and "Model check" not in render_text(r)
 
 
-def with_tracker(res_rig_seed: int, mis_modelled: bool) -> tuple[dict, float]:
-    """:func:`run` with laser-tracker points (σ 0.05 mm per coordinate, the tracker frame = the base frame) on every
-    sample, the gear error included in the truth they measure."""
-    rig = make_rig(res_rig_seed, dh_error_mm=1.0, dh_error_deg=0.15, glitch_rate=0.0, sigma_q_deg=0.002, drift_mm=0.1)
-    rng = np.random.default_rng(1000 + res_rig_seed)
-    q, lab = rig.plan_poses(N_PER_PLANE, rng, tilt_deg=TILT_DEG)
-    order = np.concatenate([np.arange(N_PER_PLANE, dtype=float) for _ in rig.planes])
-    err = gear_error if mis_modelled else np.zeros_like
-    L, D, _ = rig.measure(q + err(q), lab, rng, order=order)
-    p = fk(rig.true, q + err(q))[:, :3, 3] + rng.normal(0.0, 0.05, (len(q), 3))
-    ds = Dataset.from_arrays(q, L, D, lab, order=order)
-    ds = Dataset(ds.q_deg, ds.L_mm, ds.D_mm, ds.plane, ds.order, ds.row, ds.sheet,
-                 dict(ds.extra, x=p[:, 0], y=p[:, 1], z=p[:, 2]), ds.issues, ds.source)
-    res = json.loads(json.dumps(calibrate(ds, rig.nominal, CalibrationOptions()), allow_nan=False))
-    q_hold, _ = rig.plan_poses(20, np.random.default_rng(2000 + res_rig_seed), tilt_deg=TILT_DEG)
-    model = CalibrationResult.from_json(res).calibrated_robot()
-    return res, _rigid_rms(fk(model, q_hold)[:, :3, 3], fk(rig.true, q_hold + err(q_hold))[:, :3, 3])
-
-
 @pytest.mark.slow
 def test_tracker_block_checked_against_its_stated_noise() -> None:
     """With tracker points the point block is checked too: explained on the correct rig; on the mis-modelled rig
@@ -152,9 +139,9 @@ def test_tracker_block_checked_against_its_stated_noise() -> None:
     optimistic from the covariance alone — widened to within 0.7–1.4 of the realized error pooled over 3 seeds."""
     real, pred, cov = [], [], []
     for seed in range(3):
-        ok, _ = with_tracker(seed, False)
+        ok, _ = run(seed, False, tracker=True)
         assert ok["adequacy"]["blocks"]["point"]["verdict"] == EXPLAINED and ok["adequacy"]["explained"]
-        bad, r = with_tracker(seed, True)
+        bad, r = run(seed, True, tracker=True)
         blk = bad["adequacy"]["blocks"]["point"]
         assert blk["label"] == "tracker" and blk["verdict"] == NOT_EXPLAINED
         assert blk["test"]["rms_mm"] > 1.1 * blk["test"]["expected_rms_mm"] and blk["test"]["chi2_p"] < LEVEL
