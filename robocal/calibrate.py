@@ -36,7 +36,7 @@ from .data import DataIssue, Dataset
 from .estimate import KINEMATIC_MODES, LOSSES, PRIOR_MODES, Fit, chain, fit, free_mask, refit, setup_only  # noqa: F401
 from .geometry import drift_basis
 from .glitches import cable_residual, cable_z, exclude_glitches, glitch_issues
-from .kinematics import DH_NAMES, N_DH, N_KIN, RobotModel
+from .kinematics import N_DH, N_KIN, RobotModel
 from .metrics import GLITCH_SIGMA, cable_metrics, robust_sigma, within_robust
 from .modelchoice import ModelChoice, band95, better, kfold, significant  # noqa: F401 - re-exported
 from .modelchoice import choose_model as _choose_model
@@ -361,11 +361,12 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
     if choice.kinematics == "nominal":
         fixed_names = {d["name"] for d in fixed}
         fixed += [{"name": n, "reason": "the data do not determine the kinematics better than nominal "
-                   "(cross-validation); kept at nominal"} for n in DH_NAMES + tuple(f"beta{i + 1}" for i in robot.parallel_links())
-                  if n not in fixed_names]
+                   "(cross-validation); kept at nominal"} for n, kin in zip(prob.names, prob.is_dh, strict=True)
+                  if kin and n not in fixed_names]
     elif choice.kinematics == "strong":
         fixed += [{"name": v.name, "reason": v.reason + "; fixed: CV preferred the model without it"} for v in f.report.weak]
     setup = prob.setup_of(x)
+    robot_json = model.to_dict()
     standard: dict[str, Any] | None = None
     if model.has_tilt:  # what a DH-only format gets: the nearest standard DH, and what leaving the tilts out costs
         nearest, cost = nearest_standard_dh(model, ds.q_deg)
@@ -381,12 +382,12 @@ def calibrate(ds: Dataset, robot: RobotModel, opts: CalibrationOptions | None = 
         "robocal_version": __version__,
         "robot": robot.name,
         "method": opts.method,
-        "dh": model.to_dict()["dh"],
+        "dh": robot_json["dh"],
         "dh_table": dh_table(model, robot, std[:N_KIN]),
         "model": model_section(model, std[:N_KIN], prob.free[:N_KIN]),
         # the robot's fixed frames the calibration used (a URDF's base link below joint 1; a tool), where it has them
-        **({"robot_base": model.to_dict()["base"]} if model.has_base else {}),
-        **({"robot_tool": model.to_dict()["tool"]} if model.has_tool else {}),
+        **({"robot_base": robot_json["base"]} if model.has_base else {}),
+        **({"robot_tool": robot_json["tool"]} if model.has_tool else {}),
         **({"standard_dh": standard} if standard is not None else {}),
         "anchors": list(setup.anchors),
         "planes": list(setup.planes),

@@ -221,3 +221,13 @@ def test_the_simulated_rig_is_tilted_by_default() -> None:
     np.testing.assert_array_equal(srv.rig.true.kin_params, make_rig(3).true.kin_params)
     assert np.abs(srv.rig.true.beta_deg[list(srv.rig.nominal.parallel_links())]).min() >= 0.2
     assert srv.build_config(Path("/nonexistent")).simulation.seed == 3
+
+
+def test_nominal_kinematics_lists_the_kinematic_parameters_of_its_own_model(tilted) -> None:
+    """Kept at nominal by the model choice: the 24 DH and the tilt with tilts on, the 24 alone on standard DH."""
+    _, ds, _, _, _ = tilted
+    for tilts, extra in ((True, {"beta2"}), (False, set())):
+        res = calibrate(ds, make_rig(4).nominal,
+                        CalibrationOptions(kinematics="nominal", config=ProblemConfig(tilts=tilts)))
+        names = {p["name"] for p in res["fixed_parameters"]}
+        assert {n for n in names if n.startswith("beta")} == extra

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..kinematics import N_JOINTS, RobotModel, rpy_matrix
-from ..kinematics import rpy_of as rpy_of  # re-exported: the exports' and compensate's name for it
+from ..kinematics import rpy_of as rpy_of  # re-exported: the URDF writer's name for it (tests/data use it)
 
 FloatArray = NDArray[np.float64]
 
